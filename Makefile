@@ -1,0 +1,43 @@
+# Everything a fresh machine needs: Python 3.11, pip, gcc, make.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP_RUN := $(VENV)/.installed-run
+STAMP_TEST := $(VENV)/.installed-test
+export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba-cache
+# One BLAS thread: a control process must not share cores with a BLAS thread pool.
+export OPENBLAS_NUM_THREADS ?= 1
+export OMP_NUM_THREADS ?= 1
+
+.PHONY: demo test lint soak bench clean
+
+$(BIN)/python:
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+
+$(STAMP_RUN): pyproject.toml | $(BIN)/python
+	$(BIN)/pip install -q -e '.[host]'
+	touch $@
+
+$(STAMP_TEST): pyproject.toml | $(BIN)/python
+	$(BIN)/pip install -q -e '.[host,test]'
+	touch $(STAMP_RUN) $@
+
+demo: $(STAMP_RUN)
+	$(BIN)/prc-host simulate paper --out demo-output --json demo-output/paper.json
+
+test: $(STAMP_TEST)
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -q
+
+soak: $(STAMP_TEST)
+	$(BIN)/python -m pytest -q -m soak
+
+bench: $(STAMP_RUN)
+	$(BIN)/prc-edge bench step
+
+lint: $(STAMP_TEST)
+	$(BIN)/ruff check .
+
+clean:
+	rm -rf $(VENV) .numba-cache demo-output

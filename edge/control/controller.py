@@ -1,0 +1,242 @@
+"""Controller configuration, state allocation and a thin Python wrapper.
+
+``ControllerConfig`` holds the paper's hyperparameters with units; ``allocate`` turns it into
+the explicit state arrays that ``kernel.controller_step`` works on; ``Controller`` keeps
+those arrays and offers ``step()`` for a loop that runs one period at a time (the edge
+process) and read-outs for telemetry.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+
+from edge.control import kernel as K
+from edge.control.esn import esn_weights
+from edge.control.rls import COUNTER_NAMES, TRACE_RESCALE, TRACE_RESET, rls_reset, rls_trace
+
+METHODS = K.METHOD_NAMES
+TRACE_POLICIES = {"rescale": TRACE_RESCALE, "reset": TRACE_RESET}
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Hyperparameters of the online-learning controller.
+
+    Defaults are the paper's experiment settings (Section 5) except the method.
+    Units are those of the actuator: angles in deg, pressures in kPa.
+    """
+
+    method: str = "prc"            #: one of pd, linear, esn, prc, esn2
+    lookahead: int = 50            #: delta, steps of future reference in the regressor
+    taps: int = 5                  #: n_u, filtered reservoir pressures in the PRC state
+    esn_size: int = 50             #: N, ESN units (esn, esn2)
+    esn_leak: float = 0.8          #: gamma, leak rate
+    esn_spectral_radius: float = 0.8
+    esn_input_scaling: float = 1.0
+    esn_seed: int = 0              #: the legacy RandomState seed is 1234567 * (seed + 1)
+    kp: float = 1e-2               #: K_P, kPa/deg
+    kd: float = 1e-4               #: K_D, kPa s/deg
+    period_s: float = 5e-3         #: tau, control period
+    u_min: float = 0.0             #: f_sat lower bound, kPa
+    u_max: float = 400.0           #: f_sat upper bound, kPa
+    forgetting: float = 1.0 - 1e-6  #: lambda
+    alpha: float = 1.0             #: P_0 = I / alpha
+    den_min: float = 1e-12         #: smallest accepted RLS denominator
+    trace_max: float = 1e6         #: bound on trace(P); math.inf disables it
+    trace_policy: str = "rescale"  #: rescale or reset when trace(P) exceeds trace_max
+    eps: float = 0.01              #: PRC pressure low-pass coefficient
+    k_in_kpa_per_deg: float = 7.0  #: K_in, reservoir drive P_in = K_in * y^d_{k+delta}
+    p_in_min_kpa: float = 0.0
+    p_in_max_kpa: float = 400.0
+    learning: bool = True          #: False freezes the readout (no RLS updates)
+
+    def __post_init__(self) -> None:
+        errors = self.problems()
+        if errors:
+            raise ValueError("invalid controller configuration: " + "; ".join(errors))
+
+    def problems(self) -> list[str]:
+        """Return one message per invalid field (empty when valid)."""
+        out: list[str] = []
+        if self.method not in METHODS:
+            out.append(f"method={self.method!r}: must be one of {', '.join(METHODS)}")
+        if not 1 <= self.lookahead <= 1000:
+            out.append(f"lookahead={self.lookahead}: must be in 1..1000 steps")
+        if not 1 <= self.taps <= 1000:
+            out.append(f"taps={self.taps}: must be in 1..1000")
+        if not 1 <= self.esn_size <= 5000:
+            out.append(f"esn_size={self.esn_size}: must be in 1..5000")
+        if not 0.0 < self.esn_leak <= 1.0:
+            out.append(f"esn_leak={self.esn_leak}: must be in (0, 1]")
+        if not 0.0 < self.esn_spectral_radius < 10.0:
+            out.append(f"esn_spectral_radius={self.esn_spectral_radius}: must be in (0, 10)")
+        for name in ("kp", "kd"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                out.append(f"{name}={v}: must be finite and >= 0")
+        if not (math.isfinite(self.period_s) and 1e-5 <= self.period_s <= 1.0):
+            out.append(f"period_s={self.period_s}: must be in [1e-5, 1] s")
+        if not self.u_min < self.u_max or math.isnan(self.u_min) or math.isnan(self.u_max):
+            out.append(f"u_min={self.u_min}, u_max={self.u_max}: need u_min < u_max")
+        if not 0.0 < self.forgetting <= 1.0:
+            out.append(f"forgetting={self.forgetting}: must be in (0, 1]")
+        if not (math.isfinite(self.alpha) and self.alpha > 0.0):
+            out.append(f"alpha={self.alpha}: must be finite and > 0")
+        if not self.trace_max > 0.0:
+            out.append(f"trace_max={self.trace_max}: must be > 0 (inf disables the bound)")
+        if self.trace_policy not in TRACE_POLICIES:
+            out.append(f"trace_policy={self.trace_policy!r}: must be rescale or reset")
+        if not 0.0 < self.eps <= 1.0:
+            out.append(f"eps={self.eps}: must be in (0, 1]")
+        if not math.isfinite(self.k_in_kpa_per_deg):
+            out.append(f"k_in_kpa_per_deg={self.k_in_kpa_per_deg}: must be finite")
+        if not self.p_in_min_kpa < self.p_in_max_kpa:
+            out.append("p_in_min_kpa must be < p_in_max_kpa")
+        return out
+
+    @property
+    def method_code(self) -> int:
+        return METHODS.index(self.method)
+
+    @property
+    def state_size(self) -> int:
+        """r: size of the reservoir part of the regressor (0 for linear and pd)."""
+        if self.method in ("esn", "esn2"):
+            return self.esn_size
+        if self.method == "prc":
+            return self.taps
+        return 0
+
+    def replace(self, **changes) -> ControllerConfig:
+        """Return a copy with some fields changed (validated)."""
+        values = asdict(self)
+        unknown = set(changes) - {f.name for f in fields(self)}
+        if unknown:
+            raise ValueError(f"unknown controller field(s): {', '.join(sorted(unknown))}")
+        values.update(changes)
+        return ControllerConfig(**values)
+
+
+def pack_cfg(config: ControllerConfig) -> np.ndarray:
+    """The read-only parameter vector ``cfg`` of the kernel."""
+    cfg = np.zeros(K.N_CFG)
+    cfg[K.C_METHOD] = config.method_code
+    cfg[K.C_DELTA] = config.lookahead
+    cfg[K.C_R] = config.state_size
+    cfg[K.C_KP] = config.kp
+    cfg[K.C_KD] = config.kd
+    cfg[K.C_TAU] = config.period_s
+    cfg[K.C_UMIN] = config.u_min
+    cfg[K.C_UMAX] = config.u_max
+    cfg[K.C_LAM] = config.forgetting
+    cfg[K.C_ALPHA] = config.alpha
+    cfg[K.C_DENMIN] = config.den_min
+    cfg[K.C_TRMAX] = config.trace_max
+    cfg[K.C_TRPOL] = TRACE_POLICIES[config.trace_policy]
+    cfg[K.C_LEAK] = config.esn_leak
+    cfg[K.C_EPS] = config.eps
+    cfg[K.C_KIN] = config.k_in_kpa_per_deg
+    cfg[K.C_PIN_MIN] = config.p_in_min_kpa
+    cfg[K.C_PIN_MAX] = config.p_in_max_kpa
+    cfg[K.C_LEARN] = 1.0 if config.learning else 0.0
+    return cfg
+
+
+def allocate(config: ControllerConfig, w_r_t: np.ndarray | None = None,
+             w_in: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Allocate and initialise every state array of one controller.
+
+    ESN weights are drawn from ``RandomState(1234567 * (esn_seed + 1))`` unless given.
+    """
+    r = config.state_size
+    delta = config.lookahead
+    d = r + delta
+    n = config.esn_size if config.method in ("esn", "esn2") else 0
+    if n and w_r_t is None:
+        rng = np.random.RandomState(1234567 * (config.esn_seed + 1))
+        w_r_t, w_in = esn_weights(n, config.esn_spectral_radius, config.esn_input_scaling, rng)
+    if not n:
+        w_r_t, w_in = np.zeros((0, 0)), np.zeros(0)
+    if w_r_t.shape != (n, n) or w_in.shape != (n,):
+        raise ValueError(f"ESN weights of shape {w_r_t.shape}/{w_in.shape}, expected ({n}, {n})")
+    arrays = {
+        "cfg": pack_cfg(config),
+        "fst": np.zeros(K.N_FST),
+        "cnt": np.zeros(K.N_CNT, dtype=np.int64),
+        "w": np.zeros(d),
+        "P": np.zeros((d, d)),
+        "work": np.zeros((3, d)),
+        "xh": np.zeros((delta + 1, r)),
+        "x2": np.zeros(r if config.method == "esn2" else 0),
+        "yh": np.zeros(delta),
+        "uh": np.zeros(delta + 1),
+        "w_r_t": np.ascontiguousarray(w_r_t, dtype=np.float64),
+        "w_in": np.ascontiguousarray(w_in, dtype=np.float64),
+        "pre": np.zeros(n),
+    }
+    rls_reset(arrays["w"], arrays["P"], config.alpha)
+    return arrays
+
+
+class Controller:
+    """One controller instance stepped once per period.
+
+    Examples
+    --------
+    >>> c = Controller(ControllerConfig(method="linear", lookahead=5))
+    >>> ref = np.zeros(6)
+    >>> u_kpa = c.step(ref, y_meas_deg=0.0)
+    """
+
+    def __init__(self, config: ControllerConfig, w_r_t: np.ndarray | None = None,
+                 w_in: np.ndarray | None = None) -> None:
+        self.config = config
+        self.arrays = allocate(config, w_r_t, w_in)
+        self._args = K.tuple_args(self.arrays)
+        self._fst = self.arrays["fst"]
+        self._cnt = self.arrays["cnt"]
+
+    def step(self, ref_window: np.ndarray, y_meas_deg: float,
+             p_out_kpa: float = math.nan) -> float:
+        """One period; return the saturated command ``ubar_k`` in kPa.
+
+        ``ref_window`` is ``[y^d_k, ..., y^d_{k+delta}]`` (float64, length delta + 1).
+        """
+        return K.controller_step(*self._args, ref_window, y_meas_deg, p_out_kpa)
+
+    @property
+    def steps(self) -> int:
+        return int(self._fst[K.S_K])
+
+    @property
+    def u_ff_kpa(self) -> float:
+        return float(self._fst[K.S_UFF])
+
+    @property
+    def u_fb_kpa(self) -> float:
+        return float(self._fst[K.S_UFB])
+
+    @property
+    def command_kpa(self) -> float:
+        return float(self._fst[K.S_UBAR])
+
+    @property
+    def reservoir_command_kpa(self) -> float:
+        """``P_in`` for the physical reservoir's valve (``prc`` only)."""
+        return float(self._fst[K.S_PIN])
+
+    @property
+    def weights(self) -> np.ndarray:
+        return self.arrays["w"]
+
+    @property
+    def trace_p(self) -> float:
+        return float(rls_trace(self.arrays["P"]))
+
+    def counters(self) -> dict[str, int]:
+        """RLS and input counters by name."""
+        names = (*COUNTER_NAMES, "bad_input")
+        return {name: int(self._cnt[i]) for i, name in enumerate(names)}

@@ -1,0 +1,169 @@
+"""The online-learning controller step of the paper (Section 3), compiled.
+
+One call is one control period ``k`` (tau = 5 ms on the hardware)::
+
+    1. reservoir:
+       esn, esn2: x_k = (1-gamma) x_{k-1} + gamma tanh(W_r x_{k-1} + w_in y^d_{k+delta})
+       prc:       Pbar_k = eps P_out_k + (1-eps) Pbar_{k-1}, x_k = [Pbar_k .. Pbar_{k-n_u+1}]
+       esn2 also: x^L_k = (1-gamma) x^L_{k-1} + gamma tanh(W_r x^L_{k-1} + w_in y~_k)
+    2. learning (k >= delta): RLS on phi = [x_{k-delta}; y~_{k-delta+1} .. y~_k]
+                    (esn2: [x^L_k; y~_{k-delta+1} .. y~_k]), target ubar_{k-delta}
+    3. w^C := w^L;  u_ff_k = w^C . [x_k; y^d_{k+1} .. y^d_{k+delta}]   (0 for k < delta)
+    4. u_fb_k = K_P e~_k + K_D (e~_k - e~_{k-1}) / tau,  e~ = y^d - y~  (e~_{-1} := e~_0)
+    5. u_k = ubar_{k-1} + u_ff_k - u_ff_{k-1} + u_fb_k;  ubar_k = f_sat(u_k)
+
+``linear`` drops x from both regressors; ``pd`` has no feed-forward. ``w^C`` and ``w^L``
+are one array: the paper copies ``w^C := w^L`` unconditionally every step, right after the
+learning update, so a second array would always hold the same numbers.
+
+All state lives in preallocated arrays passed in explicitly (see ``layout``); the step
+allocates nothing. ``ref_win`` holds ``[y^d_k, y^d_{k+1}, ..., y^d_{k+delta}]``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from edge.control.esn import esn_update
+from edge.control.prc import prc_update
+from edge.control.rls import rls_update
+
+# Methods.
+PD, LINEAR, ESN, PRC, ESN2 = 0, 1, 2, 3, 4
+METHOD_NAMES = ("pd", "linear", "esn", "prc", "esn2")
+
+# cfg: read-only float64 parameters.
+C_METHOD, C_DELTA, C_R, C_KP, C_KD, C_TAU, C_UMIN, C_UMAX = 0, 1, 2, 3, 4, 5, 6, 7
+C_LAM, C_ALPHA, C_DENMIN, C_TRMAX, C_TRPOL, C_LEAK, C_EPS, C_KIN = 8, 9, 10, 11, 12, 13, 14, 15
+C_PIN_MIN, C_PIN_MAX, C_LEARN = 16, 17, 18
+N_CFG = 19
+
+# fst: mutable float64 scalars (also what telemetry reads).
+S_K, S_UBAR, S_UFF, S_EPREV, S_PBAR, S_UFB, S_U, S_PIN = 0, 1, 2, 3, 4, 5, 6, 7
+N_FST = 8
+
+# cnt: int64 counters; 0..4 are the RLS counters of ``edge.control.rls``.
+CNT_BAD_INPUT = 5  # non-finite measurement or reference: step held, nothing changed
+N_CNT = 6
+
+
+@njit(cache=True, nogil=True)
+def _learn(cfg, cnt, w, P, work, xh, x2, yh, uh, k, delta, r, method):
+    h = delta + 1
+    phi = work[1]
+    if method == ESN2:
+        for i in range(r):
+            phi[i] = x2[i]
+    else:
+        xs = xh[(k - delta) % h]
+        for i in range(r):
+            phi[i] = xs[i]
+    for j in range(delta):
+        phi[r + j] = yh[(k - delta + 1 + j) % delta]
+    target = uh[(k - delta) % h]
+    rls_update(w, P, phi, target, cfg[C_LAM], cfg[C_ALPHA], cfg[C_DENMIN], cfg[C_TRMAX],
+               int(cfg[C_TRPOL]), work[0], cnt)
+
+
+@njit(cache=True, nogil=True)
+def _feedforward(w, work, xh, ref_win, k, delta, r):
+    z = work[2]
+    xs = xh[k % (delta + 1)]
+    acc = 0.0
+    for i in range(r):
+        acc += w[i] * xs[i]
+    for j in range(delta):
+        acc += w[r + j] * ref_win[1 + j]
+    z[0] = acc
+    return acc
+
+
+@njit(cache=True, nogil=True)
+def _reservoir(cfg, fst, xh, x2, w_r_t, w_in, pre, ref_win, y_meas, p_out_kpa, k, delta,
+               method):
+    h = delta + 1
+    if method == ESN or method == ESN2:
+        esn_update(xh[k % h], xh[(k - 1) % h], w_r_t, w_in, cfg[C_LEAK], ref_win[delta], pre)
+        if method == ESN2:
+            esn_update(x2, x2, w_r_t, w_in, cfg[C_LEAK], y_meas, pre)
+    elif method == PRC:
+        fst[S_PBAR] = prc_update(xh[k % h], xh[(k - 1) % h], fst[S_PBAR], p_out_kpa,
+                                 cfg[C_EPS], k == 0)
+        p_in = cfg[C_KIN] * ref_win[delta]
+        fst[S_PIN] = min(max(p_in, cfg[C_PIN_MIN]), cfg[C_PIN_MAX])
+
+
+@njit(cache=True, nogil=True)
+def controller_step(cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pre,
+                    ref_win, y_meas, p_out_kpa):
+    """Advance the controller one period; return the saturated command ``ubar_k``.
+
+    Parameters
+    ----------
+    cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pre : arrays
+        Controller state from ``layout.allocate`` (see that module).
+    ref_win : (delta + 1,) float64
+        ``[y^d_k, ..., y^d_{k+delta}]`` (deg on the actuator).
+    y_meas : float
+        Measured output ``y~_k`` (deg).
+    p_out_kpa : float
+        Measured reservoir pressure ``P_out_k`` (kPa), used by ``prc`` only.
+
+    Returns
+    -------
+    float
+        ``ubar_k`` (kPa). A non-finite ``y_meas``, reference or (for ``prc``) pressure
+        changes nothing, returns ``ubar_{k-1}`` and counts ``CNT_BAD_INPUT``.
+    """
+    method = int(cfg[C_METHOD])
+    delta = int(cfg[C_DELTA])
+    r = int(cfg[C_R])
+    k = int(fst[S_K])
+    bad = not math.isfinite(y_meas)
+    for j in range(delta + 1):
+        if not math.isfinite(ref_win[j]):
+            bad = True
+    if method == PRC and not math.isfinite(p_out_kpa):
+        bad = True
+    if bad:
+        cnt[CNT_BAD_INPUT] += 1
+        return fst[S_UBAR]
+
+    _reservoir(cfg, fst, xh, x2, w_r_t, w_in, pre, ref_win, y_meas, p_out_kpa, k, delta,
+               method)
+    yh[k % delta] = y_meas
+    u_ff = 0.0
+    if method != PD and k >= delta:
+        if cfg[C_LEARN] != 0.0:
+            _learn(cfg, cnt, w, P, work, xh, x2, yh, uh, k, delta, r, method)
+        u_ff = _feedforward(w, work, xh, ref_win, k, delta, r)
+
+    e = ref_win[0] - y_meas
+    e_prev = e if k == 0 else fst[S_EPREV]
+    u_fb = cfg[C_KP] * e + cfg[C_KD] * (e - e_prev) / cfg[C_TAU]
+    u = fst[S_UBAR] + u_ff - fst[S_UFF] + u_fb
+    ubar = min(max(u, cfg[C_UMIN]), cfg[C_UMAX])
+    if not math.isfinite(ubar):
+        cnt[CNT_BAD_INPUT] += 1
+        ubar = fst[S_UBAR]
+
+    uh[k % (delta + 1)] = ubar
+    fst[S_EPREV] = e
+    fst[S_UFF] = u_ff
+    fst[S_UFB] = u_fb
+    fst[S_U] = u
+    fst[S_UBAR] = ubar
+    fst[S_K] = k + 1
+    return ubar
+
+
+def tuple_args(arrays: dict[str, np.ndarray]) -> tuple:
+    """Order a dict of state arrays as ``controller_step`` expects them."""
+    return tuple(arrays[name] for name in STATE_ORDER)
+
+
+STATE_ORDER = ("cfg", "fst", "cnt", "w", "P", "work", "xh", "x2", "yh", "uh", "w_r_t",
+               "w_in", "pre")

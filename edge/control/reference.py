@@ -1,0 +1,116 @@
+"""Plain numpy reference of the controller step, written for clarity, not speed.
+
+Used by the tests (kernel == reference) and by the cost benchmark (the speed-up of the
+compiled step). It follows the equations of the paper, Section 3, line by line, with
+whole-vector numpy operations and Python lists as history, independently of the kernel's
+ring buffers and loops.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from edge.control.controller import ControllerConfig
+
+
+class ReferenceRLS:
+    """RLS with forgetting: the paper's equations (no safeguards except the trace bound)."""
+
+    def __init__(self, size: int, alpha: float, forgetting: float, trace_max: float,
+                 trace_policy: str) -> None:
+        self.alpha = alpha
+        self.lam = forgetting
+        self.trace_max = trace_max
+        self.trace_policy = trace_policy
+        self.P = np.eye(size) / alpha
+        self.w = np.zeros(size)
+
+    def update(self, phi: np.ndarray, target: float) -> None:
+        Pphi = self.P @ phi
+        err = self.w @ phi - target
+        denom = self.lam + phi @ Pphi
+        self.P = (self.P - np.outer(Pphi, Pphi) / denom) / self.lam
+        self.w = self.w - err * (self.P @ phi)
+        tr = np.trace(self.P)
+        if tr > self.trace_max:
+            if self.trace_policy == "reset":
+                self.P = np.eye(len(self.w)) / self.alpha
+            else:
+                self.P = self.P * (self.trace_max / tr)
+
+    def predict(self, z: np.ndarray) -> float:
+        return float(self.w @ z)
+
+
+class ReferenceController:
+    """The same controller as ``edge.control.Controller``, in plain numpy."""
+
+    def __init__(self, config: ControllerConfig, w_r: np.ndarray | None = None,
+                 w_in: np.ndarray | None = None) -> None:
+        self.c = config
+        self.method = config.method
+        self.W = w_r          # recurrent weights, NOT transposed
+        self.w_in = w_in
+        r = config.state_size
+        self.rls = ReferenceRLS(r + config.lookahead, config.alpha, config.forgetting,
+                                config.trace_max, config.trace_policy)
+        self.x = np.zeros(r)        # current reservoir state x_k
+        self.x_learn = np.zeros(r)  # esn2's learning reservoir
+        self.pbar = 0.0
+        self.states: list[np.ndarray] = []   # x_0, x_1, ...
+        self.y_meas: list[float] = []        # y~_0, y~_1, ...
+        self.u_bar: list[float] = []         # ubar_0, ubar_1, ...
+        self.u_ff_prev = 0.0
+        self.e_prev = 0.0
+        self.k = 0
+        self.p_in_kpa = 0.0
+
+    def _esn(self, x: np.ndarray, u: float) -> np.ndarray:
+        g = self.c.esn_leak
+        return (1 - g) * x + g * np.tanh(self.W @ x + self.w_in * u)
+
+    def step(self, ref_window: np.ndarray, y_meas: float, p_out_kpa: float = math.nan) -> float:
+        c, k, delta = self.c, self.k, self.c.lookahead
+        if self.method in ("esn", "esn2"):
+            self.x = self._esn(self.x, ref_window[delta])
+            if self.method == "esn2":
+                self.x_learn = self._esn(self.x_learn, y_meas)
+        elif self.method == "prc":
+            if k == 0:
+                self.pbar = p_out_kpa
+                self.x = np.full(c.taps, p_out_kpa)
+            else:
+                self.pbar = c.eps * p_out_kpa + (1 - c.eps) * self.pbar
+                self.x = np.concatenate(([self.pbar], self.x[:-1]))
+            self.p_in_kpa = float(np.clip(c.k_in_kpa_per_deg * ref_window[delta],
+                                          c.p_in_min_kpa, c.p_in_max_kpa))
+        self.states.append(self.x.copy())
+        self.y_meas.append(y_meas)
+
+        u_ff = 0.0
+        if self.method != "pd" and k >= delta:
+            past_y = np.array(self.y_meas[k - delta + 1:k + 1])
+            if self.method == "esn2":
+                x_learn = self.x_learn
+            elif self.method == "linear":
+                x_learn = np.zeros(0)
+            else:
+                x_learn = self.states[k - delta]
+            if c.learning:
+                self.rls.update(np.concatenate((x_learn, past_y)), self.u_bar[k - delta])
+            x_now = self.x if self.method != "linear" else np.zeros(0)
+            u_ff = self.rls.predict(np.concatenate((x_now, ref_window[1:delta + 1])))
+
+        e = ref_window[0] - y_meas
+        e_prev = e if k == 0 else self.e_prev
+        u_fb = c.kp * e + c.kd * (e - e_prev) / c.period_s
+        u_prev = self.u_bar[-1] if self.u_bar else 0.0
+        u = u_prev + u_ff - self.u_ff_prev + u_fb
+        u_bar = float(np.clip(u, c.u_min, c.u_max))
+        self.u_bar.append(u_bar)
+        self.u_ff_prev = u_ff
+        self.e_prev = e
+        self.k += 1
+        return u_bar

@@ -1,0 +1,161 @@
+"""Recursive least squares with forgetting, exactly symmetric, with safeguards.
+
+The paper's learning rule (Section 3, after Waegeman et al. 2012)::
+
+    e_k = w_{k-1} . phi - target
+    P_k = (P_{k-1} - P_{k-1} phi phi^T P_{k-1} / (lambda + phi^T P_{k-1} phi)) / lambda
+    w_k = w_{k-1} - e_k P_k phi,        P_0 = I / alpha
+
+``P_k phi`` equals ``g / (lambda + phi^T g)`` with ``g = P_{k-1} phi``, so one product with P
+per step is enough. The covariance update is written as ``P -= h h^T`` with
+``h = g / sqrt(lambda + phi^T g)``: ``h_i * h_j == h_j * h_i`` in IEEE arithmetic, so P stays
+*exactly* symmetric step after step.
+
+Safeguards (``../shared/notes/rls-and-kernels.md``):
+
+- the denominator ``lambda + phi^T P phi`` must be finite and above ``den_min``;
+- the prediction error, the gain and the new weights must be finite;
+- on any failure the last good weights and P are kept and a counter says why;
+- trace(P) is bounded: above ``trace_max`` it is rescaled to ``trace_max`` (policy
+  ``TRACE_RESCALE``) or P is reset to ``I / alpha`` (policy ``TRACE_RESET``).
+
+All kernels work in place on preallocated arrays and allocate nothing.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# Indices into the int64 counter array a caller can read.
+CNT_UPDATES = 0  # accepted updates
+CNT_REJECT_DEN = 1  # denominator not finite or <= den_min
+CNT_REJECT_NONFINITE = 2  # non-finite regressor, target, error, gain or weights
+CNT_TRACE_RESCALE = 3  # trace(P) bound hit, P rescaled
+CNT_TRACE_RESET = 4  # trace(P) bound hit, P reset to I/alpha
+N_COUNTERS = 5
+COUNTER_NAMES = ("updates", "rejected_denominator", "rejected_nonfinite",
+                 "trace_rescales", "trace_resets")
+
+TRACE_RESCALE = 0
+TRACE_RESET = 1
+
+
+@njit(cache=True, nogil=True)
+def rls_reset(w: np.ndarray, P: np.ndarray, alpha: float) -> None:
+    """Set ``w = 0`` and ``P = I / alpha`` in place."""
+    d = w.shape[0]
+    inv_alpha = 1.0 / alpha
+    for i in range(d):
+        w[i] = 0.0
+        for j in range(d):
+            P[i, j] = 0.0
+        P[i, i] = inv_alpha
+
+
+@njit(cache=True, nogil=True)
+def rls_trace(P: np.ndarray) -> float:
+    """Return trace(P)."""
+    tr = 0.0
+    for i in range(P.shape[0]):
+        tr += P[i, i]
+    return tr
+
+
+@njit(cache=True, nogil=True)
+def rls_update(w: np.ndarray, P: np.ndarray, phi: np.ndarray, target: float,
+               lam: float, alpha: float, den_min: float, trace_max: float,
+               trace_policy: int, g: np.ndarray, counters: np.ndarray) -> bool:
+    """One RLS step in place; return True when the update was accepted.
+
+    Parameters
+    ----------
+    w : (d,) float64
+        Readout weights, updated in place.
+    P : (d, d) float64
+        Symmetric inverse-correlation estimate, updated in place.
+    phi : (d,) float64
+        Regressor.
+    target : float
+        Desired readout output for ``phi`` (kPa for the controller).
+    lam : float
+        Forgetting factor, 0 < lam <= 1.
+    alpha : float
+        Regularisation; a reset sets ``P = I / alpha``.
+    den_min : float
+        Smallest accepted ``lam + phi^T P phi``.
+    trace_max : float
+        Bound on trace(P); ``inf`` disables it.
+    trace_policy : int
+        ``TRACE_RESCALE`` or ``TRACE_RESET``.
+    g : (d,) float64
+        Scratch vector.
+    counters : (N_COUNTERS,) int64
+        Incremented in place (see the ``CNT_*`` indices).
+    """
+    d = w.shape[0]
+    # g = P phi, accumulated column by column (P is symmetric): contiguous inner loop.
+    for i in range(d):
+        g[i] = 0.0
+    for j in range(d):
+        pj = phi[j]
+        for i in range(d):
+            g[i] += P[j, i] * pj
+    s = 0.0
+    e = -target
+    for i in range(d):
+        s += phi[i] * g[i]
+        e += w[i] * phi[i]
+    den = lam + s
+    if not math.isfinite(den) or not den > den_min:
+        counters[CNT_REJECT_DEN] += 1
+        return False
+    if not math.isfinite(e):
+        counters[CNT_REJECT_NONFINITE] += 1
+        return False
+    inv_den = 1.0 / den
+    step = e * inv_den
+    for i in range(d):
+        if not math.isfinite(w[i] - step * g[i]):
+            counters[CNT_REJECT_NONFINITE] += 1
+            return False
+    for i in range(d):
+        w[i] -= step * g[i]
+    # P <- (P - h h^T) / lam with h = g / sqrt(den); exactly symmetric.
+    root = math.sqrt(inv_den)
+    for i in range(d):
+        g[i] *= root
+    inv_lam = 1.0 / lam
+    tr = 0.0
+    for i in range(d):
+        hi = g[i]
+        for j in range(d):
+            P[i, j] = (P[i, j] - hi * g[j]) * inv_lam
+        tr += P[i, i]
+    counters[CNT_UPDATES] += 1
+    if tr > trace_max or not math.isfinite(tr):
+        if trace_policy == TRACE_RESET or not math.isfinite(tr):
+            inv_alpha = 1.0 / alpha
+            for i in range(d):
+                for j in range(d):
+                    P[i, j] = 0.0
+                P[i, i] = inv_alpha
+            counters[CNT_TRACE_RESET] += 1
+        else:
+            scale = trace_max / tr
+            for i in range(d):
+                for j in range(d):
+                    P[i, j] *= scale
+            counters[CNT_TRACE_RESCALE] += 1
+    return True
+
+
+@njit(cache=True, nogil=True)
+def rls_predict(w: np.ndarray, z: np.ndarray) -> float:
+    """Return ``w . z``."""
+    acc = 0.0
+    for i in range(w.shape[0]):
+        acc += w[i] * z[i]
+    return acc

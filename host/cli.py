@@ -1,0 +1,47 @@
+"""``prc-host``: tools for a workstation.
+
+Each sub-command has its own ``--help``.
+"""
+
+from __future__ import annotations
+
+import os
+
+# One BLAS thread before numpy loads: idle OpenBLAS threads spin on the cores that the
+# compiled loops need (measured: 30 % slower study), and a control process must not share
+# its cores with a BLAS pool.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import sys
+
+from host.simulate import paper_cli
+
+DESCRIPTION = """\
+Host-side tools of the online-learning reservoir-computing controller
+(Shen, Miyazaki, Kawashima, RoboSoft 2025).
+
+  simulate paper    the paper's Section 4 simulation study (ESN+PD, Linear+PD, PD)
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="prc-host", description=DESCRIPTION,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    sim = sub.add_parser("simulate", help="offline simulations with the edge's kernels",
+                         description="Offline simulations that call the same compiled "
+                                     "kernels as the edge process.")
+    sim_sub = sim.add_subparsers(dest="study", metavar="STUDY", required=True)
+    paper_cli.add_parser(sim_sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

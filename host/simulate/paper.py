@@ -1,0 +1,241 @@
+"""The paper's simulation study (Section 4), reproduced with the edge's kernels.
+
+Protocol (``../shared/notes/paper-protocol.md``): plant ``y_{k+1} = y_k/(1+y_k^2) + u_k^3``,
+``y~ = y + N(0, 0.1)``, ESN N = 50, leak 0.8, spectral radius 0.8, delta = 5, alpha = 1,
+lambda = 1 - 1e-6, tau = 5 ms, 8400 steps, no saturation, K_P = 1e-4 and K_D = 1e-6 (the
+high-gain case: 1e-2 and 1e-4). Seed ``s`` seeds numpy's legacy generator with
+``1234567 * (s + 1)`` before each controller; ESN methods draw ``w_in`` then ``W_r`` from it
+first, then the noise, exactly as the paper's code does.
+
+Runs are independent, so they are spread over threads: the compiled loop releases the GIL
+(``nogil=True``), and each thread runs whole 8400-step runs.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from edge.control.controller import ControllerConfig, allocate
+from edge.control.esn import esn_weights
+from host.simulate.closed_loop import run_nonlinear_map_arrays
+from shared import references as refs
+
+N_STEPS = 8400
+AFTER_STEP = 2000
+TRANSIENT_LIMIT = 20.0
+LOOKAHEAD = 5
+NOISE_STD = 0.1
+METHODS = ("esn", "linear", "pd", "esn2")
+DEFAULT_METHODS = ("esn", "linear", "pd")
+
+
+@dataclass(frozen=True)
+class PaperCase:
+    """One reference and gain setting of Section 4."""
+
+    name: str
+    figure: str
+    kp: float
+    kd: float
+    make_reference: Callable[[int], np.ndarray]
+
+
+CASES: dict[str, PaperCase] = {
+    "step": PaperCase("step", "Fig. 5", 1e-4, 1e-6, lambda n: refs.step(n, 1000, 0.0, 1.0)),
+    "sine": PaperCase("sine", "Fig. 6", 1e-4, 1e-6,
+                      lambda n: refs.cosine_from_min(n, 400.0, 0.0, 20.0)),
+    "lorenz_z": PaperCase("lorenz_z", "Fig. 7", 1e-4, 1e-6,
+                          lambda n: refs.lorenz63(n, component="z")),
+    "lorenz_y_high_gain": PaperCase("lorenz_y_high_gain", "Fig. 8", 1e-2, 1e-4,
+                                    lambda n: refs.lorenz63(n, component="y")),
+}
+
+
+def controller_config(case: PaperCase, method: str) -> ControllerConfig:
+    """The paper's simulation hyperparameters for one case and method."""
+    return ControllerConfig(
+        method=method, lookahead=LOOKAHEAD, esn_size=50, esn_leak=0.8,
+        esn_spectral_radius=0.8, esn_input_scaling=1.0, kp=case.kp, kd=case.kd,
+        period_s=5e-3, u_min=-math.inf, u_max=math.inf, forgetting=1.0 - 1e-6, alpha=1.0,
+        trace_max=math.inf)
+
+
+def run_one(case: PaperCase, method: str, seed: int, ref: np.ndarray,
+            n_steps: int = N_STEPS) -> np.ndarray:
+    """One seed of one controller: return the noise-free output ``y`` (n_steps,)."""
+    config = controller_config(case, method)
+    rng = np.random.RandomState(1234567 * (seed + 1))
+    if method in ("esn", "esn2"):
+        w_r_t, w_in = esn_weights(50, 0.8, 1.0, rng)
+        arrays = allocate(config, w_r_t, w_in)
+    else:
+        arrays = allocate(config)
+    noise = rng.normal(0.0, NOISE_STD, n_steps - 1)
+    y, _ = run_nonlinear_map_arrays(arrays, refs.windowed(ref, LOOKAHEAD), noise, n_steps)
+    return y
+
+
+def seed_metrics(y: np.ndarray, ref: np.ndarray) -> tuple[float, float, bool]:
+    """RMSE over the whole run, RMSE over [AFTER_STEP, end), and |error| > 20 ever."""
+    err = y - ref
+    with np.errstate(over="ignore", invalid="ignore"):
+        rmse_all = float(np.sqrt(np.mean(err ** 2)))
+        rmse_after = float(np.sqrt(np.mean(err[AFTER_STEP:] ** 2)))
+        transient = bool(not np.all(np.abs(err) <= TRANSIENT_LIMIT))
+    return rmse_all, rmse_after, transient
+
+
+def _stats(values: np.ndarray) -> dict[str, float]:
+    return {"mean": float(np.mean(values)), "std": float(np.std(values)),
+            "median": float(np.median(values))}
+
+
+def run_parallel(work: Callable[..., None], jobs: list[tuple], workers: int,
+                 bar: Progress | None) -> None:
+    """Run ``work(*job)`` for every job on ``workers`` threads; show progress.
+
+    Plain threads pull jobs from a shared iterator; the main thread only polls the count
+    every 0.1 s. (A ``ThreadPoolExecutor.map`` whose main thread wakes on every result
+    made the study ~30 % slower: each wake-up competes for the GIL with the workers'
+    returns from the compiled, GIL-free runs.) The first error stops every worker and
+    is raised here.
+    """
+    todo = iter(jobs)
+    lock = threading.Lock()
+    done: list[tuple] = []
+    errors: list[BaseException] = []
+
+    def worker() -> None:
+        while not errors:
+            with lock:
+                job = next(todo, None)
+            if job is None:
+                return
+            try:
+                work(*job)
+            except BaseException as exc:  # noqa: BLE001 - re-raised in the caller
+                errors.append(exc)
+                return
+            done.append(job)
+
+    threads = [threading.Thread(target=worker, daemon=True) for _ in range(workers)]
+    for t in threads:
+        t.start()
+    shown = 0
+    while any(t.is_alive() for t in threads):
+        time.sleep(0.1)
+        if bar:
+            while shown < len(done):
+                c, m, _ = done[shown][:3]
+                bar.advance(f"{c}/{m}")
+                shown += 1
+    for t in threads:
+        t.join()
+    if errors:
+        raise errors[0]
+    if bar:
+        for job in done[shown:]:
+            bar.advance(f"{job[0]}/{job[1]}")
+
+
+class Progress:
+    """One status line on stderr, rewritten in place on a terminal, every 10 % otherwise."""
+
+    def __init__(self, total: int, label: str, stream=sys.stderr) -> None:
+        self.total, self.label, self.stream = total, label, stream
+        self.done = 0
+        self.start = time.perf_counter()
+        self.tty = hasattr(stream, "isatty") and stream.isatty()
+        self._next_pct = 10
+
+    def advance(self, what: str) -> None:
+        self.done += 1
+        pct = 100 * self.done // self.total
+        line = (f"[{self.label}] {self.done}/{self.total} runs ({pct}%) "
+                f"{time.perf_counter() - self.start:5.1f} s  {what}")
+        if self.tty:
+            self.stream.write("\r" + line.ljust(78))
+            if self.done == self.total:
+                self.stream.write("\n")
+        elif pct >= self._next_pct or self.done == self.total:
+            self.stream.write(line + "\n")
+            self._next_pct = pct - pct % 10 + 10
+        self.stream.flush()
+
+
+def run_study(cases: list[str], methods: list[str], seeds: int,
+              workers: int | None = None, progress: bool = True,
+              n_steps: int = N_STEPS) -> dict:
+    """Run every (case, method, seed); return metrics and seed-averaged traces.
+
+    Returns a dict with ``wall_s``, ``cases`` (the JSON shape of ``prc-host simulate
+    paper --json``) and ``traces[case][method] = (mean, std)`` plus ``references[case]``.
+    """
+    for name in cases:
+        if name not in CASES:
+            raise ValueError(f"unknown case {name!r}: choose from {', '.join(CASES)}")
+    for m in methods:
+        if m not in METHODS:
+            raise ValueError(f"unknown method {m!r}: choose from {', '.join(METHODS)}")
+    if seeds < 1:
+        raise ValueError(f"--seeds must be >= 1, got {seeds}")
+    workers = workers or os.cpu_count() or 1
+    t0 = time.perf_counter()
+    references = {c: CASES[c].make_reference(n_steps) for c in cases}
+    outputs = {c: {m: np.empty((seeds, n_steps)) for m in methods} for c in cases}
+    jobs = [(c, m, s) for c in cases for m in methods for s in range(seeds)]
+    bar = Progress(len(jobs), "paper") if progress else None
+
+    def work(c: str, m: str, s: int) -> None:
+        outputs[c][m][s] = run_one(CASES[c], m, s, references[c], n_steps)
+
+    run_parallel(work, jobs, workers, bar)
+    result: dict = {"cases": {}, "traces": {}, "references": references}
+    for c in cases:
+        result["cases"][c] = {}
+        result["traces"][c] = {}
+        for m in methods:
+            y = outputs[c][m]
+            metrics = np.array([seed_metrics(y[s], references[c]) for s in range(seeds)])
+            result["cases"][c][m] = {
+                "all": _stats(metrics[:, 0]),
+                "after_2000": _stats(metrics[:, 1]),
+                "transient_fraction": float(np.mean(metrics[:, 2])),
+            }
+            with np.errstate(over="ignore", invalid="ignore"):
+                result["traces"][c][m] = (np.mean(y, axis=0), np.std(y, axis=0))
+    result["wall_s"] = time.perf_counter() - t0
+    result["seeds"] = seeds
+    result["steps"] = n_steps
+    result["workers"] = workers
+    return result
+
+
+def format_table(result: dict) -> str:
+    """The study as a text table: RMSE mean +- std and median over seeds."""
+    lines = [f"Paper simulation study (Section 4): {result['seeds']} seeds x "
+             f"{result['steps']} steps, RMSE of the noise-free output",
+             f"{'case':<20}{'method':<8}{'RMSE all (mean+-std)':>24}{'median':>9}"
+             f"{'RMSE k>=2000 (mean+-std)':>28}{'median':>9}{'|e|>20':>8}"]
+    for c, per_method in result["cases"].items():
+        for m, r in per_method.items():
+            a, b = r["all"], r["after_2000"]
+            lines.append(f"{c:<20}{m:<8}{a['mean']:>13.4g} +- {a['std']:<8.3g}"
+                         f"{a['median']:>9.4g}{b['mean']:>17.4g} +- {b['std']:<8.3g}"
+                         f"{b['median']:>9.4g}{r['transient_fraction']:>8.2f}")
+    lines.append(f"wall time {result['wall_s']:.2f} s on {result['workers']} threads")
+    return "\n".join(lines)
+
+
+def to_json(result: dict) -> dict:
+    """The ``--json`` document (the shape the issue fixes, plus run metadata)."""
+    return {"wall_s": result["wall_s"], "seeds": result["seeds"], "steps": result["steps"],
+            "workers": result["workers"], "cases": result["cases"]}

@@ -1,0 +1,93 @@
+"""``prc-host simulate paper``: the command-line face of ``host.simulate.paper``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from host.simulate import paper
+
+DESCRIPTION = """\
+Reproduce the paper's simulation study (Section 4): the nonlinear map
+y[k+1] = y[k]/(1+y[k]^2) + u[k]^3 tracked by ESN+PD, Linear+PD and PD (and the
+two-reservoir design esn2 when asked), with no pre-training, 8400 steps per run.
+
+Cases: step (Fig. 5), sine (Fig. 6), lorenz_z (Fig. 7), lorenz_y_high_gain (Fig. 8,
+K_P = 1e-2, K_D = 1e-4). RMSE uses the noise-free output, per seed, then mean, std and
+median over seeds, for the whole run and for steps [2000, 8400); "|e|>20" is the
+fraction of seeds whose error ever exceeds 20 (the early ESN transient the paper shows).
+"""
+
+EPILOG = """\
+examples:
+  prc-host simulate paper                       # all cases, esn/linear/pd, 100 seeds
+  prc-host simulate paper --seeds 10 --cases step,sine
+  prc-host simulate paper --methods esn,esn2,linear,pd --out results/ --json results/paper.json
+"""
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("paper", help="the paper's Section 4 simulation study",
+                       description=DESCRIPTION, epilog=EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--seeds", type=int, default=100, metavar="N",
+                   help="repetitions per case and method (default 100, as the paper)")
+    p.add_argument("--cases", default=",".join(paper.CASES), metavar="LIST",
+                   help=f"comma-separated subset of {','.join(paper.CASES)} (default: all)")
+    p.add_argument("--methods", default=",".join(paper.DEFAULT_METHODS), metavar="LIST",
+                   help=f"comma-separated subset of {','.join(paper.METHODS)} "
+                        f"(default: {','.join(paper.DEFAULT_METHODS)})")
+    p.add_argument("--json", type=Path, metavar="PATH", help="write the metrics as JSON")
+    p.add_argument("--out", type=Path, metavar="DIR",
+                   help="write one PNG per case and the seed-averaged traces as CSV")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="threads running seeds in parallel (default: one per core)")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.set_defaults(func=run)
+
+
+def _split(text: str, option: str, allowed) -> list[str]:
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [t for t in items if t not in allowed]
+    if bad or not items:
+        raise SystemExit(f"prc-host simulate paper: {option} {text!r}: unknown "
+                         f"{', '.join(bad) or '(empty)'}; choose from {', '.join(allowed)}")
+    return items
+
+
+def run(args: argparse.Namespace) -> int:
+    cases = _split(args.cases, "--cases", paper.CASES)
+    methods = _split(args.methods, "--methods", paper.METHODS)
+    if args.seeds < 1:
+        raise SystemExit(f"prc-host simulate paper: --seeds {args.seeds}: must be >= 1")
+    if args.workers is not None and args.workers < 1:
+        raise SystemExit(f"prc-host simulate paper: --workers {args.workers}: must be >= 1")
+    result = paper.run_study(cases, methods, args.seeds, workers=args.workers,
+                             progress=not args.quiet)
+    print(paper.format_table(result))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(paper.to_json(result), indent=2))
+        print(f"wrote {args.json}")
+    if args.out:
+        write_figures(result, args.out)
+        print(f"wrote figures and traces to {args.out}/")
+    return 0
+
+
+def write_figures(result: dict, out: Path) -> None:
+    from host.plots import band_figure, write_traces_csv
+
+    for case, traces in result["traces"].items():
+        ref = result["references"][case]
+        k = np.arange(ref.shape[0])
+        c = paper.CASES[case]
+        title = (f"{c.figure} ({case}): mean +- std over {result['seeds']} seeds, "
+                 f"K_P={c.kp:g}, K_D={c.kd:g}")
+        band_figure(out / f"paper_{case}.png", title, k / 1000.0, ref, traces,
+                    "Step/1000 (-)", "Output (-)", "Error (-)")
+        write_traces_csv(out / f"paper_{case}.csv", "step", k, ref, traces)
+

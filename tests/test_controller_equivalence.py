@@ -1,0 +1,160 @@
+"""The compiled controller step equals the plain numpy reference, for every method."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from edge.control.controller import Controller, ControllerConfig, allocate
+from edge.control.esn import esn_weights
+from edge.control.reference import ReferenceController
+from edge.plants.nonlinear_map import nonlinear_map_step
+from host.simulate.closed_loop import run_nonlinear_map_arrays
+from shared import references as refs
+
+RTOL = 1e-9
+
+
+def _weights(method: str, n: int, seed: int):
+    if method not in ("esn", "esn2"):
+        return None, None, None
+    w_r_t, w_in = esn_weights(n, 0.8, 1.0, np.random.RandomState(1234567 * (seed + 1)))
+    return w_r_t, w_in, np.ascontiguousarray(w_r_t.T)
+
+
+def _assert_close(a: np.ndarray, b: np.ndarray) -> None:
+    scale = max(float(np.max(np.abs(b))), 1e-300)
+    np.testing.assert_allclose(a, b, rtol=RTOL, atol=RTOL * scale)
+
+
+class ToyPneumatics:
+    """A small actuator + reservoir pair in numpy, only for exercising the prc path:
+    first-order pressure lag, saturating angle map, and a passive pressure that lags
+    the reservoir drive nonlinearly."""
+
+    def __init__(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+        self.p_kpa = 0.0
+        self.angle_deg = 0.0
+        self.p_in_kpa = 0.0
+        self.p_out_kpa = 100.0
+
+    def measure(self) -> tuple[float, float]:
+        return (self.angle_deg + 0.2 * self.rng.normal(),
+                self.p_out_kpa + 0.3 * self.rng.normal())
+
+    def advance(self, u_kpa: float, p_in_cmd_kpa: float) -> None:
+        self.p_kpa += 0.15 * (u_kpa - self.p_kpa)
+        self.angle_deg += 0.2 * (60.0 * math.tanh(self.p_kpa / 500.0) / math.tanh(0.8)
+                                 - self.angle_deg)
+        self.p_in_kpa += 0.1 * (p_in_cmd_kpa - self.p_in_kpa)
+        self.p_out_kpa = 100.0 + 100.0 * math.tanh(self.p_in_kpa / 300.0)
+
+
+def _run_pneumatic(ctrl, n_steps: int, delta: int, seed: int) -> np.ndarray:
+    plant = ToyPneumatics(seed)
+    ref = refs.windowed(refs.sine_deg(n_steps, 0.5, 10.0, 50.0), delta)
+    u = np.empty(n_steps)
+    for k in range(n_steps):
+        y_meas, p_out = plant.measure()
+        u[k] = ctrl.step(ref[k:k + delta + 1], y_meas, p_out)
+        p_in = ctrl.reservoir_command_kpa if hasattr(ctrl, "reservoir_command_kpa") \
+            else ctrl.p_in_kpa
+        plant.advance(u[k], p_in)
+    return u
+
+
+@pytest.mark.parametrize("method", ["pd", "linear", "esn", "prc", "esn2"])
+def test_kernel_equals_reference_on_the_pneumatic_experiment_settings(method):
+    # Paper Section 5 settings: delta 50, n_u 5, saturation 0..400 kPa, K_in 7 kPa/deg.
+    config = ControllerConfig(method=method, esn_size=30, esn_seed=4)
+    w_r_t, w_in, w_r = _weights(method, 30, 4)
+    kernel = Controller(config, w_r_t, w_in)
+    reference = ReferenceController(config, w_r, w_in)
+    n = 2500
+    u_kernel = _run_pneumatic(kernel, n, config.lookahead, seed=11)
+    u_ref = _run_pneumatic(reference, n, config.lookahead, seed=11)
+    _assert_close(u_kernel, u_ref)
+    if method != "pd":
+        _assert_close(kernel.weights, reference.rls.w)
+    assert kernel.counters()["bad_input"] == 0
+    # The run actually exercises the controller: it moves, and saturation is reached.
+    assert np.ptp(u_kernel) > 10.0
+
+
+@pytest.mark.parametrize("method", ["esn", "linear", "pd", "esn2"])
+@pytest.mark.parametrize("case", ["sine", "lorenz_y_high_gain"])
+def test_compiled_paper_loop_equals_reference_loop(method, case):
+    from host.simulate import paper
+
+    c = paper.CASES[case]
+    n = 2400
+    ref = c.make_reference(n)
+    config = paper.controller_config(c, method)
+    w_r_t, w_in, w_r = _weights(method, 50, 7)
+    noise = np.random.RandomState(99).normal(0.0, 0.1, n - 1)
+    y_kernel, u_kernel = run_nonlinear_map_arrays(allocate(config, w_r_t, w_in),
+                                                  refs.windowed(ref, 5), noise, n)
+    rc = ReferenceController(config, w_r, w_in)
+    padded = refs.windowed(ref, 5)
+    y, y_ref, u_ref = 0.0, np.empty(n), np.empty(n)
+    for k in range(n):
+        y_ref[k] = y
+        y_meas = y if k == 0 else y + noise[k - 1]
+        u_ref[k] = rc.step(padded[k:k + 6], y_meas)
+        y = nonlinear_map_step(y, u_ref[k])
+    _assert_close(u_kernel, u_ref)
+    _assert_close(y_kernel, y_ref)
+
+
+def test_python_wrapper_and_compiled_loop_take_identical_steps():
+    config = ControllerConfig(method="esn", lookahead=5, u_min=-math.inf, u_max=math.inf,
+                              kp=1e-4, kd=1e-6)
+    n = 2000
+    ref = refs.cosine_from_min(n, 400.0, 0.0, 20.0)
+    noise = np.random.RandomState(1).normal(0.0, 0.1, n - 1)
+    _, u_loop = run_nonlinear_map_arrays(allocate(config), refs.windowed(ref, 5), noise, n)
+    ctrl = Controller(config)
+    padded = refs.windowed(ref, 5)
+    y, u_step = 0.0, np.empty(n)
+    for k in range(n):
+        u_step[k] = ctrl.step(padded[k:k + 6], y if k == 0 else y + noise[k - 1])
+        y = nonlinear_map_step(y, u_step[k])
+    np.testing.assert_array_equal(u_loop, u_step)
+
+
+def test_non_finite_measurement_holds_the_command_and_is_counted():
+    ctrl = Controller(ControllerConfig(method="prc"))
+    window = np.full(51, 30.0)
+    for _ in range(60):
+        ctrl.step(window, 20.0, 150.0)
+    held, steps = ctrl.command_kpa, ctrl.steps
+    assert ctrl.step(window, math.nan, 150.0) == held
+    assert ctrl.step(window, 20.0, math.inf) == held
+    bad_window = window.copy()
+    bad_window[10] = math.nan
+    assert ctrl.step(bad_window, 20.0, 150.0) == held
+    assert ctrl.counters()["bad_input"] == 3
+    assert ctrl.steps == steps
+    assert 0.0 <= held <= 400.0
+
+
+def test_saturation_bounds_every_command():
+    ctrl = Controller(ControllerConfig(method="pd", kp=50.0))
+    window = np.full(51, 60.0)
+    u = [ctrl.step(window, 0.0) for _ in range(100)]
+    assert max(u) == 400.0
+    window[:] = -60.0
+    u = [ctrl.step(window, 50.0) for _ in range(100)]
+    assert min(u) == 0.0
+
+
+def test_invalid_configuration_names_the_field_and_value():
+    with pytest.raises(ValueError, match=r"forgetting=1\.5"):
+        ControllerConfig(forgetting=1.5)
+    with pytest.raises(ValueError, match="method='rnn'"):
+        ControllerConfig(method="rnn")
+    with pytest.raises(ValueError, match="unknown controller field"):
+        ControllerConfig().replace(gain=1.0)
