@@ -4,7 +4,10 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP_RUN := $(VENV)/.installed-run
 STAMP_TEST := $(VENV)/.installed-test
-export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba-cache
+# numba does not notice when a callee in another module changes, so the cache directory is
+# keyed by a hash of the sources: an edit never runs against stale machine code.
+SRC_HASH := $(shell cat $$(find edge host shared -name '*.py' | sort) | cksum | cut -d' ' -f1)
+export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba-cache/$(SRC_HASH)
 # One BLAS thread: a control process must not share cores with a BLAS thread pool.
 export OPENBLAS_NUM_THREADS ?= 1
 export OMP_NUM_THREADS ?= 1

@@ -39,6 +39,33 @@ def sine_deg(n_steps: int, freq_hz: float, min_deg: float, max_deg: float,
     return cosine_from_min(n_steps, 1.0 / (freq_hz * period_s), min_deg, max_deg)
 
 
+#: The experiment's non-periodic "complex" reference: three cosines at mutually
+#: incommensurate frequencies (Hz) with these weights, all below the 0.5 Hz of the paper's
+#: fastest sine (the simulated actuator's angle reaches 90 % of a step in ~0.13 s, so all of
+#: them lie well inside its bandwidth). The weights sum to 1, so the signal stays in
+#: [min, max] and starts at min like the sines.
+COMPLEX_FREQS_HZ = (0.0731, 0.1737, 0.3119)
+COMPLEX_WEIGHTS = (0.5, 0.3, 0.2)
+
+
+def complex_deg(n_steps: int, min_deg: float = 10.0, max_deg: float = 50.0,
+                period_s: float = 5e-3) -> np.ndarray:
+    """The fixed non-periodic reference of the experiment (see ``COMPLEX_FREQS_HZ``).
+
+    ``mid - amp * sum_i w_i cos(2 pi f_i t)``: starts at ``min_deg``, never leaves
+    ``[min_deg, max_deg]``, and does not repeat within any practical run (the frequency
+    ratios are not ratios of small integers).
+    """
+    if not max_deg > min_deg:
+        raise ValueError(f"complex min={min_deg}, max={max_deg}: need min < max")
+    t = np.arange(n_steps, dtype=np.float64) * period_s
+    mid, amp = 0.5 * (min_deg + max_deg), 0.5 * (max_deg - min_deg)
+    acc = np.zeros(n_steps)
+    for f, wgt in zip(COMPLEX_FREQS_HZ, COMPLEX_WEIGHTS, strict=True):
+        acc += wgt * np.cos(2.0 * np.pi * f * t)
+    return mid - amp * acc
+
+
 def lorenz63(n_steps: int, dt: float = 5e-3, component: str = "z", low: float = 0.0,
              high: float = 20.0) -> np.ndarray:
     """The paper's complex reference: one Lorenz-63 component, min-max scaled.

@@ -11,8 +11,10 @@ import math
 import numpy as np
 from numba import njit
 
-from edge.control.kernel import C_DELTA, controller_step
+from edge.control.kernel import C_DELTA, S_PIN, controller_step
+from edge.plants.actuator import SA_THETA, actuator_step
 from edge.plants.nonlinear_map import nonlinear_map_step
+from edge.plants.reservoir import reservoir_step
 
 
 @njit(cache=True, nogil=True)
@@ -42,6 +44,63 @@ def run_nonlinear_map(cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pr
                             ref_padded[k:k + delta + 1], y_meas, math.nan)
         u_out[k] = u
         y = nonlinear_map_step(y, u)
+
+
+@njit(cache=True, nogil=True)
+def run_pneumatic(cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pre,
+                  a_prm, a_st, a_rng, r_prm, r_st, r_rng, drive_reservoir, ref_padded,
+                  angle_meas_out, angle_out, u_out, p_out_out):
+    """The experiment loop of Section 5 against the compiled actuator and reservoir.
+
+    Per period k: the controller reads the measured angle and ``P_out`` of the end of the
+    previous period, returns the command ``ubar_k`` and the reservoir drive ``P_in``
+    (``prc``); the actuator and (if ``drive_reservoir``) the reservoir then advance one
+    period with those commands held. Before k = 0 both plants take one period at rest
+    (0 kPa) so the first measurement is a real sensor reading.
+
+    Outputs (n,) float64: measured angle ``y~_k`` (deg), noise-free angle (deg),
+    command ``ubar_k`` (kPa) and measured ``P_out_k`` (kPa, NaN when not driven).
+    """
+    n = angle_out.shape[0]
+    delta = int(cfg[C_DELTA])
+    y_meas = actuator_step(a_prm, a_st, a_rng, 0.0)
+    p_out = reservoir_step(r_prm, r_st, r_rng, 0.0) if drive_reservoir else math.nan
+    for k in range(n):
+        angle_meas_out[k] = y_meas
+        angle_out[k] = a_st[SA_THETA]
+        p_out_out[k] = p_out
+        u = controller_step(cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pre,
+                            ref_padded[k:k + delta + 1], y_meas, p_out)
+        u_out[k] = u
+        y_meas = actuator_step(a_prm, a_st, a_rng, u)
+        if drive_reservoir:
+            p_out = reservoir_step(r_prm, r_st, r_rng, fst[S_PIN])
+
+
+def run_pneumatic_python(controller, actuator, reservoir, ref_padded: np.ndarray,
+                         n_steps: int) -> dict[str, np.ndarray]:
+    """The same loop as ``run_pneumatic`` for plants that are plain Python objects.
+
+    ``controller`` is an ``edge.control.Controller``; ``actuator`` and ``reservoir``
+    follow ``edge.plants.protocol`` (``reservoir`` may be None unless the method is prc).
+    """
+    delta = controller.config.lookahead
+    drive = controller.config.method == "prc"
+    if drive and reservoir is None:
+        raise ValueError("method prc needs a reservoir plant")
+    out = {k: np.empty(n_steps) for k in ("angle_meas_deg", "angle_deg", "u_kpa", "p_out_kpa")}
+    y_meas = actuator.step(0.0)
+    p_out = reservoir.step(0.0) if drive else math.nan
+    for k in range(n_steps):
+        out["angle_meas_deg"][k] = y_meas
+        out["angle_deg"][k] = actuator.angle_deg
+        out["p_out_kpa"][k] = p_out
+        u = controller.step(ref_padded[k:k + delta + 1], y_meas, p_out)
+        out["u_kpa"][k] = u
+        y_meas = actuator.step(u)
+        if drive:
+            p_out = reservoir.step(controller.reservoir_command_kpa)
+    return out
 
 
 def run_nonlinear_map_arrays(arrays: dict[str, np.ndarray], ref_padded: np.ndarray,

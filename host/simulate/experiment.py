@@ -1,0 +1,180 @@
+"""The paper's experiment (Section 5) against the simulated actuator and reservoir.
+
+Four references, 60 s each at 200 Hz, the paper's hyperparameters (delta 50, n_u 5,
+alpha 1, lambda 1 - 1e-6, eps 0.01, K_in 7 kPa/deg, K_P 1e-2 kPa/deg, K_D 1e-4 kPa s/deg,
+f_sat = [0, 400] kPa), the same plant profile for every method, several noise seeds.
+RMSE is taken on the *measured* angle after the first 10 s, as the paper does.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from edge.control.controller import Controller, ControllerConfig, allocate
+from edge.control.kernel import tuple_args
+from edge.plants import BendingActuator, DualPamReservoir, load_profile
+from host.progress import Progress, run_parallel
+from host.simulate.closed_loop import run_pneumatic, run_pneumatic_python
+from shared import references as refs
+
+PERIOD_S = 5e-3
+DURATION_S = 60.0
+SKIP_S = 10.0
+METHODS = ("pd", "linear", "prc", "esn", "esn2")
+#: ESN input weights are scaled so the 10-50 deg reference gives pre-activations of order 1
+#: (chosen: the paper gives no ESN setting for the hardware; with scaling 1 a reference in
+#: degrees would saturate every tanh unit).
+ESN_INPUT_SCALING = 1.0 / 50.0
+
+
+@dataclass(frozen=True)
+class Reference:
+    """One reference of Section 5 and the paper's Table I RMSE (deg) for it."""
+
+    name: str
+    label: str
+    make: Callable[[int], np.ndarray]
+    table_i: dict[str, float]
+
+
+REFERENCES: dict[str, Reference] = {
+    "sine_0.1hz": Reference("sine_0.1hz", "sine 10-50 deg, 0.1 Hz",
+                            lambda n: refs.sine_deg(n, 0.1, 10.0, 50.0, PERIOD_S),
+                            {"pd": 14.6, "linear": 2.47, "prc": 1.75}),
+    "sine_0.2hz": Reference("sine_0.2hz", "sine 10-50 deg, 0.2 Hz",
+                            lambda n: refs.sine_deg(n, 0.2, 10.0, 50.0, PERIOD_S),
+                            {"pd": 14.8, "linear": 3.01, "prc": 2.21}),
+    "sine_0.5hz": Reference("sine_0.5hz", "sine 25-35 deg, 0.5 Hz",
+                            lambda n: refs.sine_deg(n, 0.5, 25.0, 35.0, PERIOD_S),
+                            {"pd": 3.68, "linear": 0.955, "prc": 0.385}),
+    "complex": Reference("complex", "complex (3 incommensurate cosines), 10-50 deg",
+                         lambda n: refs.complex_deg(n, 10.0, 50.0, PERIOD_S),
+                         {"pd": 8.97, "linear": 2.42, "prc": 1.59}),
+}
+
+
+def controller_config(method: str, seed: int = 0, **changes) -> ControllerConfig:
+    """The paper's experiment hyperparameters (the ``ControllerConfig`` defaults)."""
+    return ControllerConfig(method=method, esn_size=50, esn_input_scaling=ESN_INPUT_SCALING,
+                            esn_seed=seed, **changes)
+
+
+def plant_seeds(seed: int) -> tuple[int, int]:
+    """Noise seeds of the actuator and the reservoir for experiment seed ``seed``."""
+    return 1000 + seed, 2000 + seed
+
+
+PlantFactory = Callable[[int], tuple[object, object]]
+
+
+def run_one(method: str, seed: int, ref: np.ndarray, plants: PlantFactory | None = None,
+            profile=None) -> dict[str, np.ndarray]:
+    """One closed-loop run; return the traces (measured and true angle, command, P_out).
+
+    ``plants(seed) -> (actuator, reservoir)`` supplies your own plant objects (see
+    ``edge.plants.protocol``); they run in a Python loop. Without it the built-in models
+    run inside one compiled loop.
+    """
+    config = controller_config(method, seed)
+    n = ref.shape[0]
+    padded = refs.windowed(ref, config.lookahead)
+    if plants is not None:
+        actuator, reservoir = plants(seed)
+        return run_pneumatic_python(Controller(config), actuator, reservoir, padded, n)
+    a_seed, r_seed = plant_seeds(seed)
+    actuator = BendingActuator(profile, seed=a_seed)
+    reservoir = DualPamReservoir(profile, seed=r_seed)
+    out = {k: np.empty(n) for k in ("angle_meas_deg", "angle_deg", "u_kpa", "p_out_kpa")}
+    run_pneumatic(*tuple_args(allocate(config)), *actuator.kernel_args(),
+                  *reservoir.kernel_args(), method == "prc", padded, out["angle_meas_deg"],
+                  out["angle_deg"], out["u_kpa"], out["p_out_kpa"])
+    return out
+
+
+def rmse_after(angle_deg: np.ndarray, ref: np.ndarray, skip_steps: int) -> float:
+    """RMSE (deg) of ``angle - ref`` from step ``skip_steps`` on."""
+    err = angle_deg[skip_steps:] - ref[skip_steps:]
+    with np.errstate(over="ignore", invalid="ignore"):
+        return float(np.sqrt(np.mean(err * err)))
+
+
+def run_experiment(references: list[str], methods: list[str], seeds: int,
+                   workers: int | None = None, progress: bool = True,
+                   duration_s: float = DURATION_S, plants: PlantFactory | None = None) -> dict:
+    """Run every (reference, method, seed); return metrics and seed-averaged traces."""
+    import os
+
+    for name in references:
+        if name not in REFERENCES:
+            raise ValueError(f"unknown reference {name!r}: choose from {', '.join(REFERENCES)}")
+    for m in methods:
+        if m not in METHODS:
+            raise ValueError(f"unknown method {m!r}: choose from {', '.join(METHODS)}")
+    if seeds < 1:
+        raise ValueError(f"--seeds must be >= 1, got {seeds}")
+    if not duration_s > SKIP_S:
+        raise ValueError(f"duration {duration_s} s must exceed the {SKIP_S} s skipped")
+    t0 = time.perf_counter()
+    n = int(round(duration_s / PERIOD_S))
+    skip = int(round(SKIP_S / PERIOD_S))
+    profile = load_profile()
+    ref_arrays = {r: REFERENCES[r].make(n) for r in references}
+    rmse = {r: {m: np.empty(seeds) for m in methods} for r in references}
+    angles = {r: {m: np.empty((seeds, n)) for m in methods} for r in references}
+    jobs = [(r, m, s) for r in references for m in methods for s in range(seeds)]
+    bar = Progress(len(jobs), "experiment") if progress else None
+
+    def work(r: str, m: str, s: int) -> None:
+        out = run_one(m, s, ref_arrays[r], plants, profile)
+        angles[r][m][s] = out["angle_meas_deg"]
+        rmse[r][m][s] = rmse_after(out["angle_meas_deg"], ref_arrays[r], skip)
+
+    # Python plants hold the GIL: threads would only add contention.
+    n_workers = 1 if plants is not None else (workers or os.cpu_count() or 1)
+    run_parallel(work, jobs, n_workers, bar)
+    table = {r: {m: {"rmse_mean": float(np.mean(rmse[r][m])),
+                     "rmse_std": float(np.std(rmse[r][m])),
+                     "rmse_seeds": [float(v) for v in rmse[r][m]]} for m in methods}
+             for r in references}
+    result = {"references": table, "seeds": seeds, "steps": n, "workers": n_workers,
+              "traces": {r: {m: (angles[r][m].mean(axis=0), angles[r][m].std(axis=0))
+                             for m in methods} for r in references},
+              "reference_arrays": ref_arrays}
+    if "prc" in methods and "linear" in methods:
+        result["prc_vs_linear_reduction"] = float(np.mean(
+            [1.0 - table[r]["prc"]["rmse_mean"] / table[r]["linear"]["rmse_mean"]
+             for r in references]))
+    result["wall_s"] = time.perf_counter() - t0
+    return result
+
+
+def format_table(result: dict) -> str:
+    """Our RMSE (mean +- std over seeds) beside the paper's Table I."""
+    methods = list(next(iter(result["references"].values())))
+    head = f"{'reference':<12}" + "".join(f"{m:>17}" for m in methods)
+    lines = [f"Experiment in simulation (Section 5): {result['seeds']} seeds x "
+             f"{result['steps']} steps, RMSE of the measured angle after {SKIP_S:g} s (deg)",
+             head + "   | paper Table I: pd / linear / prc"]
+    for r, per in result["references"].items():
+        cells = "".join(f"{per[m]['rmse_mean']:>9.3f} +-{per[m]['rmse_std']:<6.3f}"
+                        for m in methods)
+        t = REFERENCES[r].table_i
+        lines.append(f"{r:<12}{cells}   | {t['pd']:g} / {t['linear']:g} / {t['prc']:g}")
+    if "prc_vs_linear_reduction" in result:
+        lines.append(f"PRC+PD vs Linear+PD: mean RMSE reduction "
+                     f"{100 * result['prc_vs_linear_reduction']:.1f} % (paper: > 37 %)")
+    lines.append(f"wall time {result['wall_s']:.2f} s on {result['workers']} threads")
+    return "\n".join(lines)
+
+
+def to_json(result: dict) -> dict:
+    """The ``--json`` document."""
+    doc = {"wall_s": result["wall_s"], "seeds": result["seeds"], "steps": result["steps"],
+           "references": result["references"]}
+    if "prc_vs_linear_reduction" in result:
+        doc["prc_vs_linear_reduction"] = result["prc_vs_linear_reduction"]
+    return doc

@@ -1,0 +1,133 @@
+"""``prc-host simulate experiment``: the paper's Section 5 in simulation."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from host.simulate import experiment as ex
+
+DESCRIPTION = """\
+Run the paper's experiment (Section 5) against the simulated bending actuator and
+dual-PAM physical reservoir (edge/plants, profile edge/plants/default_profile.toml, the
+same for every method): PD, Linear+PD, PRC+PD, ESN+PD (N = 50) and the two-reservoir
+design esn2, on four references of 60 s at 200 Hz, with the paper's hyperparameters
+(delta 50, n_u 5, alpha 1, lambda 1-1e-6, eps 0.01, K_in 7 kPa/deg, K_P 1e-2,
+K_D 1e-4, saturation 0-400 kPa).
+
+RMSE is taken on the measured angle after the first 10 s, per seed (noise seeds of
+the actuator's bend sensor and the reservoir's pressure sensor), then mean and std
+over seeds, printed beside the paper's Table I.
+
+References: sine_0.1hz and sine_0.2hz (10-50 deg), sine_0.5hz (25-35 deg), and
+complex: 30 - 20 (0.5 cos 2pi 0.0731 t + 0.3 cos 2pi 0.1737 t + 0.2 cos 2pi 0.3119 t)
+deg, non-periodic and inside the actuator's bandwidth.
+"""
+
+EPILOG = """\
+examples:
+  prc-host simulate experiment                      # everything, 10 seeds
+  prc-host simulate experiment --methods linear,prc --references complex --seeds 3
+  prc-host simulate experiment --out results/ --json results/experiment.json
+"""
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("experiment", help="the paper's Section 5 experiment on simulated plants",
+                       description=DESCRIPTION, epilog=EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--seeds", type=int, default=10, metavar="N",
+                   help="noise seeds per reference and method (default 10)")
+    p.add_argument("--references", default=",".join(ex.REFERENCES), metavar="LIST",
+                   help=f"comma-separated subset of {','.join(ex.REFERENCES)} (default: all)")
+    p.add_argument("--methods", default=",".join(ex.METHODS), metavar="LIST",
+                   help=f"comma-separated subset of {','.join(ex.METHODS)} (default: all)")
+    p.add_argument("--duration", type=float, default=ex.DURATION_S, metavar="S",
+                   help=f"seconds per run (default {ex.DURATION_S:g}; must exceed "
+                        f"{ex.SKIP_S:g})")
+    p.add_argument("--json", type=Path, metavar="PATH", help="write the metrics as JSON")
+    p.add_argument("--out", type=Path, metavar="DIR",
+                   help="write one PNG per reference (tracking and errors) and CSV traces")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="threads running seeds in parallel (default: one per core)")
+    p.add_argument("--plant", metavar="MODULE:FUNCTION",
+                   help="your own plants: FUNCTION(seed) -> (actuator, reservoir) objects "
+                        "following edge/plants/protocol.py, e.g. examples.own_plant:make_plants "
+                        "(run in a Python loop, slower than the built-in compiled models)")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.set_defaults(func=run)
+
+
+def load_plant_factory(spec: str):
+    """Import ``MODULE:FUNCTION`` and return the function, with a clear error."""
+    import importlib
+    import os
+    import sys
+
+    if os.getcwd() not in sys.path:  # modules of the current directory, as `python -m` does
+        sys.path.insert(0, os.getcwd())
+    module_name, _, attr = spec.partition(":")
+    if not module_name or not attr:
+        raise SystemExit(f"prc-host simulate experiment: --plant {spec!r}: expected "
+                         f"MODULE:FUNCTION, e.g. examples.own_plant:make_plants")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise SystemExit(f"prc-host simulate experiment: --plant {spec!r}: cannot import "
+                         f"{module_name}: {exc}") from None
+    factory = getattr(module, attr, None)
+    if not callable(factory):
+        raise SystemExit(f"prc-host simulate experiment: --plant {spec!r}: {module_name} "
+                         f"has no function {attr}")
+    return factory
+
+
+def _split(text: str, option: str, allowed) -> list[str]:
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [t for t in items if t not in allowed]
+    if bad or not items:
+        raise SystemExit(f"prc-host simulate experiment: {option} {text!r}: unknown "
+                         f"{', '.join(bad) or '(empty)'}; choose from {', '.join(allowed)}")
+    return items
+
+
+def run(args: argparse.Namespace) -> int:
+    refs = _split(args.references, "--references", ex.REFERENCES)
+    methods = _split(args.methods, "--methods", ex.METHODS)
+    if args.seeds < 1:
+        raise SystemExit(f"prc-host simulate experiment: --seeds {args.seeds}: must be >= 1")
+    if not args.duration > ex.SKIP_S:
+        raise SystemExit(f"prc-host simulate experiment: --duration {args.duration}: must "
+                         f"exceed the {ex.SKIP_S:g} s that the RMSE skips")
+    if args.workers is not None and args.workers < 1:
+        raise SystemExit(f"prc-host simulate experiment: --workers {args.workers}: must be >= 1")
+    plants = load_plant_factory(args.plant) if args.plant else None
+    result = ex.run_experiment(refs, methods, args.seeds, workers=args.workers,
+                               progress=not args.quiet, duration_s=args.duration,
+                               plants=plants)
+    print(ex.format_table(result))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(ex.to_json(result), indent=2))
+        print(f"wrote {args.json}")
+    if args.out:
+        write_figures(result, args.out, "experiment")
+        print(f"wrote figures and traces to {args.out}/")
+    return 0
+
+
+def write_figures(result: dict, out: Path, prefix: str) -> None:
+    """One PNG and one CSV per reference: mean +- std over seeds of the measured angle."""
+    from host.plots import band_figure, write_traces_csv
+
+    for name, traces in result["traces"].items():
+        ref = result["reference_arrays"][name]
+        t_s = np.arange(ref.shape[0]) * ex.PERIOD_S
+        title = (f"{ex.REFERENCES[name].label}: measured angle, mean +- std over "
+                 f"{result['seeds']} seeds")
+        band_figure(out / f"{prefix}_{name}.png", title, t_s, ref, traces, "Time (s)",
+                    "Angle (deg)", "Error (deg)")
+        write_traces_csv(out / f"{prefix}_{name}.csv", "time_s", t_s, ref, traces)
