@@ -12,7 +12,7 @@ export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba-cache/$(SRC_HASH)
 export OPENBLAS_NUM_THREADS ?= 1
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: demo test lint soak bench clean
+.PHONY: demo test lint soak bench clean debian-deps
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -29,7 +29,13 @@ $(STAMP_TEST): pyproject.toml | $(BIN)/python
 demo: $(STAMP_RUN)
 	$(BIN)/prc-host simulate paper --out demo-output --json demo-output/paper.json
 
-test: $(STAMP_TEST)
+# The systemd unit tests need systemd-analyze (Debian package systemd); as root, install it.
+debian-deps:
+	@command -v systemd-analyze >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq systemd; } || \
+	  echo "warning: systemd-analyze missing; install the Debian package systemd"
+
+test: $(STAMP_TEST) debian-deps
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 

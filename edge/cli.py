@@ -16,11 +16,16 @@ import argparse  # noqa: E402
 import sys  # noqa: E402
 
 from edge.bench import cli as bench_cli  # noqa: E402
+from edge.runtime import cli as runtime_cli  # noqa: E402
 
 DESCRIPTION = """\
 Edge process of the online-learning reservoir-computing controller.
 
+  run            run the control loop (--config FILE [--reference SPEC] [--record FILE])
+  check-config   validate a configuration file without starting
+  vent           drive the outputs to the safe value (systemd ExecStartPre/ExecStopPost)
   bench step     per-step cost of the compiled controller step for each method
+  bench loop     the real loop on simulated hardware: lateness, overruns, compute, RSS
 """
 
 
@@ -28,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="prc-edge", description=DESCRIPTION,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    runtime_cli.add_parsers(sub)
     bench = sub.add_parser("bench", help="benchmarks to run on the board")
     bench_cli.add_parsers(bench.add_subparsers(dest="bench", metavar="BENCH", required=True))
     return parser

@@ -16,13 +16,14 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import argparse  # noqa: E402
 import sys
 
-from host.simulate import experiment_cli, paper_cli
+from host.simulate import characterize_cli, experiment_cli, paper_cli
 
 DESCRIPTION = """\
 Host-side tools of the online-learning reservoir-computing controller
 (Shen, Miyazaki, Kawashima, RoboSoft 2025).
 
   simulate paper    the paper's Section 4 simulation study (ESN+PD, Linear+PD, PD)
+  simulate characterize  loops, steps and memory capacity of the simulated plants
   simulate experiment  the paper's Section 5 experiment on the simulated actuator
 """
 
@@ -36,6 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
                                      "kernels as the edge process.")
     sim_sub = sim.add_subparsers(dest="study", metavar="STUDY", required=True)
     paper_cli.add_parser(sim_sub)
+    characterize_cli.add_parser(sim_sub)
     experiment_cli.add_parser(sim_sub)
     return parser
 

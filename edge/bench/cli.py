@@ -31,8 +31,40 @@ def _bench_step(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_loop(args: argparse.Namespace) -> int:
+    from edge.bench.loop import bench_loop
+
+    if not args.seconds > 0:
+        raise SystemExit(f"prc-edge bench loop: --seconds {args.seconds}: must be > 0")
+    try:
+        result = bench_loop(args.seconds, args.rate, args.config, args.method)
+    except ValueError as exc:
+        raise SystemExit(f"prc-edge bench loop: {exc}") from None
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.json:
+        args.json.write_text(text)
+    return 0
+
+
 def add_parsers(bench_sub: argparse._SubParsersAction) -> None:
     """Register the bench sub-commands under ``prc-edge bench``."""
+    lp = bench_sub.add_parser(
+        "loop", help="the real loop on simulated hardware, real time",
+        description="Run the real control loop (SCHED_FIFO etc. when permitted) on the "
+                    "simulated actuator and reservoir in real time, tracking a 0.1 Hz "
+                    "10-50 deg sine, and print lateness (wake-up minus deadline), compute "
+                    "time (read + step + write + telemetry), overruns, RSS and the time "
+                    "to READY as JSON. Load the machine (e.g. stress-ng --cpu 2) to see "
+                    "the loaded figures.")
+    lp.add_argument("--seconds", type=float, default=10.0, help="duration (default 10)")
+    lp.add_argument("--rate", type=float, default=None, metavar="HZ",
+                    help="loop rate (default: the config's, 200 Hz)")
+    lp.add_argument("--config", default=None, metavar="FILE",
+                    help="edge configuration to start from (default: built-in defaults)")
+    lp.add_argument("--method", default=None, choices=("pd", "linear", "esn", "prc", "esn2"))
+    lp.add_argument("--json", type=Path, help="also write the figures to this file")
+    lp.set_defaults(func=_bench_loop)
     p = bench_sub.add_parser(
         "step", help="per-step cost of the compiled controller step",
         description="Time the compiled controller step (state update, RLS learning, "

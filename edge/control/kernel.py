@@ -27,9 +27,13 @@ import math
 import numpy as np
 from numba import njit
 
-from edge.control.esn import esn_update
+from edge.control.esn import esn_update, esn_update2
 from edge.control.prc import prc_update
 from edge.control.rls import rls_update
+
+# prc_update inlined into the step (the same Python function, compiled in place): a call
+# that receives array views costs ~60 ns of reference counting, 4 % of the prc step.
+_prc_update = njit(nogil=True, inline="always")(prc_update.py_func)
 
 # Methods.
 PD, LINEAR, ESN, PRC, ESN2 = 0, 1, 2, 3, 4
@@ -50,7 +54,7 @@ CNT_BAD_INPUT = 5  # non-finite measurement or reference: step held, nothing cha
 N_CNT = 6
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _learn(cfg, cnt, w, P, work, xh, x2, yh, uh, k, delta, r, method):
     h = delta + 1
     phi = work[1]
@@ -68,7 +72,7 @@ def _learn(cfg, cnt, w, P, work, xh, x2, yh, uh, k, delta, r, method):
                int(cfg[C_TRPOL]), work[0], cnt)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _feedforward(w, work, xh, ref_win, k, delta, r):
     z = work[2]
     xs = xh[k % (delta + 1)]
@@ -81,16 +85,18 @@ def _feedforward(w, work, xh, ref_win, k, delta, r):
     return acc
 
 
-@njit(cache=True, nogil=True)
-def _reservoir(cfg, fst, xh, x2, w_r_t, w_in, pre, ref_win, y_meas, p_out_kpa, k, delta,
-               method):
+@njit(cache=True, nogil=True, inline="always")
+def _reservoir(cfg, fst, xh, x2, w_r_t, w_in, pre, work, ref_win, y_meas, p_out_kpa, k,
+               delta, method):
     h = delta + 1
-    if method == ESN or method == ESN2:
+    if method == ESN:
         esn_update(xh[k % h], xh[(k - 1) % h], w_r_t, w_in, cfg[C_LEAK], ref_win[delta], pre)
-        if method == ESN2:
-            esn_update(x2, x2, w_r_t, w_in, cfg[C_LEAK], y_meas, pre)
+    elif method == ESN2:
+        # Both reservoirs in one pass over W_r; work[0] is free scratch until _learn.
+        esn_update2(xh[k % h], xh[(k - 1) % h], ref_win[delta], x2, y_meas, w_r_t, w_in,
+                    cfg[C_LEAK], pre, work[0][:pre.shape[0]])
     elif method == PRC:
-        fst[S_PBAR] = prc_update(xh[k % h], xh[(k - 1) % h], fst[S_PBAR], p_out_kpa,
+        fst[S_PBAR] = _prc_update(xh[k % h], xh[(k - 1) % h], fst[S_PBAR], p_out_kpa,
                                  cfg[C_EPS], k == 0)
         p_in = cfg[C_KIN] * ref_win[delta]
         fst[S_PIN] = min(max(p_in, cfg[C_PIN_MIN]), cfg[C_PIN_MAX])
@@ -132,8 +138,8 @@ def controller_step(cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pre,
         cnt[CNT_BAD_INPUT] += 1
         return fst[S_UBAR]
 
-    _reservoir(cfg, fst, xh, x2, w_r_t, w_in, pre, ref_win, y_meas, p_out_kpa, k, delta,
-               method)
+    _reservoir(cfg, fst, xh, x2, w_r_t, w_in, pre, work, ref_win, y_meas, p_out_kpa, k,
+               delta, method)
     yh[k % delta] = y_meas
     u_ff = 0.0
     if method != PD and k >= delta:

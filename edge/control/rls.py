@@ -19,6 +19,17 @@ Safeguards (``../shared/notes/rls-and-kernels.md``):
 - trace(P) is bounded: above ``trace_max`` it is rescaled to ``trace_max`` (policy
   ``TRACE_RESCALE``) or P is reset to ``I / alpha`` (policy ``TRACE_RESET``).
 
+Speed (``prc-edge bench cost``; ``docs/cost.md``). One step is two passes over P: the
+gain ``g = P phi`` and the rank-1 update. Both are memory-bound for large regressors.
+
+- ``g`` for ``d < SYMV_MIN_SIZE``: column form ``g += P[j] * phi[j]``, eight rows per pass
+  over ``g`` (the summation order of every ``g_i`` is still ``j = 0, 1, ...``).
+- ``g`` for ``d >= SYMV_MIN_SIZE``: symmetric product from the upper triangle only (half the
+  memory traffic; exact because P is exactly symmetric); the row sums use re-associated
+  (vectorised) additions, so ``g`` differs from the column form in the last bits.
+- the update always rewrites the whole of P (both triangles, the same products), so P stays
+  exactly symmetric for every reader (``rls_reset``, telemetry, checkpoints).
+
 All kernels work in place on preallocated arrays and allocate nothing.
 """
 
@@ -42,6 +53,14 @@ COUNTER_NAMES = ("updates", "rejected_denominator", "rejected_nonfinite",
 TRACE_RESCALE = 0
 TRACE_RESET = 1
 
+#: Regressor size from which ``g = P phi`` reads one triangle of P (chosen by measurement:
+#: ``docs/cost.md``; below it the column form is faster).
+SYMV_MIN_SIZE = 450
+
+# Fast-math subset for sums only: re-association (vector reductions) and fused multiply-add.
+# No ``nnan``/``ninf``: the finiteness checks below must keep working.
+_REDUCE = {"reassoc", "contract"}
+
 
 @njit(cache=True, nogil=True)
 def rls_reset(w: np.ndarray, P: np.ndarray, alpha: float) -> None:
@@ -64,7 +83,68 @@ def rls_trace(P: np.ndarray) -> float:
     return tr
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
+def matvec_columns(P: np.ndarray, phi: np.ndarray, g: np.ndarray) -> None:
+    """``g = P phi`` for symmetric P, summed column by column (``g_i = sum_j P[j, i] phi_j``).
+
+    Eight rows of P are folded into ``g`` per pass, in the order ``j = 0, 1, ...``, so the
+    result is bitwise that of the one-row-at-a-time loop with an eighth of the traffic on
+    ``g``. Contiguous inner loops; no re-association.
+    """
+    d = phi.shape[0]
+    for i in range(d):
+        g[i] = 0.0
+    d8 = d - d % 8
+    for j in range(0, d8, 8):
+        p0, p1, p2, p3 = phi[j], phi[j + 1], phi[j + 2], phi[j + 3]
+        p4, p5, p6, p7 = phi[j + 4], phi[j + 5], phi[j + 6], phi[j + 7]
+        r0, r1, r2, r3 = P[j], P[j + 1], P[j + 2], P[j + 3]
+        r4, r5, r6, r7 = P[j + 4], P[j + 5], P[j + 6], P[j + 7]
+        for i in range(d):
+            a = ((g[i] + r0[i] * p0) + r1[i] * p1) + r2[i] * p2
+            a = (((a + r3[i] * p3) + r4[i] * p4) + r5[i] * p5) + r6[i] * p6
+            g[i] = a + r7[i] * p7
+    for j in range(d8, d):
+        pj = phi[j]
+        r0 = P[j]
+        for i in range(d):
+            g[i] += r0[i] * pj
+
+
+@njit(cache=True, nogil=True, fastmath=_REDUCE)
+def matvec_upper(P: np.ndarray, phi: np.ndarray, g: np.ndarray) -> None:
+    """``g = P phi`` for exactly symmetric P, reading only its upper triangle.
+
+    Row ``i`` of the triangle gives ``P[i, i:] . phi[i:]`` to ``g_i`` and ``P[i, j] phi_i``
+    to every ``g_j``, ``j > i`` (the symmetric BLAS ``dsymv`` scheme): d^2/2 loads of P
+    instead of d^2. Compiled with re-associated sums (``_REDUCE``): it only adds products.
+    """
+    d = phi.shape[0]
+    for i in range(d):
+        g[i] = 0.0
+    for i in range(d):
+        row = P[i, i + 1:]
+        ph = phi[i + 1:]
+        gg = g[i + 1:]
+        pi = phi[i]
+        acc = 0.0
+        for j in range(row.shape[0]):
+            p = row[j]
+            acc += p * ph[j]
+            gg[j] += p * pi
+        g[i] += P[i, i] * pi + acc
+
+
+@njit(cache=True, nogil=True, inline="always")
+def rls_gain(P: np.ndarray, phi: np.ndarray, g: np.ndarray) -> None:
+    """``g = P phi`` by the faster scheme for the size (see ``SYMV_MIN_SIZE``)."""
+    if phi.shape[0] >= SYMV_MIN_SIZE:
+        matvec_upper(P, phi, g)
+    else:
+        matvec_columns(P, phi, g)
+
+
+@njit(cache=True, nogil=True, inline="always")
 def rls_update(w: np.ndarray, P: np.ndarray, phi: np.ndarray, target: float,
                lam: float, alpha: float, den_min: float, trace_max: float,
                trace_policy: int, g: np.ndarray, counters: np.ndarray) -> bool:
@@ -96,13 +176,7 @@ def rls_update(w: np.ndarray, P: np.ndarray, phi: np.ndarray, target: float,
         Incremented in place (see the ``CNT_*`` indices).
     """
     d = w.shape[0]
-    # g = P phi, accumulated column by column (P is symmetric): contiguous inner loop.
-    for i in range(d):
-        g[i] = 0.0
-    for j in range(d):
-        pj = phi[j]
-        for i in range(d):
-            g[i] += P[j, i] * pj
+    rls_gain(P, phi, g)
     s = 0.0
     e = -target
     for i in range(d):

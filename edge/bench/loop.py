@@ -1,0 +1,64 @@
+"""``prc-edge bench loop``: the real loop on the simulated hardware, in real time."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from shared.config import load_config
+
+
+def rss_mb() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def bench_loop(seconds: float, rate_hz: float | None = None, config: str | None = None,
+               method: str | None = None, overrides: dict | None = None) -> dict:
+    """Run the loop for ``seconds`` on a 0.1 Hz 10-50 deg sine; return the figures."""
+    from edge.runtime.app import EdgeApp
+
+    cfg = load_config(config)
+    cfg["hardware"]["backend"] = "sim"
+    cfg["hardware"]["sim"]["time_scale"] = 1.0
+    if rate_hz is not None:
+        if not 1.0 <= rate_hz <= 1000.0:
+            raise ValueError(f"--rate {rate_hz}: must be in [1, 1000] Hz")
+        cfg["loop"]["rate_hz"] = float(rate_hz)
+    if method is not None:
+        cfg["controller"]["method"] = method
+    for section, values in (overrides or {}).items():
+        cfg[section].update(values)
+    if cfg["loop"]["rate_hz"] != 200.0:
+        # The plant profile is sampled at 200 Hz; other rates use the nonlinear-map-free
+        # sim with the profile's period matched to the loop (see edge/plants/profile.py).
+        cfg["hardware"]["sim"]["profile"] = _profile_for_rate(cfg["loop"]["rate_hz"])
+    app = EdgeApp(cfg, reference="sine:freq=0.1,min=10,max=50", seconds=seconds,
+                  log=lambda _m: None)
+    app.run()
+    loop = app.loop
+    lat, comp = loop.lateness.summary(), loop.compute.summary()
+    return {"rate_hz": cfg["loop"]["rate_hz"], "cycles": loop.cycles,
+            "overruns": loop.overruns,
+            "overrun_fraction": loop.overruns / max(1, loop.cycles),
+            "lateness_us": {"p50": lat["p50"], "p99": lat["p99"], "p999": lat["p999"],
+                            "max": lat["max"]},
+            "compute_us": {"p50": comp["p50"], "p99": comp["p99"]},
+            "rss_mb": rss_mb(), "ready_s": app.ready_s,
+            "method": cfg["controller"]["method"], "faults": loop.sup.faults_total,
+            "scheduling": app.warnings or "as configured"}
+
+
+def _profile_for_rate(rate_hz: float) -> str:
+    """A copy of the default plant profile with ``timing.period_s = 1 / rate_hz``."""
+    import importlib.resources
+    import re
+    import tempfile
+
+    text = importlib.resources.files("edge.plants").joinpath("default_profile.toml").read_text()
+    text = re.sub(r"(?m)^period_s\s*=\s*[0-9.eE+-]+", f"period_s = {1.0 / rate_hz!r}", text)
+    fh = tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False)
+    fh.write(text)
+    fh.close()
+    return fh.name

@@ -1,0 +1,163 @@
+"""Simulated hardware: the compiled bending actuator and dual-PAM reservoir.
+
+Each ``read()`` advances both plants by one control period with the commands last written
+(zero-order hold, like a DAC), then returns the sensor values of the end of the period.
+Simulated time advances ``period_s`` per read whatever the wall clock does; the loop paces
+itself by ``time_scale`` (simulated seconds per wall second).
+
+Faults for tests are injected through the configuration
+(``hardware.sim.faults = ["KIND@START_S[+DURATION_S][:VALUE]", ...]``, simulated time):
+
+============  ==================================================================
+nan_angle     bend sensor reads NaN
+angle_high    bend sensor reads VALUE deg (default 1000: out of range)
+stuck_angle   bend sensor repeats the last value exactly
+nan_pressure  reservoir pressure sensor reads NaN
+delay         each read() blocks VALUE ms of wall time (default 20): overruns
+stall         one read() blocks VALUE s of wall time (default 5): a stalled loop
+============  ==================================================================
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from edge.hardware.base import R_ANGLE, R_P_ACT, R_P_IN, R_P_OUT, Hardware, HardwareError
+from edge.plants import BendingActuator, DualPamReservoir, ProfileError, load_profile
+from edge.plants.actuator import PN_PATM, SP_PABS, actuator_step
+from edge.plants.reservoir import reservoir_step
+
+FAULT_KINDS = {"nan_angle": math.nan, "angle_high": 1000.0, "stuck_angle": math.nan,
+               "nan_pressure": math.nan, "delay": 20.0, "stall": 5.0}
+
+
+@dataclass(frozen=True)
+class InjectedFault:
+    kind: str
+    start_s: float
+    duration_s: float
+    value: float
+
+    def active(self, t_s: float) -> bool:
+        return self.start_s <= t_s < self.start_s + self.duration_s
+
+
+def parse_fault(text: str, where: str = "hardware.sim.faults") -> InjectedFault:
+    """Parse ``KIND@START_S[+DURATION_S][:VALUE]`` (simulated seconds)."""
+    if not isinstance(text, str):
+        raise HardwareError(f"{where}: {text!r} must be a string KIND@START_S[+DUR][:VALUE]")
+    head, _, value_s = text.partition(":")
+    kind, _, when = head.partition("@")
+    if kind not in FAULT_KINDS:
+        raise HardwareError(f"{where}: {text!r}: unknown fault kind {kind!r}; "
+                            f"choose from {', '.join(FAULT_KINDS)}")
+    start_s, _, dur_s = when.partition("+")
+    try:
+        start = float(start_s)
+        duration = float(dur_s) if dur_s else math.inf
+        value = float(value_s) if value_s else FAULT_KINDS[kind]
+    except ValueError:
+        raise HardwareError(f"{where}: {text!r}: expected KIND@START_S[+DURATION_S][:VALUE] "
+                            f"with numbers") from None
+    if kind == "stall" and not dur_s:
+        duration = 1e-9  # a stall happens once
+    if not (start >= 0 and duration > 0):
+        raise HardwareError(f"{where}: {text!r}: start must be >= 0 and duration > 0")
+    return InjectedFault(kind, start, duration, value)
+
+
+@njit(cache=True, nogil=True)
+def sim_read(a_prm, a_st, a_rng, r_prm, r_st, r_rng, cmd, out) -> None:
+    """Advance both plants one period with the held commands; write the readings."""
+    out[R_ANGLE] = actuator_step(a_prm, a_st, a_rng, cmd[0])
+    out[R_P_OUT] = reservoir_step(r_prm, r_st, r_rng, cmd[1])
+    out[R_P_ACT] = a_st[SP_PABS] - a_prm[PN_PATM]
+    out[R_P_IN] = r_st[SP_PABS] - r_prm[PN_PATM]
+
+
+class SimHardware(Hardware):
+    """The simulated actuator and reservoir behind the hardware interface."""
+
+    name = "sim"
+
+    def __init__(self, sim_cfg: dict, period_s: float, safe_kpa: float = 0.0) -> None:
+        super().__init__(safe_kpa)
+        self.period_s = float(period_s)
+        self.time_scale = float(sim_cfg["time_scale"])
+        self.seed = int(sim_cfg["seed"])
+        self.profile_path = sim_cfg["profile"] or None
+        self.faults = [parse_fault(f) for f in sim_cfg["faults"]]
+        self.t_s = 0.0
+        self.cycles = 0
+        self._cmd = np.full(2, float(safe_kpa))
+        self._stalled: set[int] = set()
+
+    def _configure(self) -> None:
+        try:
+            profile = load_profile(self.profile_path)
+        except ProfileError as exc:
+            raise HardwareError(f"hardware.sim.profile: {exc}") from None
+        if abs(profile.timing.period_s - self.period_s) > 1e-12:
+            raise HardwareError(f"hardware.sim.profile: plant period {profile.timing.period_s} s "
+                                f"differs from the loop period {self.period_s} s "
+                                f"(loop.rate_hz)")
+        self.actuator = BendingActuator(profile, seed=1000 + self.seed)
+        self.reservoir = DualPamReservoir(profile, seed=2000 + self.seed)
+        self._a = self.actuator.kernel_args()
+        self._r = self.reservoir.kernel_args()
+        self._last_angle = 0.0
+        # Compile (or load from the cache) the plant kernels now, not in the first cycle.
+        self._scratch = (*BendingActuator(profile, seed=0).kernel_args(),
+                         *DualPamReservoir(profile, seed=0).kernel_args(), np.zeros(2),
+                         np.zeros(4))
+        self.prewarm()
+
+    def prewarm(self) -> None:
+        """One plant period on scratch plants (caches and predictors warm, nothing real)."""
+        sim_read(*self._scratch)
+
+    def _write(self, actuator_kpa: float, reservoir_kpa: float) -> None:
+        self._cmd[0] = actuator_kpa
+        self._cmd[1] = reservoir_kpa
+
+    def _read(self, out: np.ndarray) -> None:
+        sim_read(*self._a, *self._r, self._cmd, out)
+        self.t_s += self.period_s
+        self.cycles += 1
+        if self.faults:
+            out[R_ANGLE], out[R_P_OUT] = self._inject(out[R_ANGLE], out[R_P_OUT])
+        self._last_angle = out[R_ANGLE]
+
+    def _inject(self, angle: float, p_out: float) -> tuple[float, float]:
+        for i, f in enumerate(self.faults):
+            if not f.active(self.t_s) and not (f.kind == "stall" and f.start_s <= self.t_s
+                                               and i not in self._stalled):
+                continue
+            if f.kind == "nan_angle":
+                angle = math.nan
+            elif f.kind == "angle_high":
+                angle = f.value
+            elif f.kind == "stuck_angle":
+                angle = self._last_angle
+            elif f.kind == "nan_pressure":
+                p_out = math.nan
+            elif f.kind == "delay":
+                time.sleep(f.value / 1000.0)
+            elif f.kind == "stall" and i not in self._stalled:
+                self._stalled.add(i)
+                time.sleep(f.value)
+        return angle, p_out
+
+    @property
+    def true_angle_deg(self) -> float:
+        return self.actuator.angle_deg
+
+    @property
+    def commands_kpa(self) -> tuple[float, float]:
+        """The commands the simulated valves currently hold (actuator, reservoir)."""
+        return float(self._cmd[0]), float(self._cmd[1])

@@ -1,0 +1,235 @@
+"""The edge daemon: builds the loop from a configuration and runs it with a lifecycle.
+
+Start-up order (``../shared/notes/edge-realtime.md``): load and check the configuration,
+build and configure the hardware, compile/warm every kernel, start the helper threads
+(recorder, event printer), then raise the control thread (SCHED_FIFO, affinity,
+mlockall, gc.freeze), activate the hardware (outputs at the safe value), send READY=1,
+and run. On SIGTERM/SIGINT, a fault or the end of a local reference: vent, deactivate,
+close, send STOPPING=1, exit 0.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from edge.control.controller import Controller, ControllerConfig
+from edge.hardware import make_hardware
+from edge.runtime.loop import ControlLoop
+from edge.runtime.reference_buffer import ReferenceBuffer, parse_local_source
+from edge.runtime.rt import scheduling_policy, setup_realtime
+from edge.runtime.sdnotify import Notifier
+from edge.runtime.supervisor import State, Supervisor
+from edge.runtime.telemetry import Recorder, TelemetryRing
+
+
+def controller_config(cfg: dict) -> ControllerConfig:
+    """The controller of an edge configuration."""
+    c = cfg["controller"]
+    return ControllerConfig(
+        method=c["method"], lookahead=c["lookahead"], taps=c["taps"], esn_size=c["esn_size"],
+        esn_leak=c["esn_leak"], esn_spectral_radius=c["esn_spectral_radius"],
+        esn_input_scaling=c["esn_input_scaling"], esn_seed=c["esn_seed"], kp=c["kp"],
+        kd=c["kd"], period_s=1.0 / cfg["loop"]["rate_hz"], u_min=c["u_min_kpa"],
+        u_max=c["u_max_kpa"], forgetting=c["forgetting"], alpha=c["alpha"],
+        trace_max=c["trace_max"], trace_policy=c["trace_policy"], eps=c["eps"],
+        k_in_kpa_per_deg=c["k_in_kpa_per_deg"])
+
+
+def process_age_s() -> float:
+    """Seconds since this process started (from /proc), for the READY time."""
+    try:
+        import os
+
+        ticks = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[19])
+        uptime = float(Path("/proc/uptime").read_text().split()[0])
+        return uptime - ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return math.nan
+
+
+class EventPrinter(threading.Thread):
+    """Prints the loop's events (faults, run ends) to stderr, off the loop's thread."""
+
+    def __init__(self, loop: ControlLoop, stream=sys.stderr) -> None:
+        super().__init__(name="event-printer", daemon=True)
+        self.loop, self.stream = loop, stream
+        self._halt = threading.Event()
+
+    def run(self) -> None:
+        while not self._halt.wait(0.1):
+            self.flush()
+        self.flush()
+
+    def flush(self) -> None:
+        events = self.loop.events
+        while events:
+            print(f"prc-edge: {events.popleft()}", file=self.stream, flush=True)
+
+    def close(self) -> None:
+        self._halt.set()
+        self.join(timeout=5.0)
+
+
+class EdgeApp:
+    """One edge process. ``run()`` returns the process exit code."""
+
+    def __init__(self, cfg: dict, reference: str | None = None, record: str | None = None,
+                 seconds: float | None = None, log=None) -> None:
+        self.cfg = cfg
+        self.log = log or (lambda msg: print(f"prc-edge: {msg}", file=sys.stderr, flush=True))
+        self.period_s = 1.0 / cfg["loop"]["rate_hz"]
+        self.seconds = seconds
+        self.ctrl_config = controller_config(cfg)
+        self.hw = make_hardware(cfg, self.period_s)
+        ts = cfg["hardware"]["sim"]["time_scale"] if cfg["hardware"]["backend"] == "sim" else 1.0
+        self.time_scale = ts
+        self.loop = ControlLoop(cfg, self.hw, lambda: Controller(self.ctrl_config),
+                                Supervisor(cfg["supervisor"], self.period_s,
+                                           cfg["loop"]["max_consecutive_overruns"]),
+                                ReferenceBuffer(cfg["reference"]["buffer_samples"]),
+                                TelemetryRing(cfg["telemetry"]["ring_records"]), ts)
+        spec = reference if reference is not None else cfg["reference"]["source"]
+        self.loop.source = parse_local_source(spec, self.period_s) if spec else None
+        self.record_path = record if record is not None else cfg["telemetry"]["record"]
+        self.recorder: Recorder | None = None
+        self.printer = EventPrinter(self.loop)
+        self.notifier = Notifier()
+        self.ready_s = math.nan
+        self.warnings: list[str] = []
+
+    def _on_signal(self, signum, _frame) -> None:
+        self.loop.stop_requested = True
+        self.stop_signal = signal.Signals(signum).name
+
+    def warm_up(self) -> None:
+        """Compile or load every kernel before READY, off the real hardware."""
+        import numpy as np
+
+        c = Controller(self.ctrl_config)
+        window = np.full(self.ctrl_config.lookahead + 1, 20.0)
+        for _ in range(self.ctrl_config.lookahead + 2):
+            c.step(window, 20.0, 150.0)
+        buf = ReferenceBuffer(self.cfg["reference"]["buffer_samples"])
+        buf.put(0, window)
+        buf.window(0, window)
+        from edge.runtime.loop import max_abs
+
+        max_abs(window)
+
+    def run(self) -> int:
+        self.stop_signal = ""
+        signal.signal(signal.SIGTERM, self._on_signal)
+        signal.signal(signal.SIGINT, self._on_signal)
+        self.hw.configure()
+        try:
+            self.warm_up()
+            if self.record_path:
+                self.recorder = Recorder(self.loop.tel, self.record_path)
+                self.recorder.start()
+            self.printer.start()
+            loop_cfg = self.cfg["loop"]
+            if loop_cfg["realtime"]:
+                self.warnings = setup_realtime(loop_cfg["priority"], loop_cfg["cpu"],
+                                               loop_cfg["lock_memory"])
+                for w in self.warnings:
+                    self.log(f"warning: {w}")
+            self.hw.activate()
+            if loop_cfg["prewarm"]:
+                self.loop.enable_prewarm(self._shadow_loop())
+                self.loop.prewarm_lead_s = loop_cfg["prewarm_lead_us"] * 1e-6
+            if self.loop.source is not None:
+                self.loop.arm()
+                self.loop.start()
+                self.loop.exit_when_done = True
+            self.ready_s = process_age_s()
+            self._install_watchdog()
+            self.notifier.ready(self.status_text())
+            self.log(f"ready in {self.ready_s:.2f} s: {self.cfg['device']['name']}, "
+                     f"{self.hw.name} hardware, {self.ctrl_config.method}, "
+                     f"{self.cfg['loop']['rate_hz']:g} Hz, {scheduling_policy()}, "
+                     f"state {self.loop.sup.state.name}")
+            max_cycles = None
+            if self.seconds is not None:
+                max_cycles = int(round(self.seconds / self.period_s))
+            self.loop.run(max_cycles)
+        finally:
+            self.shutdown()
+        return 0
+
+    def _shadow_loop(self) -> ControlLoop:
+        """An independent loop on scratch simulated hardware, for cache warming."""
+        import copy
+
+        from edge.hardware.sim import SimHardware
+        from edge.runtime.reference_buffer import SineSource
+
+        cfg = copy.deepcopy(self.cfg)
+        cfg["hardware"]["sim"]["faults"] = []
+        cfg["loop"]["max_consecutive_overruns"] = 0
+        hw = SimHardware(cfg["hardware"]["sim"], self.period_s, self.hw.safe_kpa)
+        hw.configure()
+        hw.activate()
+        shadow = ControlLoop(cfg, hw, lambda: Controller(self.ctrl_config),
+                             Supervisor(cfg["supervisor"], self.period_s, 0),
+                             ReferenceBuffer(cfg["reference"]["buffer_samples"]),
+                             TelemetryRing(256), 1.0)
+        shadow.source = SineSource(0.1, 20.0, 30.0, self.period_s, -1)
+        shadow.arm()
+        shadow.start()
+        for _ in range(self.ctrl_config.lookahead + 10):
+            shadow.cycle()
+        return shadow
+
+    def _install_watchdog(self) -> None:
+        interval = self.notifier.watchdog_interval_s
+        status_every = max(1, int(round(1.0 / self.loop.wall_period_s)))
+        watchdog_every = (max(1, int(interval / self.loop.wall_period_s))
+                          if interval > 0 else 0)
+        notifier = self.notifier
+        if not notifier.enabled:
+            return
+
+        def tick(loop: ControlLoop) -> None:
+            c = loop.cycles
+            if watchdog_every and c % watchdog_every == 0:
+                notifier.watchdog()
+            if c % status_every == 0:
+                notifier.status(self.status_text())
+
+        self.loop.on_tick = tick
+
+    def status_text(self) -> str:
+        sup = self.loop.sup
+        text = (f"{sup.state.name} cycles={self.loop.cycles} overruns={self.loop.overruns}"
+                f" ref_index={self.loop.k_ref}")
+        if sup.state == State.FAULT:
+            text += f" fault={sup.fault.name}: {sup.fault_detail}"
+        return text
+
+    def shutdown(self) -> None:
+        """Vent, deactivate, close, flush telemetry; safe to call more than once."""
+        try:
+            if self.hw.state.name == "ACTIVE":
+                self.hw.deactivate()
+        finally:
+            self.hw.close()
+            self.notifier.stopping()
+            if self.recorder is not None:
+                self.recorder.close()
+            if self.printer.is_alive():
+                self.printer.close()
+            else:
+                self.printer.flush()
+        why = f" on {self.stop_signal}" if self.stop_signal else ""
+        self.log(f"stopped{why} after {self.loop.cycles} cycles: outputs vented, hardware "
+                 f"closed; state {self.loop.sup.state.name}"
+                 + (f" ({self.loop.sup.fault.name}: {self.loop.sup.fault_detail})"
+                    if self.loop.sup.state == State.FAULT else ""))
+        if self.recorder is not None:
+            self.log(f"recorded {self.recorder.saved} telemetry records to "
+                     f"{self.record_path} ({self.recorder.lost} lost)")
+        self.notifier.close()

@@ -1,0 +1,98 @@
+"""``prc-edge run | check-config | vent``: the daemon's command line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from shared.config import ConfigError, load_config
+
+RUN_HELP = """\
+Run the control loop with the configuration FILE (TOML; see deploy/edge.toml, every key
+commented). Without a network bridge the reference comes from a local source:
+
+  --reference sine:freq=0.1,min=10,max=50[,duration=60]   (deg, Hz, s)
+  --reference csv:PATH    one sample per control period (deg), first column
+
+With a local reference the loop arms and starts at once and exits when a finite
+reference ends. Faults (sensor NaN / out of range / stuck, reference underrun, RLS
+divergence, consecutive overruns) vent the outputs in the same cycle and latch.
+SIGTERM or SIGINT vents, deactivates the hardware and exits 0. Under systemd
+(Type=notify) READY=1 is sent after warm-up and WATCHDOG=1 from the loop itself.
+"""
+
+
+def _load(path: str, tool: str):
+    try:
+        return load_config(path)
+    except ConfigError as exc:
+        print(f"{tool}: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+def _run(args: argparse.Namespace) -> int:
+    from edge.hardware import HardwareError
+    from edge.runtime.app import EdgeApp
+
+    cfg = _load(args.config, "prc-edge run")
+    if args.time_scale is not None:
+        if not 0.01 <= args.time_scale <= 1000:
+            raise SystemExit(f"prc-edge run: --time-scale {args.time_scale}: must be in "
+                             f"[0.01, 1000]")
+        cfg["hardware"]["sim"]["time_scale"] = args.time_scale
+    if args.seconds is not None and not args.seconds > 0:
+        raise SystemExit(f"prc-edge run: --seconds {args.seconds}: must be > 0")
+    try:
+        app = EdgeApp(cfg, reference=args.reference, record=args.record, seconds=args.seconds)
+        return app.run()
+    except (HardwareError, ValueError) as exc:
+        print(f"prc-edge run: {exc}", file=sys.stderr)
+        return 1
+
+
+def _check(args: argparse.Namespace) -> int:
+    cfg = _load(args.config, "prc-edge check-config")
+    print(f"{args.config}: OK ({cfg['hardware']['backend']} hardware, "
+          f"{cfg['controller']['method']}, {cfg['loop']['rate_hz']:g} Hz)")
+    return 0
+
+
+def _vent(args: argparse.Namespace) -> int:
+    from edge.hardware import HardwareError, make_hardware
+
+    cfg = _load(args.config, "prc-edge vent")
+    hw = make_hardware(cfg, 1.0 / cfg["loop"]["rate_hz"])
+    try:
+        hw.configure()
+        hw.safe_state()
+    except HardwareError as exc:
+        print(f"prc-edge vent: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        hw.close()
+    print(f"prc-edge vent: outputs at the safe value {hw.safe_kpa:g} kPa ({hw.name} hardware)")
+    return 0
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="run the control loop", description=RUN_HELP,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", required=True, metavar="FILE", help="edge configuration (TOML)")
+    p.add_argument("--reference", metavar="SPEC", help="local reference source (see above)")
+    p.add_argument("--record", metavar="FILE", help="store every telemetry record in FILE")
+    p.add_argument("--seconds", type=float, metavar="S", help="stop after S seconds of control")
+    p.add_argument("--time-scale", type=float, metavar="X",
+                   help="sim backend: run X times faster than real time")
+    p.set_defaults(func=_run)
+    c = sub.add_parser("check-config", help="validate a configuration without starting",
+                       description="Validate FILE: unknown keys, wrong types and out-of-range "
+                                   "values are reported with the key and the reason; exit 2.")
+    c.add_argument("config", metavar="FILE")
+    c.set_defaults(func=_check)
+    v = sub.add_parser("vent", help="drive the outputs to the safe value and exit",
+                       description="Configure the hardware of FILE, write the safe (vented) "
+                                   "command to every valve, close. For systemd's "
+                                   "ExecStartPre/ExecStopPost: a DAC keeps its last value "
+                                   "when a process dies.")
+    v.add_argument("--config", required=True, metavar="FILE")
+    v.set_defaults(func=_vent)

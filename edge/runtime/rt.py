@@ -1,0 +1,52 @@
+"""Real-time set-up of the control thread, each step optional and reported.
+
+Order matters (``../shared/notes/edge-realtime.md``): start helper threads first (they
+inherit the policy of the thread that creates them), then raise only the control thread.
+Every step that the process is not permitted to do is reported as a warning and the loop
+runs with normal scheduling.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import os
+import sys
+
+MCL_CURRENT, MCL_FUTURE, MCL_ONFAULT = 1, 2, 4
+
+
+def setup_realtime(priority: int, cpu: int, lock_memory: bool) -> list[str]:
+    """Apply SCHED_FIFO, affinity, mlockall and gc.freeze; return the warnings."""
+    warnings: list[str] = []
+    if cpu >= 0:
+        try:
+            os.sched_setaffinity(0, {cpu})
+        except (OSError, ValueError) as exc:
+            warnings.append(f"cannot pin to CPU {cpu}: {exc}")
+    if lock_memory:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        if libc.mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT) != 0:
+            err = ctypes.get_errno()
+            warnings.append(f"mlockall failed ({os.strerror(err)}): memory may be paged out;"
+                            f" raise LimitMEMLOCK")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        warnings.append(f"SCHED_FIFO priority {priority} refused ({exc}): normal scheduling;"
+                        f" give the service LimitRTPRIO={priority} or more")
+    gc.collect()
+    gc.freeze()
+    # A smaller GIL switch interval bounds how long any other Python thread can delay the
+    # loop when both want the interpreter (5 ms by default).
+    sys.setswitchinterval(2e-4)
+    return warnings
+
+
+def scheduling_policy() -> str:
+    try:
+        return {os.SCHED_FIFO: "SCHED_FIFO", os.SCHED_OTHER: "SCHED_OTHER"}.get(
+            os.sched_getscheduler(0), "other")
+    except OSError:
+        return "unknown"

@@ -1,0 +1,227 @@
+"""Edge configuration: schema, defaults and strict validation of a TOML file.
+
+Every key has a type, a default and a range (or a set of choices). ``load_config`` rejects
+unknown keys, wrong types and out-of-range values with one message per problem naming the
+file, the dotted key and the reason, and returns a plain nested dict with every default
+filled in. The schema is also the contract of the bridge's get/set configuration command.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """One or more problems in a configuration; ``problems`` lists them."""
+
+    def __init__(self, source: str, problems: list[str]) -> None:
+        self.source = source
+        self.problems = problems
+        super().__init__(f"{source}: invalid configuration:\n  " + "\n  ".join(problems))
+
+
+@dataclass(frozen=True)
+class Key:
+    """One configuration key: type, default, bounds or choices, and what it means."""
+
+    kind: type
+    default: Any
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple | None = None
+    doc: str = ""
+
+
+INF = math.inf
+CHANNEL = {
+    "device": Key(str, "", doc="IIO device directory name, e.g. iio:device0"),
+    "channel": Key(str, "", doc="sysfs attribute, e.g. in_voltage0_raw or out_voltage0_raw"),
+    "gain": Key(float, 1.0, -1e9, 1e9, doc="physical = gain * raw + offset (ADC); "
+                                          "raw = (physical - offset) / gain (DAC)"),
+    "offset": Key(float, 0.0, -1e9, 1e9),
+    "raw_min": Key(int, 0, -(2 ** 31), 2 ** 31 - 1, doc="DAC raw clamp"),
+    "raw_max": Key(int, 4095, -(2 ** 31), 2 ** 31 - 1, doc="DAC raw clamp"),
+}
+
+SCHEMA: dict[str, Any] = {
+    "device": {
+        "name": Key(str, "edge-1", doc="device name, one key chunk: letters, digits, - and _"),
+    },
+    "loop": {
+        "rate_hz": Key(float, 200.0, 1.0, 1000.0, doc="control rate"),
+        "spin_us": Key(float, 200.0, 0.0, 2000.0, doc="busy-wait before each deadline"),
+        "realtime": Key(bool, True, doc="try SCHED_FIFO, affinity, mlockall, gc.freeze"),
+        "prewarm": Key(bool, True, doc="run a shadow cycle before each deadline (warm caches)"),
+        "prewarm_lead_us": Key(float, 300.0, 0.0, 5000.0,
+                               doc="start the shadow cycle at least this long before the spin"),
+        "priority": Key(int, 80, 1, 99, doc="SCHED_FIFO priority"),
+        "cpu": Key(int, -1, -1, 1023, doc="pin the control thread to this CPU; -1: no pinning"),
+        "lock_memory": Key(bool, True, doc="mlockall(MCL_CURRENT|MCL_FUTURE|MCL_ONFAULT)"),
+        "max_consecutive_overruns": Key(int, 20, 0, 1_000_000,
+                                        doc="fault after this many overrun cycles in a row; 0 off"),
+    },
+    "controller": {
+        "method": Key(str, "prc", choices=("pd", "linear", "esn", "prc", "esn2")),
+        "lookahead": Key(int, 50, 1, 1000, doc="delta, steps"),
+        "taps": Key(int, 5, 1, 1000, doc="n_u"),
+        "esn_size": Key(int, 50, 1, 5000),
+        "esn_leak": Key(float, 0.8, 1e-9, 1.0),
+        "esn_spectral_radius": Key(float, 0.8, 1e-9, 9.99),
+        "esn_input_scaling": Key(float, 0.02, -1e6, 1e6, doc="per deg of reference"),
+        "esn_seed": Key(int, 0, 0, 2 ** 31 - 1),
+        "kp": Key(float, 1e-2, 0.0, 1e6, doc="K_P, kPa/deg"),
+        "kd": Key(float, 1e-4, 0.0, 1e6, doc="K_D, kPa s/deg"),
+        "u_min_kpa": Key(float, 0.0, -1e4, 1e4),
+        "u_max_kpa": Key(float, 400.0, -1e4, 1e4),
+        "forgetting": Key(float, 1.0 - 1e-6, 1e-9, 1.0, doc="lambda"),
+        "alpha": Key(float, 1.0, 1e-12, 1e12, doc="P_0 = I / alpha"),
+        "trace_max": Key(float, 1e6, 1e-12, INF, doc="bound on trace(P); inf disables"),
+        "trace_policy": Key(str, "rescale", choices=("rescale", "reset")),
+        "eps": Key(float, 0.01, 1e-9, 1.0, doc="PRC pressure filter"),
+        "k_in_kpa_per_deg": Key(float, 7.0, -1e4, 1e4, doc="K_in"),
+    },
+    "supervisor": {
+        "reference_timeout_s": Key(float, 0.5, 0.0, 60.0, doc="underrun longer than this faults"),
+        "angle_min_deg": Key(float, -10.0, -360.0, 360.0),
+        "angle_max_deg": Key(float, 90.0, -360.0, 360.0),
+        "pressure_min_kpa": Key(float, -20.0, -200.0, 2000.0, doc="reservoir P_out range"),
+        "pressure_max_kpa": Key(float, 450.0, -200.0, 2000.0),
+        "stuck_cycles": Key(int, 400, 0, 10_000_000,
+                            doc="identical sensor readings for this many cycles fault; 0 off"),
+        "rls_policy": Key(str, "fault", choices=("fault", "reset"),
+                          doc="on RLS divergence: latch a fault, or reset the readout"),
+        "rls_weight_limit": Key(float, 1e6, 1e-9, INF, doc="max |w| before divergence"),
+        "safe_pressure_kpa": Key(float, 0.0, -100.0, 1000.0, doc="vent command"),
+    },
+    "reference": {
+        "buffer_samples": Key(int, 8192, 64, 10_000_000, doc="ring of reference samples"),
+        "source": Key(str, "", doc="local source: sine:freq=..,min=..,max=.. or csv:PATH"),
+    },
+    "telemetry": {
+        "ring_records": Key(int, 65536, 256, 100_000_000),
+        "record": Key(str, "", doc="file that stores every telemetry record"),
+    },
+    "hardware": {
+        "backend": Key(str, "sim", choices=("sim", "iio")),
+        "sim": {
+            "time_scale": Key(float, 1.0, 0.01, 1000.0, doc="simulated seconds per wall second"),
+            "seed": Key(int, 0, 0, 2 ** 31 - 1),
+            "profile": Key(str, "", doc="plant profile TOML; empty: built-in"),
+            "faults": Key(list, [], doc="injected faults KIND@START_S[+DURATION_S][:VALUE]"),
+        },
+        "iio": {
+            "root": Key(str, "/sys/bus/iio/devices"),
+            "bend_angle": CHANNEL,
+            "reservoir_pressure": CHANNEL,
+            "actuator_valve": CHANNEL,
+            "reservoir_valve": CHANNEL,
+        },
+    },
+}
+
+
+def defaults(schema: dict | None = None) -> dict:
+    """A nested dict of every default."""
+    schema = SCHEMA if schema is None else schema
+    return {k: defaults(v) if isinstance(v, dict) else _copy(v.default) for k, v in schema.items()}
+
+
+def _copy(value: Any) -> Any:
+    return list(value) if isinstance(value, list) else value
+
+
+def _check_value(key: Key, value: Any, path: str) -> str | None:
+    if key.kind is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if key.kind is not float and key.kind is not bool and isinstance(value, bool):
+        return f"{path}: expected {key.kind.__name__}, got bool {value!r}"
+    if not isinstance(value, key.kind):
+        return f"{path}: expected {key.kind.__name__}, got {type(value).__name__} {value!r}"
+    if key.kind is float and math.isnan(value):
+        return f"{path}: nan is not allowed"
+    if key.choices is not None and value not in key.choices:
+        return f"{path}: {value!r} is not one of {', '.join(map(str, key.choices))}"
+    if key.lo is not None and value < key.lo or key.hi is not None and value > key.hi:
+        return f"{path}: {value!r} is out of range [{key.lo:g}, {key.hi:g}]"
+    return None
+
+
+def merge(base: dict, data: dict, schema: dict | None = None, prefix: str = "") -> list[str]:
+    """Validate ``data`` against ``schema`` and merge it into ``base`` in place.
+
+    Returns the list of problems (empty when everything was accepted). Nothing of a
+    section with a problem is merged partially: ``base`` changes only when all is valid.
+    """
+    schema = SCHEMA if schema is None else schema
+    problems: list[str] = []
+    staged: list[tuple[dict, str, Any]] = []
+
+    def walk(sch: dict, dat: dict, dst: dict, pre: str) -> None:
+        for name, value in dat.items():
+            path = f"{pre}{name}"
+            if name not in sch:
+                known = ", ".join(sorted(sch))
+                problems.append(f"{path}: unknown key (known here: {known})")
+                continue
+            spec = sch[name]
+            if isinstance(spec, dict):
+                if not isinstance(value, dict):
+                    problems.append(f"{path}: expected a table, got {type(value).__name__}")
+                    continue
+                walk(spec, value, dst[name], path + ".")
+                continue
+            msg = _check_value(spec, value, path)
+            if msg:
+                problems.append(msg)
+            else:
+                staged.append((dst, name, float(value) if spec.kind is float else value))
+
+    walk(schema, data, base, prefix)
+    if not problems:
+        for dst, name, value in staged:
+            dst[name] = value
+    return problems
+
+
+def cross_checks(cfg: dict) -> list[str]:
+    """Constraints between keys."""
+    out = []
+    c, s = cfg["controller"], cfg["supervisor"]
+    if not c["u_min_kpa"] < c["u_max_kpa"]:
+        out.append("controller.u_min_kpa must be < controller.u_max_kpa")
+    if not s["angle_min_deg"] < s["angle_max_deg"]:
+        out.append("supervisor.angle_min_deg must be < supervisor.angle_max_deg")
+    if not s["pressure_min_kpa"] < s["pressure_max_kpa"]:
+        out.append("supervisor.pressure_min_kpa must be < supervisor.pressure_max_kpa")
+    if cfg["reference"]["buffer_samples"] < 2 * (c["lookahead"] + 1):
+        out.append("reference.buffer_samples must hold at least twice lookahead + 1 samples")
+    name = cfg["device"]["name"]
+    if not name or not all(ch.isalnum() or ch in "-_" for ch in name):
+        out.append(f"device.name: {name!r} must be non-empty letters, digits, '-' or '_'")
+    return out
+
+
+def load_config(path: str | Path | None) -> dict:
+    """Read and validate a TOML file; ``None`` gives the defaults."""
+    cfg = defaults()
+    if path is None:
+        return cfg
+    source = str(path)
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ConfigError(source, ["file not found"]) from None
+    except OSError as exc:
+        raise ConfigError(source, [f"cannot read: {exc.strerror}"]) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(source, [f"not valid TOML: {exc}"]) from None
+    problems = merge(cfg, data)
+    if not problems:
+        problems = cross_checks(cfg)
+    if problems:
+        raise ConfigError(source, problems)
+    return cfg
