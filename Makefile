@@ -27,7 +27,7 @@ $(STAMP_TEST): pyproject.toml | $(BIN)/python
 	touch $(STAMP_RUN) $@
 
 demo: $(STAMP_RUN)
-	$(BIN)/prc-host simulate paper --out demo-output --json demo-output/paper.json
+	$(BIN)/prc-host demo --out demo-output
 
 # The systemd unit tests need systemd-analyze (Debian package systemd); as root, install it.
 debian-deps:

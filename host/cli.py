@@ -16,12 +16,16 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import argparse  # noqa: E402
 import sys
 
+from host import net_cli  # noqa: E402
 from host.simulate import characterize_cli, experiment_cli, paper_cli
 
 DESCRIPTION = """\
 Host-side tools of the online-learning reservoir-computing controller
 (Shen, Miyazaki, Kawashima, RoboSoft 2025).
 
+  send              stream a reference to an edge over zenoh
+  experiment        the paper's experiment over zenoh against a running edge
+  demo              the main job: a simulated edge + the experiment over zenoh
   simulate paper    the paper's Section 4 simulation study (ESN+PD, Linear+PD, PD)
   simulate characterize  loops, steps and memory capacity of the simulated plants
   simulate experiment  the paper's Section 5 experiment on the simulated actuator
@@ -35,6 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim = sub.add_parser("simulate", help="offline simulations with the edge's kernels",
                          description="Offline simulations that call the same compiled "
                                      "kernels as the edge process.")
+    net_cli.add_parsers(sub)
     sim_sub = sim.add_subparsers(dest="study", metavar="STUDY", required=True)
     paper_cli.add_parser(sim_sub)
     characterize_cli.add_parser(sim_sub)

@@ -105,6 +105,17 @@ SCHEMA: dict[str, Any] = {
         "ring_records": Key(int, 65536, 256, 100_000_000),
         "record": Key(str, "", doc="file that stores every telemetry record"),
     },
+    "zenoh": {
+        "enabled": Key(bool, True, doc="run the zenoh bridge (references, telemetry, commands)"),
+        "config_file": Key(str, "", doc="zenoh JSON5 configuration; empty: a loopback peer"),
+        "listen": Key(list, ["tcp/127.0.0.1:7447"], doc="endpoints to listen on (with no file)"),
+        "connect": Key(list, [], doc="endpoints to connect to"),
+        "prefix": Key(str, "prc", doc="key prefix: <prefix>/<device>/..."),
+        "telemetry_batch": Key(int, 10, 1, 1000, doc="cycles per telemetry message"),
+        "status_period_s": Key(float, 0.2, 0.01, 60.0, doc="status publication period (wall)"),
+        "max_messages_per_cycle": Key(int, 8, 1, 1000,
+                                      doc="reference messages and commands handled per cycle"),
+    },
     "hardware": {
         "backend": Key(str, "sim", choices=("sim", "iio")),
         "sim": {

@@ -17,6 +17,8 @@ from edge.runtime.telemetry import F, read_record_file
 from tests.conftest import BIN, ROOT, run_cli
 
 SIM_CONFIG = """
+[zenoh]
+enabled = false
 [loop]
 realtime = false
 [hardware.sim]
@@ -171,3 +173,80 @@ def test_bench_loop_prints_the_documented_figures(tmp_path):
     assert set(doc["compute_us"]) == {"p50", "p99"}
     assert doc["rss_mb"] > 0 and doc["ready_s"] > 0
     assert F["command_kpa"] == 7
+
+
+IIO_CONFIG = """
+[zenoh]
+enabled = false
+[loop]
+realtime = false
+[controller]
+method = "linear"
+[supervisor]
+stuck_cycles = 0
+[hardware]
+backend = "iio"
+[hardware.iio]
+root = "{root}"
+[hardware.iio.bend_angle]
+device = "iio:device0"
+channel = "in_voltage0_raw"
+gain = 0.01
+[hardware.iio.reservoir_pressure]
+device = "iio:device0"
+channel = "in_voltage1_raw"
+gain = 0.1
+[hardware.iio.actuator_valve]
+device = "iio:device1"
+channel = "out_voltage0_raw"
+gain = 0.1
+raw_max = 4095
+[hardware.iio.reservoir_valve]
+device = "iio:device1"
+channel = "out_voltage1_raw"
+gain = 0.1
+raw_max = 4095
+"""
+
+
+def iio_tree(tmp_path: Path) -> tuple[Path, Path]:
+    root = tmp_path / "iio"
+    for dev, ch, value in (("iio:device0", "in_voltage0_raw", "1500"),
+                           ("iio:device0", "in_voltage1_raw", "1000"),
+                           ("iio:device1", "out_voltage0_raw", "0"),
+                           ("iio:device1", "out_voltage1_raw", "0")):
+        (root / dev).mkdir(parents=True, exist_ok=True)
+        (root / dev / ch).write_text(value + "\n")
+    cfg = tmp_path / "iio.toml"
+    cfg.write_text(IIO_CONFIG.format(root=root))
+    return root, cfg
+
+
+def dac(root: Path, channel: str) -> int:
+    return int((root / "iio:device1" / channel).read_text())
+
+
+@pytest.mark.parametrize("how", ["SIGTERM", "SIGKILL"])
+def test_outputs_are_vented_on_sigterm_and_by_prc_edge_vent_after_sigkill(tmp_path, how):
+    root, cfg = iio_tree(tmp_path)  # the bend sensor reads 15 deg; the reference asks 40 deg
+    systemd = FakeSystemd(tmp_path)
+    proc = start_edge(cfg, systemd, "--reference", "sine:freq=0.01,min=40,max=41")
+    try:
+        assert systemd.collect_until(lambda s: s.has("READY=1"), 60)
+        deadline = time.monotonic() + 10
+        while dac(root, "out_voltage0_raw") == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert dac(root, "out_voltage0_raw") > 0, "the loop never drove the valve"
+        proc.send_signal(getattr(signal, how))
+        _, err = proc.communicate(timeout=20)
+    finally:
+        proc.kill()
+    if how == "SIGTERM":
+        assert proc.returncode == 0, err
+        assert dac(root, "out_voltage0_raw") == 0 and dac(root, "out_voltage1_raw") == 0
+    else:
+        assert proc.returncode == -signal.SIGKILL
+        assert dac(root, "out_voltage0_raw") > 0  # a DAC keeps its last value
+        out = run_cli("prc-edge", "vent", "--config", str(cfg)).stdout
+        assert "safe value" in out
+        assert dac(root, "out_voltage0_raw") == 0 and dac(root, "out_voltage1_raw") == 0

@@ -20,6 +20,7 @@ def make_app(faults=(), method="prc", reference="sine:freq=0.2,min=10,max=50", *
     cfg = copy.deepcopy(BASE)
     cfg["loop"]["realtime"] = False
     cfg["loop"]["prewarm"] = False
+    cfg["zenoh"]["enabled"] = False
     cfg["controller"]["method"] = method
     cfg["hardware"]["sim"]["faults"] = list(faults)
     for name, values in sections.items():

@@ -31,13 +31,20 @@ def _bench_step(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_cost(args: argparse.Namespace) -> int:
+    from edge.bench import cost
+
+    return cost.cli_main(args)
+
+
 def _bench_loop(args: argparse.Namespace) -> int:
     from edge.bench.loop import bench_loop
 
     if not args.seconds > 0:
         raise SystemExit(f"prc-edge bench loop: --seconds {args.seconds}: must be > 0")
     try:
-        result = bench_loop(args.seconds, args.rate, args.config, args.method)
+        result = bench_loop(args.seconds, args.rate, args.config, args.method,
+                            zenoh=args.zenoh)
     except ValueError as exc:
         raise SystemExit(f"prc-edge bench loop: {exc}") from None
     text = json.dumps(result, indent=2)
@@ -63,6 +70,8 @@ def add_parsers(bench_sub: argparse._SubParsersAction) -> None:
     lp.add_argument("--config", default=None, metavar="FILE",
                     help="edge configuration to start from (default: built-in defaults)")
     lp.add_argument("--method", default=None, choices=("pd", "linear", "esn", "prc", "esn2"))
+    lp.add_argument("--zenoh", action="store_true",
+                    help="run the zenoh bridge too (publishes telemetry and status)")
     lp.add_argument("--json", type=Path, help="also write the figures to this file")
     lp.set_defaults(func=_bench_loop)
     p = bench_sub.add_parser(
@@ -77,3 +86,22 @@ def add_parsers(bench_sub: argparse._SubParsersAction) -> None:
     p.add_argument("--batches", type=int, default=200, help="number of timed batches")
     p.add_argument("--json", type=Path, help="also write the rows as JSON")
     p.set_defaults(func=_bench_step)
+    c = bench_sub.add_parser(
+        "cost", help="ESN-vs-PRC compute cost of the controller step",
+        description="Per-step cost of the full compiled controller step (state update, "
+                    "learning, feed-forward, PD, saturation) for prc (n_u 5), esn and esn2 "
+                    "(N = 50..1000), linear and pd, delta 50: median and p99 ns (every "
+                    "step timed inside compiled code), the same step called from Python, "
+                    "the numpy reference and the speed-up, analytic flops, state bytes "
+                    "and the fraction of a 5 ms period. About 2 minutes with defaults.")
+    c.add_argument("--json", type=Path, help="also write the results as JSON")
+    c.add_argument("--out", type=Path, metavar="DIR",
+                   help="write the log-log figure DIR/cost.png (needs matplotlib)")
+    c.add_argument("--quick", action="store_true",
+                   help="far fewer steps (seconds, for tests); figures are rough")
+    c.add_argument("--sizes", default="50,100,200,500,1000",
+                   help="ESN sizes N for esn and esn2 (default 50,100,200,500,1000)")
+    c.add_argument("--steps", type=int, default=100_000, help="timed steps per case")
+    c.add_argument("--steps-large", type=int, default=30_000,
+                   help="timed steps for N >= 1000 (default 30000, to stay near 2 min)")
+    c.set_defaults(func=_bench_cost)

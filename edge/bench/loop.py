@@ -15,11 +15,17 @@ def rss_mb() -> float:
 
 
 def bench_loop(seconds: float, rate_hz: float | None = None, config: str | None = None,
-               method: str | None = None, overrides: dict | None = None) -> dict:
-    """Run the loop for ``seconds`` on a 0.1 Hz 10-50 deg sine; return the figures."""
+               method: str | None = None, overrides: dict | None = None,
+               zenoh: bool = False) -> dict:
+    """Run the loop for ``seconds`` on a 0.1 Hz 10-50 deg sine; return the figures.
+
+    With ``zenoh`` the bridge runs too (telemetry batches and status published, as in
+    service), listening where the configuration says.
+    """
     from edge.runtime.app import EdgeApp
 
     cfg = load_config(config)
+    cfg["zenoh"]["enabled"] = bool(zenoh)
     cfg["hardware"]["backend"] = "sim"
     cfg["hardware"]["sim"]["time_scale"] = 1.0
     if rate_hz is not None:
@@ -47,6 +53,7 @@ def bench_loop(seconds: float, rate_hz: float | None = None, config: str | None 
             "compute_us": {"p50": comp["p50"], "p99": comp["p99"]},
             "rss_mb": rss_mb(), "ready_s": app.ready_s,
             "method": cfg["controller"]["method"], "faults": loop.sup.faults_total,
+            "zenoh": bool(zenoh),
             "scheduling": app.warnings or "as configured"}
 
 

@@ -12,8 +12,11 @@ same weights (the two-reservoir design) in one pass over ``w_r_t``: at large N t
 is bound by the memory traffic of ``W_r``, which it halves.
 
 ``tanh`` is evaluated by ``tanh_vec``, a branch-free tanh that the compiler vectorises
-(within 2 ulp of the C library's; ``tests/test_cost.py``): at N = 50 it takes a quarter of
-a microsecond instead of half, which is a tenth of the whole controller step.
+(within 2 ulp of the C library's; ``tests/test_fast_paths.py``): at N = 50 it takes a
+quarter of a microsecond instead of half, a twelfth of the whole controller step.
+
+The kernels are ``inline="always"``: an array view passed across a compiled call costs
+~30 ns of reference counting, a few per step, which is several percent of a small step.
 """
 
 from __future__ import annotations

@@ -18,6 +18,11 @@ learning update, so a second array would always hold the same numbers.
 
 All state lives in preallocated arrays passed in explicitly (see ``layout``); the step
 allocates nothing. ``ref_win`` holds ``[y^d_k, y^d_{k+1}, ..., y^d_{k+delta}]``.
+
+The helpers, the ESN and most of the RLS kernel are inlined into ``controller_step``
+(``inline="always"``; array views handed across a compiled call cost reference counting).
+numba's cache does not see changes in inlined or called functions of other modules: after
+editing ``rls.py``, ``esn.py`` or ``prc.py`` clear the cache (``NUMBA_CACHE_DIR``).
 """
 
 from __future__ import annotations
@@ -47,7 +52,10 @@ N_CFG = 19
 
 # fst: mutable float64 scalars (also what telemetry reads).
 S_K, S_UBAR, S_UFF, S_EPREV, S_PBAR, S_UFB, S_U, S_PIN = 0, 1, 2, 3, 4, 5, 6, 7
-N_FST = 8
+# S_PRIME != 0: the first feed-forward value is taken as already applied (u_ff_{k-1} :=
+# u_ff_k), so a controller switched in mid-run adds no step to the command (bumpless).
+S_PRIME = 8
+N_FST = 9
 
 # cnt: int64 counters; 0..4 are the RLS counters of ``edge.control.rls``.
 CNT_BAD_INPUT = 5  # non-finite measurement or reference: step held, nothing changed
@@ -146,6 +154,9 @@ def controller_step(cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pre,
         if cfg[C_LEARN] != 0.0:
             _learn(cfg, cnt, w, P, work, xh, x2, yh, uh, k, delta, r, method)
         u_ff = _feedforward(w, work, xh, ref_win, k, delta, r)
+        if fst[S_PRIME] != 0.0:
+            fst[S_UFF] = u_ff
+            fst[S_PRIME] = 0.0
 
     e = ref_win[0] - y_meas
     e_prev = e if k == 0 else fst[S_EPREV]

@@ -98,6 +98,11 @@ class EdgeApp:
         self.recorder: Recorder | None = None
         self.printer = EventPrinter(self.loop)
         self.notifier = Notifier()
+        self.bridge = None
+        if cfg["zenoh"]["enabled"]:
+            from edge.runtime.bridge import ZenohBridge
+
+            self.bridge = ZenohBridge(self)
         self.ready_s = math.nan
         self.warnings: list[str] = []
 
@@ -131,6 +136,8 @@ class EdgeApp:
                 self.recorder = Recorder(self.loop.tel, self.record_path)
                 self.recorder.start()
             self.printer.start()
+            if self.bridge is not None:
+                self.bridge.open()  # zenoh's threads start before the loop raises itself
             loop_cfg = self.cfg["loop"]
             if loop_cfg["realtime"]:
                 self.warnings = setup_realtime(loop_cfg["priority"], loop_cfg["cpu"],
@@ -185,20 +192,24 @@ class EdgeApp:
         return shadow
 
     def _install_watchdog(self) -> None:
+        """Per-cycle services after the valve write: bridge, watchdog, status line."""
         interval = self.notifier.watchdog_interval_s
         status_every = max(1, int(round(1.0 / self.loop.wall_period_s)))
         watchdog_every = (max(1, int(interval / self.loop.wall_period_s))
                           if interval > 0 else 0)
-        notifier = self.notifier
-        if not notifier.enabled:
+        notifier, bridge = self.notifier, self.bridge
+        if not notifier.enabled and bridge is None:
             return
 
         def tick(loop: ControlLoop) -> None:
-            c = loop.cycles
-            if watchdog_every and c % watchdog_every == 0:
-                notifier.watchdog()
-            if c % status_every == 0:
-                notifier.status(self.status_text())
+            if bridge is not None:
+                bridge.service(loop)
+            if notifier.enabled:
+                c = loop.cycles
+                if watchdog_every and c % watchdog_every == 0:
+                    notifier.watchdog()
+                if c % status_every == 0:
+                    notifier.status(self.status_text())
 
         self.loop.on_tick = tick
 
@@ -217,6 +228,8 @@ class EdgeApp:
                 self.hw.deactivate()
         finally:
             self.hw.close()
+            if self.bridge is not None:
+                self.bridge.close()
             self.notifier.stopping()
             if self.recorder is not None:
                 self.recorder.close()

@@ -1,0 +1,407 @@
+"""ESN-vs-PRC compute cost of the controller step (``prc-edge bench cost``).
+
+What is measured, per method and size (delta = 50, the paper's hardware settings):
+
+- ``median_ns``, ``p99_ns``, ``max_ns``: wall time of **one** compiled ``controller_step``
+  call (reservoir state update, RLS learning, feed-forward, PD, saturation), read with
+  ``clock_gettime(CLOCK_MONOTONIC)`` immediately before and after the call *inside* a
+  compiled closed loop. Every step is timed on its own, so p99 is a per-step p99. The
+  figure includes one clock read (``timer_ns``, measured and printed, ~20 ns on x86) and
+  nothing of the plant, which runs outside the timed region.
+- ``python_median_ns``: the same step called from Python (what ``Controller.step`` costs
+  in the edge loop), timed with ``time.perf_counter_ns``; minus ``median_ns`` it is the
+  call overhead.
+- ``numpy_median_ns``: the plain numpy reference (``edge.control.reference``) on the same
+  loop; ``speedup = numpy_median_ns / median_ns``.
+- ``flops`` (``step_flops``) and ``state_bytes`` (every array of ``allocate``, weights
+  included) are analytic; ``period_fraction`` is ``median_ns`` / 5 ms.
+
+The loop closes on a toy first-order pneumatic actuator and reservoir (the one of
+``tests/test_controller_equivalence.py``) tracking a 10-50 deg sine at 0.2 Hz, so every
+step after the first delta learns (``updates`` counts the accepted RLS updates).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numba
+import numpy as np
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
+
+from edge.control.controller import ControllerConfig, allocate
+from edge.control.esn import esn_weights
+from edge.control.kernel import C_DELTA, S_PIN, controller_step, tuple_args
+from edge.control.reference import ReferenceController
+from edge.control.rls import CNT_UPDATES
+
+PERIOD_NS = 5_000_000  #: the hardware control period, 5 ms
+DELTA = 50
+TAPS = 5
+ESN_SIZES = (50, 100, 200, 500, 1000)
+LARGE_N = 1000  #: sizes from this one use ``steps_large`` timed steps
+
+
+@intrinsic
+def _clock_ns(typingctx):
+    """``clock_gettime(CLOCK_MONOTONIC)`` in ns from compiled code (64-bit Linux)."""
+
+    def codegen(context, builder, signature, args):
+        i32, i64 = ir.IntType(32), ir.IntType(64)
+        ts_t = ir.LiteralStructType([i64, i64])  # struct timespec {tv_sec, tv_nsec}
+        fn = builder.module.globals.get("clock_gettime")
+        if fn is None:
+            fn = ir.Function(builder.module, ir.FunctionType(i32, [i32, ts_t.as_pointer()]),
+                             "clock_gettime")
+        ts = builder.alloca(ts_t)
+        builder.call(fn, [ir.Constant(i32, 1), ts])  # 1 = CLOCK_MONOTONIC on Linux
+        zero = ir.Constant(i32, 0)
+        sec = builder.load(builder.gep(ts, [zero, zero]))
+        nsec = builder.load(builder.gep(ts, [zero, ir.Constant(i32, 1)]))
+        return builder.add(builder.mul(sec, ir.Constant(i64, 1_000_000_000)), nsec)
+
+    return types.int64(), codegen
+
+
+@njit(cache=True, nogil=True)
+def clock_overhead_ns(out: np.ndarray) -> None:
+    """Fill ``out`` with the ns between two back-to-back clock reads."""
+    for i in range(out.shape[0]):
+        t0 = _clock_ns()
+        out[i] = _clock_ns() - t0
+
+
+def plant_advance(plant: np.ndarray, u_kpa: float, p_in_cmd_kpa: float) -> None:
+    """Advance the toy plant ``[p_kpa, angle_deg, p_in_kpa, p_out_kpa]`` one period."""
+    plant[0] += 0.15 * (u_kpa - plant[0])
+    plant[1] += 0.2 * (60.0 * math.tanh(plant[0] / 500.0) / math.tanh(0.8) - plant[1])
+    plant[2] += 0.1 * (p_in_cmd_kpa - plant[2])
+    plant[3] = 100.0 + 100.0 * math.tanh(plant[2] / 300.0)
+
+
+_plant_advance = njit(cache=True, nogil=True)(plant_advance)
+
+
+@njit(cache=True, nogil=True)
+def timed_steps(cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pre, ref, noise,
+                plant, k0, t_ns):
+    """Run ``t_ns.shape[0]`` closed-loop steps from step ``k0``; write ns per step.
+
+    ``ref`` is one period of the reference plus delta + 1 samples; ``noise`` is unit
+    Gaussian noise, scaled to 0.2 deg (angle) and 0.3 kPa (pressure).
+    """
+    delta = int(cfg[C_DELTA])
+    m = ref.shape[0] - delta - 1
+    nn = noise.shape[0] - 1
+    for i in range(t_ns.shape[0]):
+        k = k0 + i
+        kr = k % m
+        window = ref[kr:kr + delta + 1]
+        y_meas = plant[1] + 0.2 * noise[k % nn]
+        p_meas = plant[3] + 0.3 * noise[k % nn + 1]
+        t0 = _clock_ns()
+        u = controller_step(cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pre,
+                            window, y_meas, p_meas)
+        t_ns[i] = _clock_ns() - t0
+        _plant_advance(plant, u, fst[S_PIN])
+
+
+def case_config(method: str, n: int) -> ControllerConfig:
+    """The paper's hardware settings (delta 50, n_u 5) for ``method`` at reservoir size n."""
+    if method in ("esn", "esn2"):
+        return ControllerConfig(method=method, lookahead=DELTA, esn_size=n)
+    return ControllerConfig(method=method, lookahead=DELTA, taps=TAPS)
+
+
+def cases(sizes=ESN_SIZES) -> list[tuple[str, int]]:
+    """``(method, n)`` for every benchmarked case, in table order."""
+    return [("pd", 0), ("linear", 0), ("prc", TAPS)] + [(m, n) for m in ("esn", "esn2")
+                                                        for n in sizes]
+
+
+def rls_flops(d: int) -> int:
+    """Flops of one accepted RLS update with regressor size d.
+
+    ``g = P phi`` 2d^2; ``phi.g`` and ``w.phi - t`` 4d; denominator, its inverse and the
+    step 3; ``w -= step g`` 2d; ``sqrt`` + ``h = g sqrt(1/den)`` d + 1;
+    ``P = (P - h h^T) / lambda`` 3d^2 + 1; trace d.
+    """
+    return 5 * d * d + 8 * d + 5
+
+
+def esn_flops(n: int) -> int:
+    """Flops of one ESN state update: ``w_in u`` N, ``W_r x`` 2N^2, ``1 - gamma`` 1,
+    ``(1-gamma) x + gamma tanh(.)`` 3N, tanh N (one operation each)."""
+    return 2 * n * n + 5 * n + 1
+
+
+def step_flops(config: ControllerConfig) -> int:
+    """Analytic floating-point operations of one controller step after the first delta.
+
+    PD 9 (error, P and D terms, incremental law); feed-forward ``w . z`` 2d; RLS
+    ``rls_flops(d)``; ESN ``esn_flops(N)`` (twice for esn2); PRC filter and drive 5.
+    d = r + delta is the regressor size (r = N, n_u or 0). Comparisons (saturation,
+    finiteness checks) and copies are not counted.
+    """
+    pd = 9
+    if config.method == "pd":
+        return pd
+    d = config.state_size + config.lookahead
+    total = pd + 2 * d + rls_flops(d)
+    if config.method == "esn":
+        total += esn_flops(config.esn_size)
+    elif config.method == "esn2":
+        total += 2 * esn_flops(config.esn_size)
+    elif config.method == "prc":
+        total += 5
+    return total
+
+
+def state_bytes(arrays: dict[str, np.ndarray]) -> int:
+    """Bytes of the controller state: every array ``allocate`` returns."""
+    return int(sum(a.nbytes for a in arrays.values()))
+
+
+def _loop_inputs(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    k = np.arange(1000 + DELTA + 1)
+    ref = 30.0 - 20.0 * np.cos(2.0 * np.pi * k / 1000.0)  # 10..50 deg, 0.2 Hz at 200 Hz
+    noise = np.random.default_rng(seed).normal(0.0, 1.0, 4097)
+    return ref, noise
+
+
+def _python_loop(step, ref: np.ndarray, noise: np.ndarray, plant: np.ndarray, k0: int,
+                 n: int, p_in) -> np.ndarray:
+    """Time ``step(window, y, p)`` from Python ``n`` times; return ns per call."""
+    m, nn, t = ref.shape[0] - DELTA - 1, noise.shape[0] - 1, np.empty(n, np.int64)
+    for i in range(n):
+        k = k0 + i
+        kr = k % m
+        window = ref[kr:kr + DELTA + 1]
+        y, p = plant[1] + 0.2 * noise[k % nn], plant[3] + 0.3 * noise[k % nn + 1]
+        t0 = time.perf_counter_ns()
+        u = step(window, y, p)
+        t[i] = time.perf_counter_ns() - t0
+        plant_advance(plant, u, p_in())
+    return t
+
+
+def bench_case(config: ControllerConfig, weights: tuple | None, steps: int, warmup: int,
+               python_steps: int, numpy_steps: int) -> dict:
+    """Time one case; return its result row (see the module docstring)."""
+    w_r_t, w_in = weights if weights is not None else (None, None)
+    arrays = allocate(config, w_r_t, w_in)
+    args = tuple_args(arrays)
+    ref, noise = _loop_inputs()
+    plant = np.array([0.0, 0.0, 0.0, 100.0])
+    timed_steps(*args, ref, noise, plant, 0, np.empty(warmup, np.int64))
+    updates0 = int(arrays["cnt"][CNT_UPDATES])
+    t_ns = np.empty(steps, np.int64)
+    timed_steps(*args, ref, noise, plant, warmup, t_ns)
+    updates = int(arrays["cnt"][CNT_UPDATES]) - updates0
+
+    fst = arrays["fst"]
+    py = _python_loop(lambda win, y, p: controller_step(*args, win, y, p), ref, noise, plant,
+                      warmup + steps, python_steps, lambda: fst[S_PIN])
+
+    w_r = None if w_r_t is None else np.ascontiguousarray(w_r_t.T)
+    rc = ReferenceController(config, w_r, w_in)
+    plant_np = np.array([0.0, 0.0, 0.0, 100.0])
+    _python_loop(rc.step, ref, noise, plant_np, 0, DELTA + 10, lambda: rc.p_in_kpa)
+    ref_t = _python_loop(rc.step, ref, noise, plant_np, DELTA + 10, numpy_steps,
+                         lambda: rc.p_in_kpa)
+
+    median, numpy_median = float(np.median(t_ns)), float(np.median(ref_t))
+    return {
+        "method": config.method, "n": config.state_size, "delta": config.lookahead,
+        "median_ns": median,
+        "p99_ns": float(np.percentile(t_ns, 99)), "flops": step_flops(config),
+        "state_bytes": state_bytes(arrays), "numpy_median_ns": numpy_median,
+        "max_ns": float(t_ns.max()), "steps": steps, "updates": updates,
+        "python_median_ns": float(np.median(py)), "python_steps": python_steps,
+        "numpy_steps": numpy_steps, "speedup": numpy_median / median,
+        "period_fraction": median / PERIOD_NS,
+    }
+
+
+def _cpu_name() -> str:
+    try:  # x86 "model name", some ARM boards "Model"
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith(("model name", "Model")):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown"
+
+
+def run(sizes=ESN_SIZES, steps: int = 100_000, steps_large: int = 30_000,
+        python_steps: int = 20_000, numpy_steps: int = 1000, warmup: int = 2000,
+        progress=None) -> dict:
+    """Benchmark every case; return ``{"results": [...], "ratios": [...], ...}``.
+
+    Sizes N >= ``LARGE_N`` use ``steps_large`` timed steps; N >= 500 use a tenth of the
+    warm-up, a twentieth of the Python-call steps and a tenth of the numpy steps.
+    """
+    timer = np.empty(100_000, np.int64)
+    clock_overhead_ns(timer)
+    clock_overhead_ns(timer)
+    weights: dict[int, tuple] = {}
+    rows = []
+    for method, n in cases(sizes):
+        config = case_config(method, n)
+        if method in ("esn", "esn2") and n not in weights:
+            rng = np.random.RandomState(1234567 * (config.esn_seed + 1))
+            weights[n] = esn_weights(n, config.esn_spectral_radius,
+                                     config.esn_input_scaling, rng)
+        big = n >= 500 and method in ("esn", "esn2")
+        row = bench_case(config, weights.get(n) if method in ("esn", "esn2") else None,
+                         steps_large if n >= LARGE_N and big else steps,
+                         max(warmup // 10 if big else warmup, 2 * DELTA),
+                         max(python_steps // 20 if big else python_steps, 10),
+                         max(numpy_steps // 10 if big else numpy_steps, 10))
+        rows.append(row)
+        if progress is not None:
+            progress(row)
+    return {"results": rows, "ratios": ratios(rows), "timer_ns": float(np.median(timer)),
+            "period_ns": PERIOD_NS,
+            "machine": {"cpu": _cpu_name(), "arch": platform.machine(),
+                        "python": platform.python_version(), "numpy": np.__version__,
+                        "numba": numba.__version__}}
+
+
+def ratios(rows: list[dict]) -> list[dict]:
+    """Median-time ratios esn(N)/prc and esn2(N)/esn(N) at every N."""
+    med = {(r["method"], r["n"]): r["median_ns"] for r in rows}
+    prc = next((v for (m, _), v in med.items() if m == "prc"), math.nan)
+    out = []
+    for (m, n), v in med.items():
+        if m == "esn":
+            out.append({"n": n, "esn_over_prc": v / prc,
+                        "esn2_over_esn": med.get(("esn2", n), math.nan) / v})
+    return out
+
+
+def format_table(doc: dict) -> str:
+    """The printed table, ratios and the statement of what was measured."""
+    lines = [f"{'method':<7}{'n':>5}{'delta':>6}{'median ns':>11}{'p99 ns':>11}{'max ns':>11}"
+             f"{'python ns':>11}{'numpy ns':>11}{'speed-up':>9}{'% of 5 ms':>10}"
+             f"{'flops':>10}{'state KiB':>10}{'steps':>8}"]
+    for r in doc["results"]:
+        lines.append(
+            f"{r['method']:<7}{r['n']:>5}{r['delta']:>6}{r['median_ns']:>11.0f}"
+            f"{r['p99_ns']:>11.0f}{r['max_ns']:>11.0f}{r['python_median_ns']:>11.0f}"
+            f"{r['numpy_median_ns']:>11.0f}{r['speedup']:>8.1f}x"
+            f"{100 * r['period_fraction']:>9.3f}%{r['flops']:>10d}"
+            f"{r['state_bytes'] / 1024:>10.1f}{r['steps']:>8d}")
+    lines.append("")
+    lines.append(f"{'N':>5}{'esn/prc':>10}{'esn2/esn':>10}   (ratios of median ns per step)")
+    for q in doc["ratios"]:
+        lines.append(f"{q['n']:>5}{q['esn_over_prc']:>10.1f}{q['esn2_over_esn']:>10.2f}")
+    steps = ", ".join(str(s) for s in sorted({r["steps"] for r in doc["results"]}))
+    lines += [
+        "",
+        "median/p99/max: one compiled controller_step (reservoir update, RLS learning, "
+        "feed-forward,",
+        "PD, saturation) between two clock_gettime(CLOCK_MONOTONIC) reads in a compiled "
+        "closed loop,",
+        f"every step timed; includes one clock read ({doc['timer_ns']:.0f} ns). python: "
+        "the same step",
+        "called from Python (Controller.step), perf_counter_ns. numpy: "
+        "edge.control.reference.",
+        f"Timed steps per case: {steps} (the fewest for N >= {LARGE_N}), after warm-up.",
+        f"Machine: {doc['machine']['cpu']} ({doc['machine']['arch']}).",
+    ]
+    return "\n".join(lines)
+
+
+# The colours and names of host/plots.py (edge does not import host).
+_COLORS = {"pd": "tab:orange", "linear": "tab:green", "esn": "tab:red", "prc": "tab:blue",
+           "esn2": "tab:purple"}
+_LABELS = {"pd": "PD", "linear": "Linear+PD", "esn": "ESN+PD", "prc": "PRC+PD",
+           "esn2": "2xESN+PD"}
+
+
+def plot(doc: dict, path: Path) -> None:
+    """Log-log figure: ns per step against state memory and against analytic flops."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    for ax, key, xlabel in ((axes[0], "state_bytes", "controller state (bytes)"),
+                            (axes[1], "flops", "floating-point operations per step")):
+        for method in ("pd", "linear", "prc", "esn", "esn2"):
+            rs = [r for r in doc["results"] if r["method"] == method]
+            if not rs:
+                continue
+            x = [r[key] for r in rs]
+            c = _COLORS[method]
+            ax.plot(x, [r["median_ns"] for r in rs], "o-", color=c, label=_LABELS[method])
+            ax.plot(x, [r["p99_ns"] for r in rs], "^", color=c, mfc="none", ms=5)
+            if method == "esn":
+                for r in rs:
+                    ax.annotate(f"N={r['n']}", (r[key], r["median_ns"]), fontsize=7,
+                                xytext=(4, -10), textcoords="offset points")
+        ax.axhline(PERIOD_NS, color="black", linestyle="--", linewidth=1)
+        ax.text(0.02, PERIOD_NS * 1.15, "5 ms control period", fontsize=7,
+                transform=ax.get_yaxis_transform())
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("ns per step (o median, ^ p99)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+    fig.suptitle(f"Controller step cost, delta = {DELTA} ({doc['machine']['cpu']})",
+                 fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def cli_main(args) -> int:
+    """``prc-edge bench cost``: run, print the table, write the JSON and the figure."""
+    try:
+        sizes = tuple(int(v) for v in args.sizes.split(",") if v.strip())
+    except ValueError:
+        sizes = ()
+    if not sizes or any(not 1 <= n <= 5000 for n in sizes):
+        raise SystemExit(f"prc-edge bench cost: --sizes {args.sizes!r}: need integers "
+                         "in 1..5000, comma-separated")
+    if args.steps < 1 or args.steps_large < 1:
+        raise SystemExit(f"prc-edge bench cost: --steps {args.steps} and --steps-large "
+                         f"{args.steps_large} must be >= 1")
+    if args.out is not None:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise SystemExit("prc-edge bench cost: --out needs matplotlib "
+                             "(pip install 'prc-control[host]')") from None
+    kw = (dict(steps=2000, steps_large=200, python_steps=200, numpy_steps=20,
+               warmup=2 * DELTA + 10) if args.quick
+          else dict(steps=args.steps, steps_large=args.steps_large))
+
+    def progress(r: dict) -> None:
+        print(f"{r['method']} n={r['n']}: median {r['median_ns']:.0f} ns, p99 "
+              f"{r['p99_ns']:.0f} ns", file=sys.stderr, flush=True)
+
+    t0 = time.perf_counter()
+    doc = run(sizes, progress=progress, **kw)
+    doc["quick"] = bool(args.quick)
+    doc["wall_s"] = time.perf_counter() - t0
+    print(format_table(doc))
+    print(f"wall time {doc['wall_s']:.1f} s" + (" (--quick: rough figures)" * args.quick))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(doc, indent=2))
+    if args.out is not None:
+        plot(doc, args.out / "cost.png")
+        print(f"figure: {args.out / 'cost.png'}")
+    return 0

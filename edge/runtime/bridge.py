@@ -1,0 +1,328 @@
+"""The zenoh bridge, serviced by the control loop's own thread after each valve write.
+
+No Python callback threads: the reference subscriber and the command queryable deliver
+into zenoh ``RingChannel`` s (filled by zenoh's Rust threads without the GIL), drained
+here with ``try_recv()``; telemetry and status go out with ``put()`` under congestion
+control DROP, so a stalled consumer can never block the loop. All of it runs after the
+cycle's outputs are written, so it delays no valve command (see the README for the
+measurement that chose this over a separate bridge process).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from edge.control.controller import Controller
+from edge.control.kernel import C_KD, C_KP, S_EPREV, S_K, S_PRIME, S_UBAR
+from edge.runtime.supervisor import State
+from edge.runtime.telemetry import FIELDS
+from shared import protocol as P
+from shared.config import cross_checks, merge
+from shared.zenoh_config import make_config
+
+RUNTIME_SECTIONS = ("controller", "supervisor")
+
+
+class ZenohBridge:
+    """References in, telemetry and status out, commands answered, a liveliness token."""
+
+    def __init__(self, app) -> None:
+        self.app = app
+        self.loop = app.loop
+        z = app.cfg["zenoh"]
+        self.z = z
+        self.keys = P.Keys(z["prefix"], app.cfg["device"]["name"])
+        self.rejections = dict.fromkeys((*P.CAUSES, "buffer"), 0)
+        self.references_accepted = 0
+        self.commands_handled = 0
+        self.seq = 0
+        self.published_rows = 0
+        self.dropped_puts = 0
+        self._pending_bench = None
+        self.session = None
+        wall = self.loop.wall_period_s
+        self.status_every = max(1, int(round(z["status_period_s"] / wall)))
+        self.batch = z["telemetry_batch"]
+        self.max_msgs = z["max_messages_per_cycle"]
+
+    def open(self) -> None:
+        import zenoh
+
+        cfg = make_config(self.z["config_file"], "peer", self.z["listen"], self.z["connect"])
+        try:
+            self.session = zenoh.open(cfg)
+        except zenoh.ZError as exc:
+            raise ValueError(f"zenoh: cannot open a session (listen {self.z['listen']}, "
+                             f"connect {self.z['connect']}): {exc}") from None
+        s = self.session
+        drop = zenoh.CongestionControl.DROP
+        self.pub_tel = s.declare_publisher(self.keys.telemetry, encoding="application/msgpack",
+                                           congestion_control=drop)
+        self.pub_status = s.declare_publisher(self.keys.status,
+                                              encoding="application/msgpack",
+                                              congestion_control=drop)
+        self.sub_ref = s.declare_subscriber(self.keys.reference, zenoh.handlers.RingChannel(4096))
+        self.queryable = s.declare_queryable(self.keys.command, zenoh.handlers.RingChannel(64))
+        self.token = s.liveliness().declare_token(self.keys.alive)
+        self.published_rows = self.loop.tel.written
+
+    def close(self) -> None:
+        if self.session is None:
+            return
+        self.publish_telemetry()
+        self.publish_status()
+        for entity in (self.token, self.queryable, self.sub_ref, self.pub_status, self.pub_tel):
+            try:
+                entity.undeclare()
+            except Exception:  # noqa: BLE001 - best effort at shutdown
+                pass
+        self.session.close()
+        self.session = None
+
+    # ---- once per cycle ---------------------------------------------------------------
+    def service(self, loop) -> None:
+        for _ in range(self.max_msgs):
+            sample = self.sub_ref.try_recv()
+            if sample is None:
+                break
+            self._on_reference(sample.payload.to_bytes())
+        for _ in range(self.max_msgs):
+            query = self.queryable.try_recv()
+            if query is None:
+                break
+            self._on_query(query)
+        if self._pending_bench is not None:
+            self._poll_bench()
+        if loop.tel.written - self.published_rows >= self.batch:
+            self.publish_telemetry()
+        if loop.cycles % self.status_every == 0:
+            self.publish_status()
+
+    def _on_reference(self, payload: bytes) -> None:
+        sup = self.loop.sup
+        try:
+            chunk = P.decode_reference(payload, sup.angle_min, sup.angle_max)
+        except P.ProtocolError as exc:
+            self.rejections[exc.cause] += 1
+            return
+        buf = self.loop.ref
+        if buf.put(chunk.start, chunk.samples) == 0 and chunk.samples.shape[0]:
+            self.rejections["buffer"] += 1
+            return
+        if chunk.end is not None:
+            buf.set_end(chunk.end)
+        self.references_accepted += 1
+
+    def publish_telemetry(self) -> None:
+        tel = self.loop.tel
+        end = tel.written
+        start = max(self.published_rows, end - tel.capacity)
+        if end <= start:
+            return
+        idx = np.arange(start, end) % tel.capacity
+        payload = P.encode_telemetry(self.seq, FIELDS, tel.rows[idx])
+        try:
+            self.pub_tel.put(payload)
+        except Exception:  # noqa: BLE001 - a transport error must not stop the loop
+            self.dropped_puts += 1
+        self.seq += 1
+        self.published_rows = end
+
+    def status(self) -> dict:
+        loop, sup = self.loop, self.loop.sup
+        return {"device": self.keys.device, "state": sup.state.name, "fault": sup.fault.name,
+                "fault_detail": sup.fault_detail, "fault_cycle": sup.fault_cycle,
+                "cycle": loop.cycles, "ref_index": loop.k_ref,
+                "buffer_level": loop.ref.level(loop.k_ref),
+                "buffer_capacity": loop.ref.capacity, "buffer_highest": loop.ref.highest,
+                "method": loop.ctrl.config.method, "kp": loop.ctrl.config.kp,
+                "kd": loop.ctrl.config.kd, "overruns": loop.overruns,
+                "lateness_p99_us": _finite(loop.lateness.percentile(99.0)),
+                "lateness_max_us": loop.lateness.max_us,
+                "telemetry_seq": self.seq, "rejections": dict(self.rejections),
+                "references_accepted": self.references_accepted,
+                "completed_runs": loop.completed_runs, "rls_resets": loop.rls_resets,
+                "rate_hz": self.app.cfg["loop"]["rate_hz"], "time_scale": self.app.time_scale}
+
+    def publish_status(self) -> None:
+        try:
+            self.pub_status.put(P.encode_status(self.status()))
+        except Exception:  # noqa: BLE001
+            self.dropped_puts += 1
+
+    # ---- commands -----------------------------------------------------------------------
+    def _on_query(self, query) -> None:
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        try:
+            cmd, args = P.decode_command(payload)
+        except P.ProtocolError as exc:
+            self.rejections[exc.cause] += 1
+            self._answer(query, P.encode_reply(False, error=str(exc), cause=exc.cause))
+            return
+        if cmd == "bench":
+            self._start_bench(query, args)  # answered (and dropped) when the child ends
+            return
+        try:
+            result = self._run(cmd, args)
+        except CommandError as exc:
+            self._answer(query, P.encode_reply(False, error=str(exc), cause="range"))
+            return
+        self.commands_handled += 1
+        self._answer(query, P.encode_reply(True, result))
+        self.publish_status()
+
+    def _answer(self, query, payload: bytes) -> None:
+        try:
+            query.reply(self.keys.command, payload)
+        finally:
+            query.drop()
+
+    def _run(self, cmd: str, args: dict) -> dict:
+        loop, sup = self.loop, self.loop.sup
+        simple = {"arm": loop.arm, "start": loop.start, "stop": sup.stop,
+                  "disarm": sup.disarm, "reset": sup.reset}
+        if cmd in simple:
+            err = simple[cmd]()
+            if err:
+                raise CommandError(err)
+            return self.status()
+        if cmd == "status":
+            return self.status()
+        if cmd == "get_config":
+            return {"config": _jsonable(self.app.cfg)}
+        if cmd == "set_gains":
+            return self._set_gains(args)
+        if cmd == "set_method":
+            return self._set_method(args)
+        if cmd == "set_config":
+            return self._set_config(args["changes"])
+        raise CommandError(f"{cmd}: not handled")
+
+    def _set_gains(self, args: dict) -> dict:
+        """Gains change in place: the incremental law makes it bumpless."""
+        app, ctrl = self.app, self.loop.ctrl
+        app.ctrl_config = app.ctrl_config.replace(**args)
+        cfg = ctrl.arrays["cfg"]
+        if "kp" in args:
+            cfg[C_KP] = args["kp"]
+        if "kd" in args:
+            cfg[C_KD] = args["kd"]
+        ctrl.config = ctrl.config.replace(**args)
+        return self.status()
+
+    def _set_method(self, args: dict) -> dict:
+        """A new controller; while running, it starts from the command being applied."""
+        app, loop = self.app, self.loop
+        try:
+            app.ctrl_config = app.ctrl_config.replace(**args)
+        except ValueError as exc:
+            raise CommandError(str(exc)) from None
+        app.cfg["controller"]["method"] = args["method"]
+        old = loop.ctrl
+        new = Controller(app.ctrl_config)
+        if loop.sup.state == State.RUNNING:
+            # Bumpless: ubar_{k-1} and e~_{k-1} carry over, and the new readout's first
+            # feed-forward value counts as already applied: only its changes act.
+            fst = new.arrays["fst"]
+            fst[S_UBAR] = old.command_kpa
+            fst[S_EPREV] = old.arrays["fst"][S_EPREV]
+            fst[S_K] = 0.0
+            fst[S_PRIME] = 1.0
+        loop.ctrl = new
+        return self.status()
+
+    def _set_config(self, changes: dict) -> dict:
+        if self.loop.sup.state == State.RUNNING:
+            raise CommandError("set_config: not while RUNNING (stop first)")
+        bad = [k for k in changes if k not in RUNTIME_SECTIONS]
+        if bad:
+            raise CommandError(f"set_config: section(s) {', '.join(map(str, bad))} cannot "
+                               f"change at run time (only {', '.join(RUNTIME_SECTIONS)}); "
+                               f"edit the file and restart")
+        trial = copy.deepcopy(self.app.cfg)
+        problems = merge(trial, changes) or cross_checks(trial)
+        if problems:
+            raise CommandError("set_config: " + "; ".join(problems))
+        from edge.runtime.app import controller_config
+        from edge.runtime.supervisor import Supervisor
+
+        try:
+            ctrl_config = controller_config(trial)
+        except ValueError as exc:
+            raise CommandError(f"set_config: {exc}") from None
+        self.app.cfg.update(trial)
+        self.app.ctrl_config = ctrl_config
+        old = self.loop.sup
+        sup = Supervisor(trial["supervisor"], self.app.period_s,
+                         trial["loop"]["max_consecutive_overruns"])
+        sup.state, sup.fault, sup.fault_detail = old.state, old.fault, old.fault_detail
+        sup.fault_cycle, sup.faults_total = old.fault_cycle, old.faults_total
+        self.loop.sup = sup
+        self.loop.rls_policy = trial["supervisor"]["rls_policy"]
+        self.loop.weight_limit = trial["supervisor"]["rls_weight_limit"]
+        self.loop.ctrl = Controller(ctrl_config)
+        return {"config": _jsonable(self.app.cfg)}
+
+    # ---- benchmark in a child process (the loop keeps running) -------------------------
+    def _start_bench(self, query, args: dict) -> None:
+        if self._pending_bench is not None:
+            self._answer(query, P.encode_reply(False, error="bench: already running",
+                                               cause="range"))
+            return
+        out = tempfile.NamedTemporaryFile(suffix=".json", delete=False)
+        out.close()
+        cmd = [sys.executable, "-m", "edge.cli", "bench", "cost", "--json", out.name]
+        if args.get("quick", True):
+            cmd.append("--quick")
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                env={**os.environ, "PRC_BENCH_CHILD": "1"})
+        # The query must outlive this call: keep it; zenoh answers when we reply.
+        self._pending_bench = (query, proc, out.name, time.monotonic())
+
+    def _poll_bench(self) -> None:
+        query, proc, path, t0 = self._pending_bench
+        if proc.poll() is None:
+            return
+        import json
+
+        self._pending_bench = None
+        try:
+            if proc.returncode == 0:
+                with open(path) as fh:
+                    result = json.load(fh)
+                result["wall_s"] = time.monotonic() - t0
+                self._answer(query, P.encode_reply(True, result))
+            else:
+                err = proc.stderr.read().decode(errors="replace")[-500:] if proc.stderr else ""
+                self._answer(query, P.encode_reply(
+                    False, error=f"bench failed ({proc.returncode}): {err}", cause="range"))
+        finally:
+            os.unlink(path)
+
+
+class CommandError(Exception):
+    """A command that is valid but not allowed now; the message says why."""
+
+
+def _finite(x: float) -> float:
+    return float(x) if math.isfinite(x) else -1.0
+
+
+def _jsonable(cfg: dict) -> dict:
+    out = {}
+    for k, v in cfg.items():
+        if isinstance(v, dict):
+            out[k] = _jsonable(v)
+        elif isinstance(v, float) and not math.isfinite(v):
+            out[k] = str(v)
+        else:
+            out[k] = v
+    return out

@@ -1,0 +1,91 @@
+"""A host-side client of one or more edges over zenoh (used by every prc-host tool)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from shared import protocol as P
+from shared.zenoh_config import make_config
+
+DEFAULT_CONNECT = ["tcp/127.0.0.1:7447"]
+
+
+class CommandFailed(RuntimeError):
+    """The edge refused a command (the message is the edge's) or did not answer."""
+
+
+def open_session(config_file: str = "", connect: list[str] | None = None,
+                 mode: str = "peer", listen: list[str] | None = None):
+    """Open a zenoh session for a host tool (a loopback peer of the edge by default)."""
+    import zenoh
+
+    if not config_file and not connect and not listen:
+        connect = DEFAULT_CONNECT
+    try:
+        return zenoh.open(make_config(config_file, mode, listen, connect))
+    except zenoh.ZError as exc:
+        raise SystemExit(f"zenoh: cannot open a session ({config_file or connect}): {exc}") \
+            from None
+
+
+class EdgeClient:
+    """Commands, references and status of one device."""
+
+    def __init__(self, session, device: str, prefix: str = P.DEFAULT_PREFIX) -> None:
+        self.session = session
+        self.keys = P.Keys(prefix, device)
+        self.ref_pub = session.declare_publisher(self.keys.reference,
+                                                 encoding="application/msgpack")
+
+    def command(self, cmd: str, timeout_s: float = 5.0, **args) -> dict:
+        """Send a command; return its ``result`` or raise ``CommandFailed``."""
+        payload = P.encode_command(cmd, **args)
+        for reply in self.session.get(self.keys.command, payload=payload, timeout=timeout_s):
+            if reply.ok is None:
+                raise CommandFailed(f"{self.keys.device} {cmd}: {reply.err.payload.to_bytes()!r}")
+            msg = P.decode_reply(reply.ok.payload.to_bytes())
+            if not msg["ok"]:
+                raise CommandFailed(f"{self.keys.device} {cmd}: {msg['error']}")
+            return msg["result"]
+        raise CommandFailed(f"{self.keys.device} {cmd}: no answer within {timeout_s:g} s "
+                            f"(is the edge running and reachable?)")
+
+    def wait_alive(self, timeout_s: float = 30.0) -> bool:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            for reply in self.session.liveliness().get(self.keys.alive, timeout=0.5):
+                if reply.ok is not None:
+                    return True
+            time.sleep(0.1)
+        return False
+
+    def send_reference(self, start: int, samples_deg: np.ndarray, end: int | None = None) -> None:
+        self.ref_pub.put(P.encode_reference(start, samples_deg, end))
+
+    def stream(self, samples_deg: np.ndarray, chunk: int = 200, ahead: int = 2000,
+               poll_s: float = 0.02, on_progress=None, should_stop=None) -> None:
+        """Stream a whole reference, keeping ``ahead`` samples buffered on the edge.
+
+        Pacing follows the edge's reported buffer level (``status``), so the edge's
+        sample clock, not the host's, sets the rate: faster-than-real-time simulated
+        edges are fed as fast as they consume.
+        """
+        n = samples_deg.shape[0]
+        ahead = max(ahead, chunk)
+        sent = 0
+        while True:
+            st = self.command("status")
+            consumed = st["ref_index"]
+            while sent < n and sent - consumed < ahead:
+                m = min(chunk, n - sent)
+                self.send_reference(sent, samples_deg[sent:sent + m], end=n)
+                sent += m
+            if on_progress is not None:
+                on_progress(consumed, n, st)
+            if st["state"] != "RUNNING" and consumed > 0:
+                return
+            if should_stop is not None and should_stop():
+                return
+            time.sleep(poll_s)

@@ -1,0 +1,267 @@
+"""``prc-host send | experiment | demo``: driving edges over zenoh."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from host.client import CommandFailed, EdgeClient, open_session
+from host.simulate import experiment as ex
+from shared import references as R
+
+
+def add_connection_args(p: argparse.ArgumentParser, device: bool = True) -> None:
+    p.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="zenoh endpoint of the edge or router (repeatable; default "
+                        "tcp/127.0.0.1:7447)")
+    p.add_argument("--zenoh-config", metavar="FILE", default="",
+                   help="zenoh JSON5 configuration (e.g. deploy/zenoh/host-client.json5)")
+    p.add_argument("--prefix", default="prc", help="key prefix (default prc)")
+    if device:
+        p.add_argument("--device", default="edge-1", help="device name (default edge-1)")
+
+
+def make_reference(spec: str, duration_s: float, period_s: float = 5e-3) -> np.ndarray:
+    """``sine:freq=,min=,max=`` | ``step:at=,low=,high=`` | ``lorenz:component=,min=,max=``
+    | ``complex[:min=,max=]`` | ``csv:PATH`` (deg, one sample per period)."""
+    kind, _, rest = spec.partition(":")
+    n = int(round(duration_s / period_s))
+    if kind == "csv":
+        from edge.runtime.reference_buffer import load_csv_reference
+
+        return load_csv_reference(rest)
+    params: dict[str, float | str] = {}
+    for item in filter(None, rest.split(",")):
+        key, _, value = item.partition("=")
+        try:
+            params[key.strip()] = float(value)
+        except ValueError:
+            params[key.strip()] = value.strip()
+    allowed = {"sine": {"freq", "min", "max"}, "step": {"at", "low", "high"},
+               "lorenz": {"component", "min", "max"}, "complex": {"min", "max"}}
+    if kind not in allowed:
+        raise ValueError(f"--reference {spec!r}: kind must be sine, step, lorenz, complex "
+                         f"or csv")
+    unknown = set(params) - allowed[kind]
+    if unknown:
+        raise ValueError(f"--reference {spec!r}: unknown key(s) {', '.join(sorted(unknown))}; "
+                         f"{kind} takes {', '.join(sorted(allowed[kind]))}")
+    if kind == "sine":
+        return R.sine_deg(n, float(params.get("freq", 0.1)), float(params.get("min", 10.0)),
+                          float(params.get("max", 50.0)), period_s)
+    if kind == "step":
+        at = int(round(float(params.get("at", 5.0)) / period_s))
+        return R.step(n, at, float(params.get("low", 10.0)), float(params.get("high", 40.0)))
+    if kind == "lorenz":
+        return R.lorenz63(n, period_s, str(params.get("component", "z")),
+                          float(params.get("min", 10.0)), float(params.get("max", 50.0)))
+    return R.complex_deg(n, float(params.get("min", 10.0)), float(params.get("max", 50.0)),
+                         period_s)
+
+
+# ---- send -------------------------------------------------------------------------------
+SEND_HELP = """\
+Stream a reference to one edge: arm, send the first chunks, start, keep the edge's
+buffer ahead of its consumption (paced by its reported buffer level), and return when
+the reference has run out (the edge then vents by itself and stays ARMED).
+
+References (deg, one sample per 5 ms period):
+  sine:freq=0.1,min=10,max=50     step:at=5,low=10,high=40     complex:min=10,max=50
+  lorenz:component=z,min=10,max=50     csv:PATH (first column)
+"""
+
+
+def _send(args: argparse.Namespace) -> int:
+    try:
+        ref = make_reference(args.reference, args.duration)
+    except ValueError as exc:
+        raise SystemExit(f"prc-host send: {exc}") from None
+    session = open_session(args.zenoh_config, args.connect)
+    try:
+        client = EdgeClient(session, args.device, args.prefix)
+        if args.reset:
+            client.command("reset")
+        st = client.command("status")
+        if st["state"] == "RUNNING":
+            client.command("stop")
+        if st["state"] in ("RUNNING", "ARMED"):
+            client.command("disarm")
+        client.command("arm")
+        client.send_reference(0, ref[:2000], end=ref.shape[0])
+        client.command("start")
+
+        tty = sys.stderr.isatty()
+        last = [-1]
+
+        def show(consumed, n, st):
+            pct = 100 * consumed // max(1, n)
+            if tty or pct // 10 != last[0]:
+                last[0] = pct // 10
+                head, tail = ("\r", "   ") if tty else ("", "\n")
+                sys.stderr.write(f"{head}[send] {args.device}: {consumed}/{n} samples, "
+                                 f"buffer {st['buffer_level']}, state {st['state']}{tail}")
+                sys.stderr.flush()
+            if st["state"] == "FAULT":
+                raise CommandFailed(f"edge faulted: {st['fault']}: {st['fault_detail']}")
+
+        client.stream(ref, on_progress=show)
+        sys.stderr.write("\n")
+        if args.disarm:
+            client.command("disarm")
+        print(f"sent {ref.shape[0]} samples to {args.device}; state "
+              f"{client.command('status')['state']}")
+    except CommandFailed as exc:
+        print(f"prc-host send: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        session.close()
+    return 0
+
+
+# ---- experiment -------------------------------------------------------------------------
+def _experiment(args: argparse.Namespace) -> int:
+    from host import net_experiment
+    from host.simulate.experiment_cli import _split, write_figures
+
+    refs = _split(args.references, "--references", ex.REFERENCES)
+    methods = _split(args.methods, "--methods", ex.METHODS)
+    if not args.duration > ex.SKIP_S:
+        raise SystemExit(f"prc-host experiment: --duration {args.duration}: must exceed "
+                         f"{ex.SKIP_S:g} s")
+    session = open_session(args.zenoh_config, args.connect)
+    try:
+        client = EdgeClient(session, args.device, args.prefix)
+        if not client.wait_alive(args.wait):
+            print(f"prc-host experiment: no edge {args.device!r} alive under "
+                  f"{args.prefix}/ within {args.wait:g} s", file=sys.stderr)
+            return 1
+        result = net_experiment.run_experiment(client, session, refs, methods, args.duration)
+    except CommandFailed as exc:
+        print(f"prc-host experiment: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        session.close()
+    print(ex.format_table(result).replace("Experiment in simulation", "Experiment over zenoh"))
+    print(f"telemetry batches lost: {result['telemetry_lost']}")
+    if args.json:
+        doc = ex.to_json(result)
+        doc["telemetry_lost"] = result["telemetry_lost"]
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(doc, indent=2))
+        print(f"wrote {args.json}")
+    if args.out:
+        write_figures(result, args.out, "network")
+        print(f"wrote figures and traces to {args.out}/")
+    return 0
+
+
+def add_experiment_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--references", default=",".join(ex.REFERENCES), metavar="LIST")
+    p.add_argument("--methods", default=",".join(ex.METHODS), metavar="LIST")
+    p.add_argument("--duration", type=float, default=ex.DURATION_S, metavar="S",
+                   help="seconds of reference per run (default 60)")
+    p.add_argument("--json", type=Path, metavar="PATH", help="metrics as JSON")
+    p.add_argument("--out", type=Path, metavar="DIR", help="figures and CSV traces")
+
+
+# ---- demo ---------------------------------------------------------------------------------
+DEMO_CONFIG = """\
+[device]
+name = "demo"
+[loop]
+realtime = false
+max_consecutive_overruns = 0
+[supervisor]
+reference_timeout_s = 5.0
+[hardware.sim]
+time_scale = {time_scale}
+seed = 0
+[zenoh]
+listen = ["tcp/127.0.0.1:{port}"]
+"""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _demo(args: argparse.Namespace) -> int:
+    """Start a simulated edge, run the experiment over zenoh against it, stop it."""
+    port = free_port()
+    tmp = Path(tempfile.mkdtemp(prefix="prc-demo-"))
+    cfg = tmp / "edge.toml"
+    cfg.write_text(DEMO_CONFIG.format(time_scale=args.time_scale, port=port))
+    print(f"[demo] starting a simulated edge (time_scale {args.time_scale:g}) on "
+          f"tcp/127.0.0.1:{port}", file=sys.stderr)
+    edge = subprocess.Popen([sys.executable, "-m", "edge.cli", "run", "--config", str(cfg)],
+                            stdout=subprocess.DEVNULL, stderr=open(tmp / "edge.log", "w"),
+                            env={**os.environ})
+    t0 = time.perf_counter()
+    rc = 1
+    try:
+        ns = argparse.Namespace(connect=[f"tcp/127.0.0.1:{port}"], zenoh_config="",
+                                prefix="prc", device="demo", references=args.references,
+                                methods=args.methods, duration=args.duration,
+                                json=args.out / "experiment.json", out=args.out, wait=120.0)
+        rc = _experiment(ns)
+    finally:
+        edge.terminate()
+        try:
+            edge.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            edge.kill()
+        log = (tmp / "edge.log").read_text()
+        print(f"[demo] edge stopped (exit {edge.returncode}); its log:\n" +
+              "\n".join("  " + line for line in log.splitlines()[-4:]), file=sys.stderr)
+    print(f"demo wall time {time.perf_counter() - t0:.1f} s; outputs in {args.out}/")
+    return rc if edge.returncode == 0 else (rc or 1)
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("send", help="stream a reference to an edge", description=SEND_HELP,
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog="example: prc-host send --device edge-1 --reference "
+                              "sine:freq=0.2,min=10,max=50 --duration 30")
+    add_connection_args(p)
+    p.add_argument("--reference", required=True, metavar="SPEC")
+    p.add_argument("--duration", type=float, default=60.0, metavar="S")
+    p.add_argument("--reset", action="store_true", help="reset a latched fault first")
+    p.add_argument("--disarm", action="store_true", help="disarm when the reference ends")
+    p.set_defaults(func=_send)
+
+    e = sub.add_parser(
+        "experiment", help="the paper's experiment over zenoh against a running edge",
+        description="For each reference and method: switch the edge's method, arm, stream, "
+                    "record the telemetry, disarm; RMSE of the measured angle after 10 s; "
+                    "the table beside the paper's Table I; figures; --json of the shape of "
+                    "`prc-host simulate experiment`.",
+        epilog="example: prc-host experiment --device edge-1 --methods linear,prc "
+               "--references sine_0.1hz --out results/")
+    add_connection_args(e)
+    add_experiment_args(e)
+    e.add_argument("--wait", type=float, default=30.0, metavar="S",
+                   help="seconds to wait for the edge to appear (default 30)")
+    e.set_defaults(func=_experiment)
+
+    d = sub.add_parser(
+        "demo", help="the main job: a simulated edge + the experiment over zenoh",
+        description="Start a simulated edge process (sim backend, faster than real time), "
+                    "run `prc-host experiment` against it over zenoh on loopback, print "
+                    "the table beside the paper's Table I, write figures to --out, stop "
+                    "the edge cleanly.")
+    add_experiment_args(d)
+    d.set_defaults(out=Path("demo-output"))
+    d.add_argument("--time-scale", type=float, default=20.0, metavar="X",
+                   help="simulated seconds per wall second (default 20)")
+    d.set_defaults(func=_demo)

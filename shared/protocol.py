@@ -1,0 +1,289 @@
+"""The wire protocol between host and edge: key layout and msgpack messages.
+
+Every message is a msgpack map with ``"v": SCHEMA_VERSION``. Decoders are strict: a
+message with a wrong type, length, range, a non-finite number, an unknown field or command,
+an oversize payload or another schema version raises ``ProtocolError`` whose ``cause`` is
+one of ``CAUSES`` (the edge counts rejections by cause). ``docs/protocol.md`` documents
+every key, field, unit and error.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import msgpack
+import numpy as np
+
+SCHEMA_VERSION = 1
+DEFAULT_PREFIX = "prc"
+MAX_MESSAGE_BYTES = 256 * 1024
+MAX_REFERENCE_SAMPLES = 8192
+MAX_INDEX = 2 ** 53
+CAUSES = ("malformed", "too_large", "schema_version", "type", "unknown_field",
+          "missing_field", "range", "non_finite", "length", "unknown_command")
+COMMANDS = ("status", "arm", "start", "stop", "disarm", "reset", "set_method", "set_gains",
+            "get_config", "set_config", "bench")
+
+
+class ProtocolError(ValueError):
+    """A rejected message: ``cause`` (one of CAUSES) and a specific message."""
+
+    def __init__(self, cause: str, message: str) -> None:
+        assert cause in CAUSES, cause
+        self.cause = cause
+        super().__init__(f"{cause}: {message}")
+
+
+# ---- keys ---------------------------------------------------------------------------------
+def check_chunk(name: str, what: str) -> str:
+    if not name or not all(c.isalnum() or c in "-_" for c in name):
+        raise ValueError(f"{what} {name!r}: use letters, digits, '-' and '_' only")
+    return name
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Key expressions of one device: ``<prefix>/<device>/<topic>``."""
+
+    prefix: str
+    device: str
+
+    def __post_init__(self) -> None:
+        for part in self.prefix.split("/"):
+            check_chunk(part, "prefix chunk")
+        check_chunk(self.device, "device name")
+
+    def _k(self, topic: str) -> str:
+        return f"{self.prefix}/{self.device}/{topic}"
+
+    @property
+    def reference(self) -> str:
+        return self._k("reference")
+
+    @property
+    def telemetry(self) -> str:
+        return self._k("telemetry")
+
+    @property
+    def status(self) -> str:
+        return self._k("status")
+
+    @property
+    def command(self) -> str:
+        return self._k("command")
+
+    @property
+    def alive(self) -> str:
+        return self._k("alive")
+
+
+def wildcard(prefix: str, topic: str) -> str:
+    """``<prefix>/*/<topic>``: the topic of every device."""
+    return f"{prefix}/*/{topic}"
+
+
+# ---- generic decoding -----------------------------------------------------------------------
+def _unpack(payload: bytes, what: str) -> dict:
+    if len(payload) > MAX_MESSAGE_BYTES:
+        raise ProtocolError("too_large", f"{what}: {len(payload)} bytes > {MAX_MESSAGE_BYTES}")
+    try:
+        msg = msgpack.unpackb(payload, raw=False, strict_map_key=True,
+                              max_bin_len=MAX_MESSAGE_BYTES)
+    except (ValueError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError,
+            TypeError) as exc:
+        raise ProtocolError("malformed", f"{what}: not msgpack ({exc})") from None
+    if not isinstance(msg, dict):
+        raise ProtocolError("type", f"{what}: expected a map, got {type(msg).__name__}")
+    v = msg.get("v")
+    if v != SCHEMA_VERSION:
+        raise ProtocolError("schema_version", f"{what}: schema version {v!r}, this edge "
+                                              f"speaks {SCHEMA_VERSION}")
+    return msg
+
+
+def _fields(msg: dict, what: str, required: set, optional: set) -> None:
+    unknown = set(msg) - required - optional - {"v"}
+    if unknown:
+        raise ProtocolError("unknown_field", f"{what}: unknown field(s) "
+                                             f"{', '.join(sorted(map(str, unknown)))}")
+    missing = required - set(msg)
+    if missing:
+        raise ProtocolError("missing_field", f"{what}: missing {', '.join(sorted(missing))}")
+
+
+def _int(msg: dict, key: str, what: str, lo: int = 0, hi: int = MAX_INDEX) -> int:
+    v = msg[key]
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise ProtocolError("type", f"{what}.{key}: expected an integer, got {type(v).__name__}")
+    if not lo <= v <= hi:
+        raise ProtocolError("range", f"{what}.{key}: {v} outside [{lo}, {hi}]")
+    return v
+
+
+def _float(v, what: str, lo: float = -1e9, hi: float = 1e9) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ProtocolError("type", f"{what}: expected a number, got {type(v).__name__}")
+    v = float(v)
+    if not math.isfinite(v):
+        raise ProtocolError("non_finite", f"{what}: {v} is not finite")
+    if not lo <= v <= hi:
+        raise ProtocolError("range", f"{what}: {v:g} outside [{lo:g}, {hi:g}]")
+    return v
+
+
+def _pack(msg: dict) -> bytes:
+    return msgpack.packb({"v": SCHEMA_VERSION, **msg}, use_bin_type=True)
+
+
+# ---- reference ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ReferenceChunk:
+    start: int                 #: index of the first sample (0 = first sample of the run)
+    samples: np.ndarray        #: float64 deg
+    end: int | None = None     #: total number of samples of the run, when known
+
+
+def encode_reference(start: int, samples_deg: np.ndarray, end: int | None = None) -> bytes:
+    """``samples`` go as ``bin``: little-endian IEEE-754 float64, one per control period."""
+    msg = {"start": int(start),
+           "samples": np.ascontiguousarray(samples_deg, dtype="<f8").tobytes()}
+    if end is not None:
+        msg["end"] = int(end)
+    return _pack(msg)
+
+
+def decode_reference(payload: bytes, lo_deg: float = -360.0,
+                     hi_deg: float = 360.0) -> ReferenceChunk:
+    what = "reference"
+    msg = _unpack(payload, what)
+    _fields(msg, what, {"start", "samples"}, {"end"})
+    start = _int(msg, "start", what)
+    raw = msg["samples"]
+    if not isinstance(raw, bytes):
+        raise ProtocolError("type", f"{what}.samples: expected bin (float64 LE), "
+                                    f"got {type(raw).__name__}")
+    if len(raw) % 8:
+        raise ProtocolError("length", f"{what}.samples: {len(raw)} bytes is not a whole "
+                                      f"number of float64")
+    n = len(raw) // 8
+    if not 1 <= n <= MAX_REFERENCE_SAMPLES:
+        raise ProtocolError("length", f"{what}.samples: {n} samples, expected 1.."
+                                      f"{MAX_REFERENCE_SAMPLES}")
+    samples = np.frombuffer(raw, dtype="<f8")
+    if not np.all(np.isfinite(samples)):
+        bad = int(np.flatnonzero(~np.isfinite(samples))[0])
+        raise ProtocolError("non_finite", f"{what}.samples[{bad}] = {samples[bad]}")
+    if samples.min() < lo_deg or samples.max() > hi_deg:
+        raise ProtocolError("range", f"{what}.samples: {samples.min():g}..{samples.max():g} "
+                                     f"deg outside [{lo_deg:g}, {hi_deg:g}]")
+    end = None
+    if "end" in msg:
+        end = _int(msg, "end", what, 1)
+        if end < start + n:
+            raise ProtocolError("range", f"{what}.end {end} < start + samples {start + n}")
+    return ReferenceChunk(start, samples, end)
+
+
+# ---- commands -------------------------------------------------------------------------------
+GAIN_MAX = 1e6
+METHODS = ("pd", "linear", "esn", "prc", "esn2")
+
+
+def encode_command(cmd: str, **args) -> bytes:
+    return _pack({"cmd": cmd, "args": args})
+
+
+def decode_command(payload: bytes) -> tuple[str, dict]:
+    what = "command"
+    msg = _unpack(payload, what)
+    _fields(msg, what, {"cmd"}, {"args"})
+    cmd = msg["cmd"]
+    if not isinstance(cmd, str):
+        raise ProtocolError("type", f"{what}.cmd: expected a string")
+    if cmd not in COMMANDS:
+        raise ProtocolError("unknown_command", f"{what}.cmd {cmd!r}: choose from "
+                                               f"{', '.join(COMMANDS)}")
+    args = msg.get("args", {})
+    if not isinstance(args, dict):
+        raise ProtocolError("type", f"{what}.args: expected a map")
+    return cmd, _check_args(cmd, args)
+
+
+def _check_args(cmd: str, args: dict) -> dict:
+    what = f"command {cmd}"
+    if cmd in ("status", "arm", "start", "stop", "disarm", "reset", "get_config"):
+        _fields(args, what, set(), set())
+        return {}
+    if cmd == "set_gains":
+        _fields(args, what, set(), {"kp", "kd"})
+        return {k: _float(v, f"{what}.{k}", 0.0, GAIN_MAX) for k, v in args.items()}
+    if cmd == "set_method":
+        _fields(args, what, {"method"}, {"kp", "kd"})
+        if args["method"] not in METHODS:
+            raise ProtocolError("range", f"{what}.method {args['method']!r}: choose from "
+                                         f"{', '.join(METHODS)}")
+        out = {"method": args["method"]}
+        out.update({k: _float(args[k], f"{what}.{k}", 0.0, GAIN_MAX)
+                    for k in ("kp", "kd") if k in args})
+        return out
+    if cmd == "set_config":
+        _fields(args, what, {"changes"}, set())
+        if not isinstance(args["changes"], dict):
+            raise ProtocolError("type", f"{what}.changes: expected a map of sections")
+        return {"changes": args["changes"]}  # validated against the schema by the edge
+    if cmd == "bench":
+        _fields(args, what, set(), {"quick"})
+        quick = args.get("quick", True)
+        if not isinstance(quick, bool):
+            raise ProtocolError("type", f"{what}.quick: expected a boolean")
+        return {"quick": quick}
+    raise ProtocolError("unknown_command", f"{cmd!r}")
+
+
+def encode_reply(ok: bool, result: dict | None = None, error: str = "",
+                 cause: str = "") -> bytes:
+    msg: dict = {"ok": ok}
+    if ok:
+        msg["result"] = result or {}
+    else:
+        msg["error"] = error
+        msg["cause"] = cause
+    return _pack(msg)
+
+
+def decode_reply(payload: bytes) -> dict:
+    msg = _unpack(payload, "reply")
+    _fields(msg, "reply", {"ok"}, {"result", "error", "cause"})
+    return msg
+
+
+# ---- telemetry and status ---------------------------------------------------------------
+def encode_telemetry(seq: int, fields: tuple[str, ...], rows: np.ndarray) -> bytes:
+    """``rows``: (n, len(fields)) float64, sent as bin, little-endian, row-major."""
+    return _pack({"seq": int(seq), "fields": list(fields), "n": int(rows.shape[0]),
+                  "rows": np.ascontiguousarray(rows, dtype="<f8").tobytes()})
+
+
+def decode_telemetry(payload: bytes) -> tuple[int, list[str], np.ndarray]:
+    what = "telemetry"
+    msg = _unpack(payload, what)
+    _fields(msg, what, {"seq", "fields", "n", "rows"}, set())
+    seq = _int(msg, "seq", what)
+    n = _int(msg, "n", what, 0, 1_000_000)
+    fields = msg["fields"]
+    if not isinstance(fields, list) or not all(isinstance(f, str) for f in fields):
+        raise ProtocolError("type", f"{what}.fields: expected a list of strings")
+    raw = msg["rows"]
+    if not isinstance(raw, bytes) or len(raw) != 8 * n * len(fields):
+        raise ProtocolError("length", f"{what}.rows: expected {8 * n * len(fields)} bytes")
+    rows = np.frombuffer(raw, dtype="<f8").reshape(n, len(fields))
+    return seq, fields, rows
+
+
+def encode_status(status: dict) -> bytes:
+    return _pack(status)
+
+
+def decode_status(payload: bytes) -> dict:
+    return _unpack(payload, "status")

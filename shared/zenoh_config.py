@@ -1,0 +1,45 @@
+"""Building a zenoh configuration from a JSON5 file plus explicit endpoints.
+
+``zenoh`` is imported only when a session is made, so ``shared`` stays importable with
+numpy and msgpack alone.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+DEFAULT_EDGE_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+def make_config(config_file: str = "", mode: str = "peer", listen: list[str] | None = None,
+                connect: list[str] | None = None):
+    """A ``zenoh.Config``: the file (if any), then mode and endpoints; scouting off.
+
+    Multicast and gossip scouting are disabled unless the file enables them: explicit
+    endpoints make ``open()`` take ~1 ms instead of ~0.5 s and keep traffic on the
+    configured links (loopback by default).
+    """
+    import zenoh
+
+    if config_file:
+        path = Path(config_file)
+        if not path.is_file():
+            raise ValueError(f"zenoh config file {config_file}: not found")
+        try:
+            cfg = zenoh.Config.from_file(str(path))
+        except Exception as exc:  # zenoh raises its own error type for bad JSON5
+            raise ValueError(f"zenoh config file {config_file}: {exc}") from None
+        has_file = True
+    else:
+        cfg = zenoh.Config()
+        has_file = False
+    if not has_file:
+        cfg.insert_json5("mode", json.dumps(mode))
+        cfg.insert_json5("scouting/multicast/enabled", "false")
+        cfg.insert_json5("scouting/gossip/enabled", "false")
+    if listen:
+        cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if connect:
+        cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    return cfg

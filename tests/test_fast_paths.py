@@ -1,0 +1,153 @@
+"""Every fast path of the kernels equals a plain reference (issue 6: cost comparison).
+
+Paths: the column-form ``g = P phi`` (bitwise the one-row-at-a-time sum), the
+upper-triangle form for ``d >= SYMV_MIN_SIZE``, the eight-row ESN recurrence, the fused
+two-reservoir update, the vectorisable tanh, and the whole controller at a size that takes
+the large-regressor path.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from numba import njit
+
+from edge.bench.cost import plant_advance
+from edge.control.controller import Controller, ControllerConfig
+from edge.control.esn import esn_update, esn_update2, esn_weights, tanh_vec
+from edge.control.reference import ReferenceController
+from edge.control.rls import (
+    N_COUNTERS,
+    SYMV_MIN_SIZE,
+    TRACE_RESCALE,
+    matvec_columns,
+    matvec_upper,
+    rls_reset,
+    rls_update,
+)
+
+
+def _spd(d: int, seed: int) -> np.ndarray:
+    a = np.random.default_rng(seed).normal(size=(d, d))
+    p = a @ a.T / d + np.eye(d)
+    return np.ascontiguousarray(np.triu(p) + np.triu(p, 1).T)  # exactly symmetric
+
+
+def _sequential_columns(P: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    g = np.zeros(len(phi))
+    for j in range(len(phi)):
+        g = g + P[j] * phi[j]  # one rounding per product and per sum, j = 0, 1, ...
+    return g
+
+
+@pytest.mark.parametrize("d", [1, 3, 8, 9, 17, 55, 100])
+def test_column_form_is_bitwise_the_sequential_sum(d):
+    P, phi, g = _spd(d, d), np.random.default_rng(1).normal(size=d), np.empty(d)
+    matvec_columns(P, phi, g)
+    np.testing.assert_array_equal(g, _sequential_columns(P, phi))
+
+
+@pytest.mark.parametrize("d", [1, 2, 7, SYMV_MIN_SIZE, 600])
+def test_upper_triangle_form_equals_the_product_and_reads_one_triangle(d):
+    P, phi, g = _spd(d, d), np.random.default_rng(2).normal(size=d), np.empty(d)
+    expected = P @ phi
+    P[np.tril_indices(d, -1)] = np.nan  # the strict lower triangle must never be read
+    matvec_upper(P, phi, g)
+    np.testing.assert_allclose(g, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+
+
+def test_rls_on_the_large_path_is_the_closed_form_ridge_and_exactly_symmetric():
+    d, n, lam, alpha = SYMV_MIN_SIZE + 10, 700, 0.999, 2.0
+    rng = np.random.default_rng(3)
+    X, true_w = rng.normal(size=(n, d)), rng.normal(size=d)
+    y = X @ true_w + 0.05 * rng.normal(size=n)
+    w, P, g = np.zeros(d), np.zeros((d, d)), np.zeros(d)
+    cnt = np.zeros(N_COUNTERS, dtype=np.int64)
+    rls_reset(w, P, alpha)
+    for x, t in zip(X, y, strict=True):
+        rls_update(w, P, x, t, lam, alpha, 1e-12, math.inf, TRACE_RESCALE, g, cnt)
+    assert cnt[0] == n
+    assert np.array_equal(P, P.T)
+    weights = lam ** (n - 1 - np.arange(n))
+    A = (X * weights[:, None]).T @ X + lam ** n * alpha * np.eye(d)
+    np.testing.assert_allclose(w, np.linalg.solve(A, (X * weights[:, None]).T @ y),
+                               rtol=1e-8, atol=1e-10)
+
+
+@pytest.mark.parametrize("n", [1, 7, 8, 9, 50, 203])
+def test_esn_update_is_the_leaky_tanh_of_the_sequential_recurrence(n):
+    w_r_t, w_in = esn_weights(n, 0.8, 1.0, np.random.RandomState(n))
+    x = np.random.default_rng(4).uniform(-1, 1, n)
+    x_new, pre = np.empty(n), np.empty(n)
+    esn_update(x_new, x, w_r_t, w_in, 0.8, 0.7, pre)
+    expected_pre = _sequential_columns(w_r_t, x) + w_in * 0.7
+    np.testing.assert_allclose(pre, expected_pre, rtol=1e-15, atol=1e-15)
+    np.testing.assert_allclose(x_new, 0.2 * x + 0.8 * np.tanh(pre), rtol=4e-16, atol=4e-16)
+
+
+@pytest.mark.parametrize("n", [1, 5, 50, 130])
+def test_two_reservoirs_in_one_pass_equal_two_updates_bit_for_bit(n):
+    w_r_t, w_in = esn_weights(n, 0.8, 1.0, np.random.RandomState(n))
+    rng = np.random.default_rng(5)
+    x, x2 = rng.uniform(-1, 1, n), rng.uniform(-1, 1, n)
+    a_new, a2, pre = np.empty(n), x2.copy(), np.empty(n)
+    esn_update(a_new, x, w_r_t, w_in, 0.8, 0.3, pre)
+    esn_update(a2, a2, w_r_t, w_in, 0.8, -1.2, pre)
+    b_new, b2, pre2 = np.empty(n), x2.copy(), np.empty(n)
+    esn_update2(b_new, x, 0.3, b2, -1.2, w_r_t, w_in, 0.8, pre, pre2)
+    np.testing.assert_array_equal(a_new, b_new)
+    np.testing.assert_array_equal(a2, b2)
+
+
+@njit(cache=True)
+def _tanh_all(x, out):
+    for i in range(x.shape[0]):
+        out[i] = tanh_vec(x[i])
+
+
+def test_vectorisable_tanh_is_within_two_ulp_of_the_library():
+    rng = np.random.default_rng(6)
+    x = np.concatenate([rng.normal(size=200_000) * s for s in (1e-8, 1e-3, 0.3, 1, 3, 10)]
+                       + [np.linspace(-25, 25, 200_001), [0.625, -0.625, 22.0, 5e-324]])
+    out = np.empty_like(x)
+    _tanh_all(x, out)
+    ref = np.tanh(x)
+    assert np.max(np.abs(out - ref) / np.spacing(np.abs(ref))) <= 2.0
+    _tanh_all(-x, ref)
+    np.testing.assert_array_equal(ref, -out)  # odd, exactly
+    special = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, 1e300])
+    _tanh_all(special, out[:6])
+    np.testing.assert_array_equal(out[:6], [0.0, -0.0, 1.0, -1.0, np.nan, 1.0])
+    assert math.copysign(1.0, out[1]) == -1.0
+
+
+def _closed_loop(ctrl, n_steps: int, seed: int) -> np.ndarray:
+    k = np.arange(n_steps + 51)
+    ref = 30.0 - 20.0 * np.cos(2.0 * np.pi * k / 1000.0)
+    noise = np.random.default_rng(seed).normal(size=(n_steps, 2))
+    plant, u = np.array([0.0, 0.0, 0.0, 100.0]), np.empty(n_steps)
+    for i in range(n_steps):
+        u[i] = ctrl.step(ref[i:i + 51], plant[1] + 0.2 * noise[i, 0],
+                         plant[3] + 0.3 * noise[i, 1])
+        p_in = getattr(ctrl, "reservoir_command_kpa", None)
+        plant_advance(plant, u[i], ctrl.p_in_kpa if p_in is None else p_in)
+    return u
+
+
+@pytest.mark.parametrize("method", ["esn", "esn2"])
+def test_large_reservoir_controller_equals_the_numpy_reference(method):
+    n = 600  # d = 650 >= SYMV_MIN_SIZE: the upper-triangle gain
+    assert n + 50 >= SYMV_MIN_SIZE
+    config = ControllerConfig(method=method, esn_size=n, esn_seed=2)
+    w_r_t, w_in = esn_weights(n, 0.8, 1.0, np.random.RandomState(1234567 * 3))
+    kernel = Controller(config, w_r_t, w_in)
+    u_kernel = _closed_loop(kernel, 300, seed=8)
+    u_ref = _closed_loop(ReferenceController(config, np.ascontiguousarray(w_r_t.T), w_in),
+                         300, seed=8)
+    np.testing.assert_allclose(u_kernel, u_ref, rtol=1e-9, atol=1e-9 * np.abs(u_ref).max())
+    assert np.ptp(u_kernel) > 10.0
+    assert kernel.counters()["updates"] == 250
+    P = kernel.arrays["P"]
+    assert np.array_equal(P, P.T)

@@ -1,0 +1,168 @@
+"""Edge and host as real processes over zenoh on loopback."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from host.client import CommandFailed, EdgeClient, open_session
+from host.net_cli import free_port
+from host.net_experiment import TelemetryCollector
+from tests.conftest import ROOT, run_cli
+
+EDGE_CONFIG = """
+[device]
+name = "{name}"
+[loop]
+realtime = false
+[supervisor]
+reference_timeout_s = {timeout}
+[hardware.sim]
+time_scale = {time_scale}
+[zenoh]
+listen = ["tcp/127.0.0.1:{port}"]
+"""
+
+
+@pytest.fixture
+def edge(tmp_path):
+    """A simulated edge process; yields (client, session, port, process)."""
+    port = free_port()
+    cfg = tmp_path / "edge.toml"
+    cfg.write_text(EDGE_CONFIG.format(name="t1", port=port, time_scale=10.0, timeout=0.5))
+    proc = subprocess.Popen([sys.executable, "-m", "edge.cli", "run", "--config", str(cfg)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
+    client = EdgeClient(session, "t1")
+    try:
+        assert client.wait_alive(60), "edge did not come up"
+        yield client, session, port, proc
+    finally:
+        session.close()
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def test_state_machine_over_commands_with_specific_errors(edge):
+    client, *_ = edge
+    assert client.command("status")["state"] == "VENTED"
+    with pytest.raises(CommandFailed, match="start: needs state ARMED, state is VENTED"):
+        client.command("start")
+    assert client.command("arm")["state"] == "ARMED"
+    with pytest.raises(CommandFailed, match="reset: no fault latched"):
+        client.command("reset")
+    with pytest.raises(CommandFailed, match="section.s. hardware cannot change"):
+        client.command("set_config", changes={"hardware": {"backend": "iio"}})
+    with pytest.raises(CommandFailed, match="controller.kp: -1.0 is out of range"):
+        client.command("set_config", changes={"controller": {"kp": -1.0}})
+    cfg = client.command("set_config", changes={"controller": {"kp": 0.02}})["config"]
+    assert cfg["controller"]["kp"] == 0.02
+    assert client.command("get_config")["config"]["controller"]["kp"] == 0.02
+    assert client.command("disarm")["state"] == "VENTED"
+
+
+def test_streamed_run_tracks_with_gapless_telemetry(edge):
+    client, session, *_ = edge
+    tel = TelemetryCollector(session, client.keys.telemetry)
+    ref = 30.0 - 20.0 * np.cos(2 * np.pi * 0.2 * np.arange(3000) * 0.005)
+    client.command("arm")
+    client.send_reference(0, ref[:500], end=ref.shape[0])
+    client.command("start")
+    client.stream(ref, chunk=250, ahead=1000, on_progress=lambda *a: tel.drain())
+    time.sleep(0.5)
+    rows = tel.take()
+    tel.close()
+    assert tel.lost == 0
+    assert np.all(np.diff(rows[:, 0]) == 1), "telemetry rows are not consecutive cycles"
+    f = {n: i for i, n in enumerate(tel.fields)}
+    run = rows[(rows[:, f["state"]] == 2) & (rows[:, f["ref_index"]] > 2000)]
+    assert len(run) > 900
+    rmse = np.sqrt(np.mean((run[:, f["angle_deg"]] - run[:, f["ref_deg"]]) ** 2))
+    assert rmse < 3.0
+    np.testing.assert_allclose(run[:, f["ref_deg"]], ref[run[:, f["ref_index"]].astype(int) - 1])
+    assert client.command("status")["state"] == "ARMED"  # the reference ended: vented
+
+
+def test_underrun_faults_then_reset_is_needed(edge):
+    client, *_ = edge
+    client.command("arm")
+    client.send_reference(0, np.full(300, 20.0))  # open-ended, then nothing more
+    client.command("start")
+    deadline = time.monotonic() + 10
+    st = client.command("status")
+    while st["state"] != "FAULT" and time.monotonic() < deadline:
+        time.sleep(0.05)
+        st = client.command("status")
+    assert st["fault"] == "REFERENCE_UNDERRUN"
+    with pytest.raises(CommandFailed, match="needs state VENTED, state is FAULT"):
+        client.command("arm")
+    assert client.command("reset")["state"] == "VENTED"
+
+
+def test_method_switch_while_running_is_bumpless(edge):
+    client, session, *_ = edge
+    tel = TelemetryCollector(session, client.keys.telemetry)
+    ref = np.full(4000, 30.0)
+    client.command("arm")
+    client.send_reference(0, ref[:2000], end=4000)
+    client.command("start")
+    time.sleep(0.6)  # ~1200 steps at time_scale 10
+    client.command("set_method", method="linear", kp=0.01, kd=0.0001)
+    client.command("set_gains", kp=0.015)
+    client.stream(ref, chunk=250, ahead=1500, on_progress=lambda *a: tel.drain())
+    rows = tel.take()
+    tel.close()
+    f = {n: i for i, n in enumerate(tel.fields)}
+    run = rows[rows[:, f["state"]] == 2]
+    du = np.abs(np.diff(run[:, f["command_kpa"]]))
+    # Steady 30 deg: the command moves by a few kPa per step at most, switch included.
+    assert du[200:].max() < 10.0
+    assert client.command("status")["kp"] == 0.015
+
+
+def test_bad_queries_get_specific_errors_and_are_counted(edge):
+    client, session, *_ = edge
+    key = client.keys.command
+    for payload, cause in ((b"\xc1garbage", "malformed"),
+                           (b"\x81\xa1v\x02", "schema_version"),
+                           (b"\x82\xa1v\x01\xa3cmd\xa4jump", "unknown_command")):
+        replies = list(session.get(key, payload=payload, timeout=5.0))
+        assert len(replies) == 1
+        import msgpack
+
+        msg = msgpack.unpackb(replies[0].ok.payload.to_bytes())
+        assert msg["ok"] is False and msg["cause"] == cause, msg
+    counts = client.command("status")["rejections"]
+    assert counts["malformed"] == 1 and counts["schema_version"] == 1
+    assert counts["unknown_command"] == 1
+
+
+def test_experiment_command_against_a_running_edge(edge, tmp_path):
+    _, _, port, _ = edge
+    out = tmp_path / "net.json"
+    proc = run_cli("prc-host", "experiment", "--connect", f"tcp/127.0.0.1:{port}", "--device",
+                   "t1", "--references", "sine_0.5hz", "--methods", "linear,prc",
+                   "--duration", "15", "--json", str(out))
+    doc = json.loads(out.read_text())
+    r = doc["references"]["sine_0.5hz"]
+    assert r["prc"]["rmse_mean"] < r["linear"]["rmse_mean"]
+    assert doc["telemetry_lost"] == 0 and "prc_vs_linear_reduction" in doc
+    assert "paper Table I" in proc.stdout
+
+
+def test_send_streams_a_reference(edge):
+    _, _, port, _ = edge
+    proc = run_cli("prc-host", "send", "--connect", f"tcp/127.0.0.1:{port}", "--device", "t1",
+                   "--reference", "step:at=2,low=10,high=30", "--duration", "8")
+    assert "sent 1600 samples to t1" in proc.stdout
+    bad = run_cli("prc-host", "send", "--reference", "square:freq=1", check=False)
+    assert bad.returncode != 0 and "kind must be sine" in bad.stderr
