@@ -16,8 +16,15 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import argparse  # noqa: E402
 import sys
 
-from host import net_cli  # noqa: E402
+from host import bench_cli, net_cli  # noqa: E402
 from host.simulate import characterize_cli, experiment_cli, paper_cli
+from host.tools import bench as tools_bench
+from host.tools import devices as tools_devices
+from host.tools import export as tools_export
+from host.tools import fake_edges as tools_fake_edges
+from host.tools import monitor as tools_monitor
+from host.tools import record as tools_record
+from host.tools import router as tools_router
 
 DESCRIPTION = """\
 Host-side tools of the online-learning reservoir-computing controller
@@ -26,6 +33,14 @@ Host-side tools of the online-learning reservoir-computing controller
   send              stream a reference to an edge over zenoh
   experiment        the paper's experiment over zenoh against a running edge
   demo              the main job: a simulated edge + the experiment over zenoh
+  bench latency     reference-to-effect latency over zenoh on loopback
+  devices           live devices (liveliness) and their state
+  record            record telemetry into a crash-safe MCAP file
+  export            an MCAP recording to CSV and NumPy .npz
+  monitor           live terminal view of every device (--once: one snapshot)
+  router            a zenoh router for a fleet of edges and host tools
+  fake-edges        simulated edges publishing telemetry (for trying the tools)
+  bench recorder    can the recorder keep up with N devices at 200 Hz?
   simulate paper    the paper's Section 4 simulation study (ESN+PD, Linear+PD, PD)
   simulate characterize  loops, steps and memory capacity of the simulated plants
   simulate experiment  the paper's Section 5 experiment on the simulated actuator
@@ -40,6 +55,14 @@ def build_parser() -> argparse.ArgumentParser:
                          description="Offline simulations that call the same compiled "
                                      "kernels as the edge process.")
     net_cli.add_parsers(sub)
+    bench_cli.add_parsers(sub)
+    tools_devices.add_parser(sub)
+    tools_record.add_parser(sub)
+    tools_export.add_parser(sub)
+    tools_monitor.add_parser(sub)
+    tools_router.add_parser(sub)
+    tools_fake_edges.add_parser(sub)
+    tools_bench.add_parser(sub)
     sim_sub = sim.add_subparsers(dest="study", metavar="STUDY", required=True)
     paper_cli.add_parser(sim_sub)
     characterize_cli.add_parser(sim_sub)

@@ -42,7 +42,7 @@ def _sequential_columns(P: np.ndarray, phi: np.ndarray) -> np.ndarray:
     return g
 
 
-@pytest.mark.parametrize("d", [1, 3, 8, 9, 17, 55, 100])
+@pytest.mark.parametrize("d", [1, 3, 8, 9, 12, 13, 17, 55, 100])
 def test_column_form_is_bitwise_the_sequential_sum(d):
     P, phi, g = _spd(d, d), np.random.default_rng(1).normal(size=d), np.empty(d)
     matvec_columns(P, phi, g)

@@ -87,9 +87,9 @@ def rls_trace(P: np.ndarray) -> float:
 def matvec_columns(P: np.ndarray, phi: np.ndarray, g: np.ndarray) -> None:
     """``g = P phi`` for symmetric P, summed column by column (``g_i = sum_j P[j, i] phi_j``).
 
-    Eight rows of P are folded into ``g`` per pass, in the order ``j = 0, 1, ...``, so the
-    result is bitwise that of the one-row-at-a-time loop with an eighth of the traffic on
-    ``g``. Contiguous inner loops; no re-association.
+    Eight rows of P (then four, then one) are folded into ``g`` per pass, in the order
+    ``j = 0, 1, ...``, so the result is bitwise that of the one-row-at-a-time loop with an
+    eighth of the traffic on ``g``. Contiguous inner loops; no re-association.
     """
     d = phi.shape[0]
     for i in range(d):
@@ -104,7 +104,14 @@ def matvec_columns(P: np.ndarray, phi: np.ndarray, g: np.ndarray) -> None:
             a = ((g[i] + r0[i] * p0) + r1[i] * p1) + r2[i] * p2
             a = (((a + r3[i] * p3) + r4[i] * p4) + r5[i] * p5) + r6[i] * p6
             g[i] = a + r7[i] * p7
-    for j in range(d8, d):
+    j0 = d8
+    if d - d8 >= 4:
+        p0, p1, p2, p3 = phi[d8], phi[d8 + 1], phi[d8 + 2], phi[d8 + 3]
+        r0, r1, r2, r3 = P[d8], P[d8 + 1], P[d8 + 2], P[d8 + 3]
+        for i in range(d):
+            g[i] = (((g[i] + r0[i] * p0) + r1[i] * p1) + r2[i] * p2) + r3[i] * p3
+        j0 = d8 + 4
+    for j in range(j0, d):
         pj = phi[j]
         r0 = P[j]
         for i in range(d):

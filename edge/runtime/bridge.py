@@ -120,6 +120,8 @@ class ZenohBridge:
         if chunk.end is not None:
             buf.set_end(chunk.end)
         self.references_accepted += 1
+        self.loop.ref_rx_index = float(chunk.start)
+        self.loop.ref_rx_wall_s = time.monotonic()
 
     def publish_telemetry(self) -> None:
         tel = self.loop.tel

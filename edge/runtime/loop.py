@@ -32,7 +32,8 @@ from edge.runtime.timing import Histogram
 
 @njit(cache=True, nogil=True)
 def fill_row(row, cycle, t_s, k_ref, ref_deg, angle_deg, u_ff, u_fb, cmd, p_in, p_out, state,
-             fault, cnt, lateness_us, compute_us, overruns, level) -> None:
+             fault, cnt, lateness_us, compute_us, overruns, level, t_wall_s, rx_index,
+             rx_wall_s) -> None:
     """One telemetry row (field order of ``edge.runtime.telemetry.FIELDS``)."""
     row[0] = cycle
     row[1] = t_s
@@ -54,6 +55,9 @@ def fill_row(row, cycle, t_s, k_ref, ref_deg, angle_deg, u_ff, u_fb, cmd, p_in, 
     row[17] = compute_us
     row[18] = overruns
     row[19] = level
+    row[20] = t_wall_s
+    row[21] = rx_index
+    row[22] = rx_wall_s
 
 
 @njit(cache=True, nogil=True)
@@ -103,7 +107,10 @@ class ControlLoop:
         self._warm_ewma = 0.0
         self.prewarm_lead_s = 0.0
         self._rls_bad = 0
-        assert len(FIELDS) == 20, "fill_row writes 20 fields"
+        assert len(FIELDS) == 23, "fill_row writes 23 fields"
+        self.ref_rx_index = -1.0     # start index of the last reference chunk received
+        self.ref_rx_wall_s = math.nan  # CLOCK_MONOTONIC time it was received (bridge)
+        self._t_wall_s = 0.0
         self.t_start = time.perf_counter()
 
     # ---- run control (called between cycles, on the loop's thread) -------------------
@@ -127,6 +134,7 @@ class ControlLoop:
     # ---- one period -----------------------------------------------------------------
     def cycle(self, lateness_us: float = 0.0) -> None:
         t0 = time.perf_counter()
+        self._t_wall_s = time.monotonic()
         sup = self.sup
         sup.cycle = self.cycles
         was = sup.state
@@ -197,7 +205,8 @@ class ControlLoop:
         fill_row(self.tel.next_row(), self.cycles, self.cycles * self.period_s, self.k_ref,
                  self.window[0], r[R_ANGLE], fst[S_UFF], fst[S_UFB], cmd, p_in, r[R_P_OUT],
                  int(self.sup.state), int(self.sup.fault), ctrl.arrays["cnt"], lateness_us,
-                 compute_us, self.overruns, self.ref.level(self.k_ref))
+                 compute_us, self.overruns, self.ref.level(self.k_ref), self._t_wall_s,
+                 self.ref_rx_index, self.ref_rx_wall_s)
         self.tel.commit()
         self.compute.add(compute_us)
 

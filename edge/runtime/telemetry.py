@@ -22,7 +22,7 @@ import numpy as np
 FIELDS = ("cycle", "t_s", "ref_index", "ref_deg", "angle_deg", "u_ff_kpa", "u_fb_kpa",
           "command_kpa", "p_in_cmd_kpa", "p_out_kpa", "state", "fault", "rls_updates",
           "rls_rejected", "rls_trace_events", "bad_input", "lateness_us", "compute_us",
-          "overruns", "ref_level")
+          "overruns", "ref_level", "t_wall_s", "ref_rx_index", "ref_rx_wall_s")
 F = {name: i for i, name in enumerate(FIELDS)}
 N_FIELDS = len(FIELDS)
 MAGIC = b"PRCTEL1\n"

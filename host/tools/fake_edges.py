@@ -155,15 +155,14 @@ def serve(session, prefix: str, n: int, rate_hz: float, batch: int, seconds: flo
                and not all(d.pub_tel.matching_status.matching for d in devs)):
             time.sleep(0.005)
     t0 = time.monotonic()
-    # Staggered deadlines: device i publishes at t0 + (i / n + j) * period.
-    events = [(t0 + (i / n) * period, i) for i in range(n)]
+    # Staggered deadlines: batch j of device i is due at t0 + (i / n + j) * period; with
+    # --seconds each device publishes exactly round(seconds / period) batches.
+    limit = math.inf if seconds is None else int(round(seconds / period))
+    events = [(t0 + (i / n) * period, i, 0) for i in range(n)] if limit > 0 else []
     heapq.heapify(events)
     status_every, next_status, late_max = 0.2, t0, 0.0
-    end = math.inf if seconds is None else t0 + seconds
-    while not stop:
-        due, i = events[0]
-        if due >= end:
-            break
+    while events and not stop:
+        due, i, j = events[0]
         now = time.monotonic()
         if due > now:
             stop.wait(min(due - now, 0.05))
@@ -171,7 +170,10 @@ def serve(session, prefix: str, n: int, rate_hz: float, batch: int, seconds: flo
         late_max = max(late_max, now - due)
         devs[i].publish()
         devs[i].answer_queries()
-        heapq.heapreplace(events, (due + period, i))
+        if j + 1 < limit:
+            heapq.heapreplace(events, (t0 + (i / n + j + 1) * period, i, j + 1))
+        else:
+            heapq.heappop(events)
         if now >= next_status:
             next_status += status_every
             for d in devs:

@@ -1,0 +1,16 @@
+"""``prc-host bench ...``: measurements over the network (each kind in its own module)."""
+
+from __future__ import annotations
+
+import argparse
+
+from host import bench_latency
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
+    """Create ``prc-host bench`` and register its kinds; return its sub-parsers."""
+    bench = sub.add_parser("bench", help="network, recorder and edge benchmarks",
+                           description="Benchmarks that print figures (JSON).")
+    bench_sub = bench.add_subparsers(dest="bench", metavar="KIND", required=True)
+    bench_latency.add_parser(bench_sub)
+    return bench_sub

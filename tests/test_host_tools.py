@@ -1,0 +1,299 @@
+"""The prc-host network tools against simulated edges (host/tools/fake_edges.py).
+
+Every process listens or connects on 127.0.0.1 only, on a free port, and every wait has
+a timeout; no edge (numba) is needed, so each test takes a few seconds.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import select
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+
+from host.cli import main as host_main
+from host.tools.common import SeqTracker, device_of
+from tests.conftest import BIN, ROOT
+
+pytest.importorskip("mcap")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def readline(proc: subprocess.Popen, timeout_s: float) -> str:
+    ready, _, _ = select.select([proc.stdout], [], [], timeout_s)
+    return proc.stdout.readline() if ready else ""
+
+
+@contextlib.contextmanager
+def fake_edges(devices: int = 2, seconds: float = 20.0):
+    """Simulated edges on a free loopback port; yields their endpoint."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.Popen([sys.executable, "-m", "host.tools.fake_edges", "--devices",
+                             str(devices), "--seconds", str(seconds), "--listen", endpoint],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        line = readline(proc, 30)
+        assert "ready" in line, (line, proc.stderr.read() if proc.poll() is not None else "")
+        yield endpoint
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            out, err = proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, err = proc.communicate()
+    assert proc.returncode == 0, err
+    assert json.loads(out.strip().splitlines()[-1])["failed"] == 0
+
+
+def prc_host(*args: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
+    return subprocess.run([str(BIN / "prc-host"), *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT)
+
+
+@pytest.mark.parametrize("command", [["devices"], ["record"], ["export"], ["monitor"],
+                                     ["router"], ["fake-edges"], ["bench", "recorder"]])
+def test_every_tool_has_a_teaching_help(command, capsys):
+    with pytest.raises(SystemExit) as exc:
+        host_main([*command, "--help"])
+    assert exc.value.code == 0
+    text = capsys.readouterr().out
+    assert "examples:" in text and f"prc-host {' '.join(command)}" in text
+    if command[0] not in ("export", "router", "fake-edges", "bench"):
+        assert "--connect ENDPOINT" in text and "--zenoh-config" in text and "--prefix" in text
+
+
+def test_seq_tracker_counts_gaps_and_restarts():
+    t = SeqTracker()
+    gaps = [t.add(s) for s in (40, 41, 42, 45, 46, 0, 1, 3)]
+    assert gaps == [0, 0, 0, 2, 0, 0, 0, 1]
+    assert (t.received, t.lost, t.restarts, t.first, t.last) == (8, 3, 1, 40, 3)
+    assert device_of("lab/a/edge-1/telemetry", "lab/a", "telemetry") == "edge-1"
+    assert device_of("prc/x/y/telemetry", "prc", "telemetry") is None
+
+
+def test_devices_lists_every_live_device_with_its_state():
+    with fake_edges(3) as ep:
+        proc = prc_host("devices", "--connect", ep)
+        assert proc.returncode == 0, proc.stderr
+        lines = proc.stdout.strip().splitlines()
+        assert lines[0].split()[:3] == ["DEVICE", "STATE", "FAULT"]
+        assert [ln.split()[:2] for ln in lines[1:]] == [[f"fake-0{i}", "RUNNING"]
+                                                        for i in range(3)]
+        proc = prc_host("devices", "--connect", ep, "--json")
+        found = json.loads(proc.stdout)
+        assert [d["device"] for d in found] == ["fake-00", "fake-01", "fake-02"]
+        assert all(d["state"] == "RUNNING" and "buffer_level" in d for d in found)
+
+
+def test_devices_says_so_when_nothing_is_alive():
+    proc = prc_host("devices", "--connect", f"tcp/127.0.0.1:{free_port()}", "--timeout", "0.5")
+    assert proc.returncode == 1 and "no live device under prc/*/alive" in proc.stdout
+
+
+def test_monitor_once_prints_one_snapshot():
+    with fake_edges(2) as ep:
+        proc = prc_host("monitor", "--once", "--wait", "1.5", "--connect", ep)
+    assert proc.returncode == 0, proc.stderr
+    assert "\x1b[" not in proc.stdout  # plain text
+    lines = proc.stdout.strip().splitlines()
+    header = lines[0].split()
+    assert header[:3] == ["DEVICE", "STATE", "FAULT"]
+    rows = {ln.split()[0]: dict(zip(header, ln.split(), strict=False)) for ln in lines[1:]}
+    assert set(rows) == {"fake-00", "fake-01"}
+    for r in rows.values():
+        assert r["STATE"] == "RUNNING" and r["LOST"] == "0"
+        assert 120 <= float(r["TEL_HZ"]) <= 280  # 200 rows/s per device
+        assert abs(float(r["REF_DEG"]) - float(r["ANGLE_DEG"]) - float(r["ERR_DEG"])) < 0.02
+
+
+def _read_mcap(path: Path):
+    from mcap.reader import NonSeekingReader
+
+    out = []
+    with open(path, "rb") as fh:
+        with contextlib.suppress(Exception):  # a killed recorder's file ends mid-chunk
+            for _s, ch, m in NonSeekingReader(fh).iter_messages(log_time_order=False):
+                out.append((ch, m))
+    return out
+
+
+def test_record_then_export_csv_and_npz(tmp_path):
+    out = tmp_path / "run.mcap"
+    t0 = time.time_ns()
+    with fake_edges(2) as ep:
+        proc = prc_host("record", "--out", str(out), "--seconds", "2", "--report", "1",
+                        "--connect", ep)
+    assert proc.returncode == 0, proc.stderr
+    assert "lost 0" in proc.stderr and "fake-01" in proc.stdout
+    from mcap.reader import make_reader
+
+    with open(out, "rb") as fh:  # a finished file: summary, index, statistics
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert {c.topic for c in summary.channels.values()} == {"prc/fake-00/telemetry",
+                                                                "prc/fake-01/telemetry"}
+        assert {c.message_encoding for c in summary.channels.values()} == {"msgpack"}
+        n_messages = summary.statistics.message_count
+    seqs: dict[str, list[int]] = {}
+    n_rows = 0
+    for ch, m in _read_mcap(out):
+        msg = msgpack.unpackb(m.data)  # the payload exactly as the edge sends it
+        assert msg["v"] == 1 and m.sequence == msg["seq"]
+        rows = np.frombuffer(msg["rows"], "<f8").reshape(msg["n"], len(msg["fields"]))
+        assert m.publish_time == int(rows[-1, msg["fields"].index("t_s")] * 1e9)
+        assert t0 <= m.log_time <= time.time_ns()
+        seqs.setdefault(ch.metadata["device"], []).append(msg["seq"])
+        n_rows += msg["n"]
+    assert sum(map(len, seqs.values())) == n_messages >= 60  # 2 x 20 batches/s x 2 s
+    for s in seqs.values():
+        assert np.all(np.diff(s) == 1)
+
+    csv, npz = tmp_path / "run.csv", tmp_path / "run.npz"
+    proc = prc_host("export", str(out), "--csv", str(csv), "--npz", str(npz))
+    assert proc.returncode == 0, proc.stderr
+    lines = csv.read_text().splitlines()
+    header = lines[0].split(",")
+    assert header[:4] == ["device", "seq", "recv_time_s", "cycle"] and "angle_deg" in header
+    assert len(lines) - 1 == n_rows
+    data = np.load(npz)
+    assert sorted(data.files) == ["fake-00", "fake-01"]
+    a = data["fake-00"]
+    assert a.shape[0] == 10 * len(seqs["fake-00"]) and np.all(np.diff(a["cycle"]) == 1)
+    assert a["seq"].dtype == np.int64 and np.isfinite(a["angle_deg"]).all()
+
+
+def test_a_killed_recorder_leaves_a_readable_file(tmp_path):
+    out = tmp_path / "killed.mcap"
+    with fake_edges(2) as ep:
+        proc = subprocess.Popen([str(BIN / "prc-host"), "record", "--out", str(out),
+                                 "--flush", "0.2", "--connect", ep], cwd=ROOT,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        try:
+            end = time.monotonic() + 20
+            while time.monotonic() < end and (not out.exists() or out.stat().st_size < 20_000):
+                time.sleep(0.1)
+            time.sleep(0.3)
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+        finally:
+            proc.kill()
+    assert proc.returncode == -signal.SIGKILL
+    messages = _read_mcap(out)
+    assert len(messages) >= 10
+    for _ch, m in messages:
+        assert msgpack.unpackb(m.data)["v"] == 1
+    csv = tmp_path / "killed.csv"
+    proc = prc_host("export", str(out), "--csv", str(csv))
+    assert proc.returncode == 0, proc.stderr
+    assert "ends early" in proc.stderr  # no footer: read up to the last whole chunk
+    assert len(csv.read_text().splitlines()) - 1 == 10 * len(messages)
+
+
+def test_recorder_counts_lost_batches_from_seq_gaps(tmp_path):
+    import zenoh
+
+    from host.tools.common import StopFlag
+    from host.tools.record import TelemetryRecorder
+    from shared import protocol as P
+    from shared.zenoh_config import make_config
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with zenoh.open(make_config("", "peer", [ep], None)) as edge, \
+            zenoh.open(make_config("", "peer", None, [ep])) as host:
+        rec = TelemetryRecorder(host, str(tmp_path / "gaps.mcap"), device="dev-1")
+        pub = edge.declare_publisher("prc/dev-1/telemetry")
+        end = time.monotonic() + 5
+        while not pub.matching_status.matching and time.monotonic() < end:
+            time.sleep(0.01)
+        rows = np.zeros((3, 2))
+        for seq in (7, 8, 9, 12, 13, 0, 1):  # 2 lost, then the edge restarts
+            pub.put(P.encode_telemetry(seq, ("cycle", "t_s"), rows))
+        pub.put(b"not msgpack at all")
+        stop = StopFlag()
+        try:
+            end = time.monotonic() + 5
+            while rec.messages < 8 and time.monotonic() < end:
+                rec.run(0.05, stop, report_s=0)
+        finally:
+            stop.restore()
+        rec.close()
+    s = rec.summary()["dev-1"]
+    assert (s["batches"], s["lost"], s["restarts"], s["rows"]) == (7, 2, 1, 21)
+    assert rec.invalid == 1 and len(_read_mcap(tmp_path / "gaps.mcap")) == 8
+
+
+def _client_config(tmp_path: Path, name: str, port: int) -> Path:
+    """deploy/zenoh/<name>-client.json5 with the router on ``port``."""
+    text = (ROOT / "deploy" / "zenoh" / f"{name}-client.json5").read_text()
+    assert "tcp/127.0.0.1:7448" in text
+    path = tmp_path / f"{name}-client.json5"
+    path.write_text(text.replace("tcp/127.0.0.1:7448", f"tcp/127.0.0.1:{port}"))
+    return path
+
+
+def test_router_relays_between_client_sessions(tmp_path):
+    import zenoh
+
+    port = free_port()
+    router = subprocess.Popen([str(BIN / "prc-host"), "router", "--listen",
+                               f"tcp/127.0.0.1:{port}"], cwd=ROOT, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    try:
+        line = readline(router, 30)
+        assert f"listening on tcp/127.0.0.1:{port}" in line, line
+        edge_cfg = zenoh.Config.from_file(str(_client_config(tmp_path, "edge", port)))
+        host_cfg = zenoh.Config.from_file(str(_client_config(tmp_path, "host", port)))
+        with zenoh.open(edge_cfg) as edge, zenoh.open(host_cfg) as host:
+            sub = host.declare_subscriber("prc/*/telemetry", zenoh.handlers.RingChannel(16))
+            token = edge.liveliness().declare_token("prc/edge-9/alive")
+            pub = edge.declare_publisher("prc/edge-9/telemetry")
+            end = time.monotonic() + 10
+            while not pub.matching_status.matching and time.monotonic() < end:
+                time.sleep(0.01)
+            pub.put(b"through the router")
+            sample = None
+            while sample is None and time.monotonic() < end:
+                sample = sub.try_recv()
+                time.sleep(0.01)
+            assert sample is not None and sample.payload.to_bytes() == b"through the router"
+            alive = [str(r.ok.key_expr) for r in host.liveliness().get("prc/*/alive",
+                                                                       timeout=2.0) if r.ok]
+            assert alive == ["prc/edge-9/alive"]
+            token.undeclare()
+        joined = [readline(router, 5) for _ in range(2)]
+        assert all("client" in j and "joined" in j for j in joined), joined
+    finally:
+        router.send_signal(signal.SIGTERM)
+        try:
+            out, err = router.communicate(timeout=10)
+        finally:
+            router.kill()
+    assert router.returncode == 0, err
+    assert "router: stopped on SIGTERM" in out
+
+
+def test_bench_recorder_keeps_up(tmp_path):
+    out = tmp_path / "bench.json"
+    proc = prc_host("bench", "recorder", "--devices", "4", "--seconds", "2", "--json", str(out),
+                    timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    f = json.loads(out.read_text())
+    assert f["published"] == f["nominal"] == 160
+    assert f["received"] == f["published"] == f["read_back"]
+    assert f["lost_seq_gaps"] == 0 and "received 160" in proc.stdout
