@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from host import bench_latency
+from host import bench_latency, fuzz
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
@@ -13,4 +13,5 @@ def add_parsers(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
                            description="Benchmarks that print figures (JSON).")
     bench_sub = bench.add_subparsers(dest="bench", metavar="KIND", required=True)
     bench_latency.add_parser(bench_sub)
+    fuzz.add_parser(bench_sub)
     return bench_sub

@@ -16,7 +16,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import argparse  # noqa: E402
 import sys
 
-from host import bench_cli, net_cli  # noqa: E402
+from host import bench_cli, net_cli, tools_security  # noqa: E402
 from host.simulate import characterize_cli, experiment_cli, paper_cli
 from host.tools import bench as tools_bench
 from host.tools import devices as tools_devices
@@ -39,6 +39,7 @@ Host-side tools of the online-learning reservoir-computing controller
   export            an MCAP recording to CSV and NumPy .npz
   monitor           live terminal view of every device (--once: one snapshot)
   router            a zenoh router for a fleet of edges and host tools
+  certs             throwaway CA and certificates for a secured (TLS + ACL) deployment
   fake-edges        simulated edges publishing telemetry (for trying the tools)
   bench recorder    can the recorder keep up with N devices at 200 Hz?
   simulate paper    the paper's Section 4 simulation study (ESN+PD, Linear+PD, PD)
@@ -61,6 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     tools_export.add_parser(sub)
     tools_monitor.add_parser(sub)
     tools_router.add_parser(sub)
+    tools_security.add_parser(sub)
     tools_fake_edges.add_parser(sub)
     tools_bench.add_parser(sub)
     sim_sub = sim.add_subparsers(dest="study", metavar="STUDY", required=True)

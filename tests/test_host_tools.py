@@ -276,8 +276,7 @@ def test_router_relays_between_client_sessions(tmp_path):
                                                                        timeout=2.0) if r.ok]
             assert alive == ["prc/edge-9/alive"]
             token.undeclare()
-        joined = [readline(router, 5) for _ in range(2)]
-        assert all("client" in j and "joined" in j for j in joined), joined
+        time.sleep(0.3)  # the router notices both clients leaving
     finally:
         router.send_signal(signal.SIGTERM)
         try:
@@ -286,6 +285,8 @@ def test_router_relays_between_client_sessions(tmp_path):
             router.kill()
     assert router.returncode == 0, err
     assert "router: stopped on SIGTERM" in out
+    assert out.count("router: client ") == 4  # two sessions joined, then left
+    assert out.count(" joined") == 2 and out.count(" left") == 2
 
 
 def test_bench_recorder_keeps_up(tmp_path):

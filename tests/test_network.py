@@ -166,3 +166,45 @@ def test_send_streams_a_reference(edge):
     assert "sent 1600 samples to t1" in proc.stdout
     bad = run_cli("prc-host", "send", "--reference", "square:freq=1", check=False)
     assert bad.returncode != 0 and "kind must be sine" in bad.stderr
+
+
+def test_fuzzed_payloads_are_rejected_by_cause_and_change_nothing(edge):
+    from host import fuzz
+
+    client, session, *_ = edge
+    client.command("arm")
+    tel = TelemetryCollector(session, client.keys.telemetry)
+    before = client.command("status")
+    result = fuzz.run(client, session, 3000, seed=1)
+    time.sleep(1.0)
+    after = client.command("status")
+    rows = tel.take()
+    tel.close()
+    assert result["sent"] > 2500 and len(result["expected_by_cause"]) >= 6
+    for cause, n in result["expected_by_cause"].items():
+        assert after["rejections"][cause] - before["rejections"][cause] == n, cause
+    assert result["replies"] == result["replies_with_expected_cause"] > 1000
+    assert after["state"] == "ARMED" and after["references_accepted"] == 0
+    assert after["buffer_highest"] == -1
+    f = {n: i for i, n in enumerate(tel.fields)}
+    assert len(rows) > 100 and np.all(rows[:, f["command_kpa"]] == 0.0)
+
+
+def test_killed_host_mid_run_makes_the_edge_vent(edge):
+    client, _, port, _ = edge
+    sender = subprocess.Popen([sys.executable, "-m", "host.cli", "send", "--connect",
+                               f"tcp/127.0.0.1:{port}", "--device", "t1", "--reference",
+                               "sine:freq=0.2,min=10,max=50", "--duration", "120"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
+    deadline = time.monotonic() + 30
+    while client.command("status")["state"] != "RUNNING" and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.5)
+    sender.kill()
+    sender.wait()
+    t_kill = time.monotonic()
+    st = client.command("status")
+    while st["state"] == "RUNNING" and time.monotonic() < t_kill + 20:
+        time.sleep(0.02)
+        st = client.command("status")
+    assert st["fault"] == "REFERENCE_UNDERRUN"

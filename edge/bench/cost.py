@@ -1,30 +1,29 @@
 """ESN-vs-PRC compute cost of the controller step (``prc-edge bench cost``).
 
-What is measured, per method and size (delta = 50, the paper's hardware settings):
+Per method and size (delta = 50, the paper's hardware settings):
 
 - ``median_ns``, ``p99_ns``, ``max_ns``: wall time of **one** compiled ``controller_step``
-  call (reservoir state update, RLS learning, feed-forward, PD, saturation), read with
-  ``clock_gettime(CLOCK_MONOTONIC)`` immediately before and after the call *inside* a
-  compiled closed loop. Every step is timed on its own, so p99 is a per-step p99. The
-  figure includes one clock read (``timer_ns``, measured and printed, ~20 ns on x86) and
-  nothing of the plant, which runs outside the timed region.
-- ``python_median_ns``: the same step called from Python (what ``Controller.step`` costs
-  in the edge loop), timed with ``time.perf_counter_ns``; minus ``median_ns`` it is the
-  call overhead.
-- ``numpy_median_ns``: the plain numpy reference (``edge.control.reference``) on the same
-  loop; ``speedup = numpy_median_ns / median_ns``.
-- ``flops`` (``step_flops``) and ``state_bytes`` (every array of ``allocate``, weights
+  call (reservoir update, RLS learning, feed-forward, PD, saturation) between two
+  ``clock_gettime(CLOCK_MONOTONIC)`` reads *inside* a compiled closed loop. Every step is
+  timed on its own (p99 is a per-step p99); one clock read (``timer_ns``, ~20 ns on x86) is
+  included, the plant is not.
+- ``python_median_ns``: the same step called from Python (``Controller.step`` in the edge
+  loop), ``time.perf_counter_ns``; the difference to ``median_ns`` is the call overhead.
+- ``numpy_median_ns``: the numpy reference (``edge.control.reference``) on the same loop;
+  ``speedup = numpy_median_ns / median_ns``.
+- ``flops`` (``step_flops``), ``state_bytes`` (every array of ``allocate``, weights
   included) are analytic; ``period_fraction`` is ``median_ns`` / 5 ms.
 
-The loop closes on a toy first-order pneumatic actuator and reservoir (the one of
-``tests/test_controller_equivalence.py``) tracking a 10-50 deg sine at 0.2 Hz, so every
-step after the first delta learns (``updates`` counts the accepted RLS updates).
+The loop closes on the toy pneumatic actuator and reservoir of the equivalence tests,
+tracking a 10-50 deg sine at 0.2 Hz: every step after the first delta learns
+(``updates`` counts the accepted RLS updates).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import platform
 import sys
 import time
@@ -192,84 +191,100 @@ def _python_loop(step, ref: np.ndarray, noise: np.ndarray, plant: np.ndarray, k0
     return t
 
 
-def bench_case(config: ControllerConfig, weights: tuple | None, steps: int, warmup: int,
-               python_steps: int, numpy_steps: int) -> dict:
-    """Time one case; return its result row (see the module docstring)."""
-    w_r_t, w_in = weights if weights is not None else (None, None)
-    arrays = allocate(config, w_r_t, w_in)
-    args = tuple_args(arrays)
-    ref, noise = _loop_inputs()
-    plant = np.array([0.0, 0.0, 0.0, 100.0])
-    timed_steps(*args, ref, noise, plant, 0, np.empty(warmup, np.int64))
-    updates0 = int(arrays["cnt"][CNT_UPDATES])
-    t_ns = np.empty(steps, np.int64)
-    timed_steps(*args, ref, noise, plant, warmup, t_ns)
-    updates = int(arrays["cnt"][CNT_UPDATES]) - updates0
+class _Case:
+    """One controller under test: its arrays, plant and per-step times."""
 
-    fst = arrays["fst"]
-    py = _python_loop(lambda win, y, p: controller_step(*args, win, y, p), ref, noise, plant,
-                      warmup + steps, python_steps, lambda: fst[S_PIN])
+    def __init__(self, config: ControllerConfig, weights: tuple | None, steps: int,
+                 warmup: int) -> None:
+        self.config, self.weights = config, weights or (None, None)
+        self.arrays = allocate(config, *self.weights)
+        self.args = tuple_args(self.arrays)
+        self.ref, self.noise = _loop_inputs()
+        self.plant = np.array([0.0, 0.0, 0.0, 100.0])
+        timed_steps(*self.args, self.ref, self.noise, self.plant, 0,
+                    np.empty(warmup, np.int64))
+        self.k, self.done = warmup, 0
+        self.updates0 = int(self.arrays["cnt"][CNT_UPDATES])
+        self.t_ns = np.empty(steps, np.int64)
 
-    w_r = None if w_r_t is None else np.ascontiguousarray(w_r_t.T)
-    rc = ReferenceController(config, w_r, w_in)
-    plant_np = np.array([0.0, 0.0, 0.0, 100.0])
-    _python_loop(rc.step, ref, noise, plant_np, 0, DELTA + 10, lambda: rc.p_in_kpa)
-    ref_t = _python_loop(rc.step, ref, noise, plant_np, DELTA + 10, numpy_steps,
-                         lambda: rc.p_in_kpa)
+    def advance(self, n: int) -> None:
+        """Time the next ``n`` steps (in compiled code)."""
+        chunk = self.t_ns[self.done:self.done + n]
+        timed_steps(*self.args, self.ref, self.noise, self.plant, self.k, chunk)
+        self.k, self.done = self.k + chunk.shape[0], self.done + chunk.shape[0]
 
-    median, numpy_median = float(np.median(t_ns)), float(np.median(ref_t))
-    return {
-        "method": config.method, "n": config.state_size, "delta": config.lookahead,
-        "median_ns": median,
-        "p99_ns": float(np.percentile(t_ns, 99)), "flops": step_flops(config),
-        "state_bytes": state_bytes(arrays), "numpy_median_ns": numpy_median,
-        "max_ns": float(t_ns.max()), "steps": steps, "updates": updates,
-        "python_median_ns": float(np.median(py)), "python_steps": python_steps,
-        "numpy_steps": numpy_steps, "speedup": numpy_median / median,
-        "period_fraction": median / PERIOD_NS,
-    }
+    def finish(self, python_steps: int, numpy_steps: int) -> dict:
+        """Time the Python call and the numpy reference; return the result row."""
+        config, (w_r_t, w_in), t_ns = self.config, self.weights, self.t_ns
+        updates = int(self.arrays["cnt"][CNT_UPDATES]) - self.updates0
+        fst, args = self.arrays["fst"], self.args
+        py = _python_loop(lambda win, y, p: controller_step(*args, win, y, p), self.ref,
+                          self.noise, self.plant, self.k, python_steps, lambda: fst[S_PIN])
+        w_r = None if w_r_t is None else np.ascontiguousarray(w_r_t.T)
+        rc = ReferenceController(config, w_r, w_in)
+        plant = np.array([0.0, 0.0, 0.0, 100.0])
+        _python_loop(rc.step, self.ref, self.noise, plant, 0, DELTA + 10, lambda: rc.p_in_kpa)
+        ref_t = _python_loop(rc.step, self.ref, self.noise, plant, DELTA + 10, numpy_steps,
+                             lambda: rc.p_in_kpa)
+        median, numpy_median = float(np.median(t_ns)), float(np.median(ref_t))
+        return {
+            "method": config.method, "n": config.state_size, "delta": config.lookahead,
+            "median_ns": median, "p99_ns": float(np.percentile(t_ns, 99)),
+            "flops": step_flops(config), "state_bytes": state_bytes(self.arrays),
+            "numpy_median_ns": numpy_median, "max_ns": float(t_ns.max()),
+            "steps": int(t_ns.shape[0]), "updates": updates,
+            "python_median_ns": float(np.median(py)), "python_steps": python_steps,
+            "numpy_steps": numpy_steps, "speedup": numpy_median / median,
+            "period_fraction": median / PERIOD_NS,
+        }
 
 
 def _cpu_name() -> str:
-    try:  # x86 "model name", some ARM boards "Model"
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith(("model name", "Model")):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
+    info = Path("/proc/cpuinfo")  # x86 "model name", some ARM boards "Model"
+    for line in info.read_text().splitlines() if info.exists() else ():
+        if line.startswith(("model name", "Model")):
+            return line.split(":", 1)[1].strip()
     return platform.processor() or platform.machine() or "unknown"
 
 
 def run(sizes=ESN_SIZES, steps: int = 100_000, steps_large: int = 30_000,
         python_steps: int = 20_000, numpy_steps: int = 1000, warmup: int = 2000,
-        progress=None) -> dict:
+        rounds: int = 10, progress=None) -> dict:
     """Benchmark every case; return ``{"results": [...], "ratios": [...], ...}``.
 
-    Sizes N >= ``LARGE_N`` use ``steps_large`` timed steps; N >= 500 use a tenth of the
-    warm-up, a twentieth of the Python-call steps and a tenth of the numpy steps.
+    The timed steps of every case are split into ``rounds`` chunks and the cases take
+    turns, so a burst of load on a shared machine falls on all of them alike. Sizes
+    N >= ``LARGE_N`` time ``steps_large`` steps; N >= 500 use a tenth of the warm-up, a
+    twentieth of the Python-call steps and a tenth of the numpy steps.
     """
     timer = np.empty(100_000, np.int64)
     clock_overhead_ns(timer)
     clock_overhead_ns(timer)
+    load0 = os.getloadavg()
     weights: dict[int, tuple] = {}
-    rows = []
+    todo = []
     for method, n in cases(sizes):
         config = case_config(method, n)
-        if method in ("esn", "esn2") and n not in weights:
+        esn = method in ("esn", "esn2")
+        if esn and n not in weights:
             rng = np.random.RandomState(1234567 * (config.esn_seed + 1))
             weights[n] = esn_weights(n, config.esn_spectral_radius,
                                      config.esn_input_scaling, rng)
-        big = n >= 500 and method in ("esn", "esn2")
-        row = bench_case(config, weights.get(n) if method in ("esn", "esn2") else None,
-                         steps_large if n >= LARGE_N and big else steps,
-                         max(warmup // 10 if big else warmup, 2 * DELTA),
-                         max(python_steps // 20 if big else python_steps, 10),
-                         max(numpy_steps // 10 if big else numpy_steps, 10))
-        rows.append(row)
+        big = esn and n >= 500
+        case = _Case(config, weights[n] if esn else None,
+                     steps_large if esn and n >= LARGE_N else steps,
+                     max(warmup // 10 if big else warmup, 2 * DELTA))
+        todo.append((case, max(python_steps // 20 if big else python_steps, 10),
+                     max(numpy_steps // 10 if big else numpy_steps, 10)))
+    for r in range(rounds):
+        for case, _, _ in todo:
+            case.advance(-(-case.t_ns.shape[0] // rounds))
         if progress is not None:
-            progress(row)
+            progress(f"round {r + 1}/{rounds} done")
+    rows = [case.finish(py_steps, np_steps) for case, py_steps, np_steps in todo]
     return {"results": rows, "ratios": ratios(rows), "timer_ns": float(np.median(timer)),
-            "period_ns": PERIOD_NS,
+            "period_ns": PERIOD_NS, "rounds": rounds,
+            "loadavg": [round(v, 2) for v in (*load0, *os.getloadavg())],
             "machine": {"cpu": _cpu_name(), "arch": platform.machine(),
                         "python": platform.python_version(), "numpy": np.__version__,
                         "numba": numba.__version__}}
@@ -299,23 +314,20 @@ def format_table(doc: dict) -> str:
             f"{r['numpy_median_ns']:>11.0f}{r['speedup']:>8.1f}x"
             f"{100 * r['period_fraction']:>9.3f}%{r['flops']:>10d}"
             f"{r['state_bytes'] / 1024:>10.1f}{r['steps']:>8d}")
-    lines.append("")
-    lines.append(f"{'N':>5}{'esn/prc':>10}{'esn2/esn':>10}   (ratios of median ns per step)")
+    lines += ["", f"{'N':>5}{'esn/prc':>10}{'esn2/esn':>10}   (ratios of median ns per step)"]
     for q in doc["ratios"]:
         lines.append(f"{q['n']:>5}{q['esn_over_prc']:>10.1f}{q['esn2_over_esn']:>10.2f}")
     steps = ", ".join(str(s) for s in sorted({r["steps"] for r in doc["results"]}))
     lines += [
-        "",
-        "median/p99/max: one compiled controller_step (reservoir update, RLS learning, "
-        "feed-forward,",
-        "PD, saturation) between two clock_gettime(CLOCK_MONOTONIC) reads in a compiled "
-        "closed loop,",
-        f"every step timed; includes one clock read ({doc['timer_ns']:.0f} ns). python: "
-        "the same step",
-        "called from Python (Controller.step), perf_counter_ns. numpy: "
-        "edge.control.reference.",
-        f"Timed steps per case: {steps} (the fewest for N >= {LARGE_N}), after warm-up.",
-        f"Machine: {doc['machine']['cpu']} ({doc['machine']['arch']}).",
+        "", "median/p99/max: one compiled controller_step (reservoir update, RLS learning, "
+        "feed-forward, PD,", "saturation) between two clock_gettime(CLOCK_MONOTONIC) reads "
+        "in a compiled closed loop, every step", f"timed; includes one clock read "
+        f"({doc['timer_ns']:.0f} ns). python: the same step called from Python "
+        "(Controller.step).", f"numpy: edge.control.reference. Timed steps per case: {steps} "
+        f"(the fewest for N >= {LARGE_N}),", f"after warm-up, in {doc['rounds']} interleaved "
+        f"rounds. Load average before/after: {doc['loadavg'][0]:.2f} / "
+        f"{doc['loadavg'][3]:.2f}.", f"Machine: {doc['machine']['cpu']} "
+        f"({doc['machine']['arch']}).",
     ]
     return "\n".join(lines)
 
@@ -339,23 +351,17 @@ def plot(doc: dict, path: Path) -> None:
                             (axes[1], "flops", "floating-point operations per step")):
         for method in ("pd", "linear", "prc", "esn", "esn2"):
             rs = [r for r in doc["results"] if r["method"] == method]
-            if not rs:
-                continue
-            x = [r[key] for r in rs]
-            c = _COLORS[method]
+            x, c = [r[key] for r in rs], _COLORS[method]
             ax.plot(x, [r["median_ns"] for r in rs], "o-", color=c, label=_LABELS[method])
             ax.plot(x, [r["p99_ns"] for r in rs], "^", color=c, mfc="none", ms=5)
-            if method == "esn":
-                for r in rs:
-                    ax.annotate(f"N={r['n']}", (r[key], r["median_ns"]), fontsize=7,
-                                xytext=(4, -10), textcoords="offset points")
+            for r in rs if method == "esn" else ():
+                ax.annotate(f"N={r['n']}", (r[key], r["median_ns"]), fontsize=7,
+                            xytext=(4, -10), textcoords="offset points")
         ax.axhline(PERIOD_NS, color="black", linestyle="--", linewidth=1)
         ax.text(0.02, PERIOD_NS * 1.15, "5 ms control period", fontsize=7,
                 transform=ax.get_yaxis_transform())
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel(xlabel)
-        ax.set_ylabel("ns per step (o median, ^ p99)")
+        ax.set(xscale="log", yscale="log", xlabel=xlabel,
+               ylabel="ns per step (o median, ^ p99)")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7, loc="lower right")
     fig.suptitle(f"Controller step cost, delta = {DELTA} ({doc['machine']['cpu']})",
@@ -368,10 +374,8 @@ def plot(doc: dict, path: Path) -> None:
 
 def cli_main(args) -> int:
     """``prc-edge bench cost``: run, print the table, write the JSON and the figure."""
-    try:
-        sizes = tuple(int(v) for v in args.sizes.split(",") if v.strip())
-    except ValueError:
-        sizes = ()
+    parts = [v.strip() for v in args.sizes.split(",") if v.strip()]
+    sizes = tuple(int(v) for v in parts) if all(v.isdigit() for v in parts) else ()
     if not sizes or any(not 1 <= n <= 5000 for n in sizes):
         raise SystemExit(f"prc-edge bench cost: --sizes {args.sizes!r}: need integers "
                          "in 1..5000, comma-separated")
@@ -385,15 +389,11 @@ def cli_main(args) -> int:
             raise SystemExit("prc-edge bench cost: --out needs matplotlib "
                              "(pip install 'prc-control[host]')") from None
     kw = (dict(steps=2000, steps_large=200, python_steps=200, numpy_steps=20,
-               warmup=2 * DELTA + 10) if args.quick
+               warmup=2 * DELTA + 10, rounds=2) if args.quick
           else dict(steps=args.steps, steps_large=args.steps_large))
 
-    def progress(r: dict) -> None:
-        print(f"{r['method']} n={r['n']}: median {r['median_ns']:.0f} ns, p99 "
-              f"{r['p99_ns']:.0f} ns", file=sys.stderr, flush=True)
-
     t0 = time.perf_counter()
-    doc = run(sizes, progress=progress, **kw)
+    doc = run(sizes, progress=lambda msg: print(msg, file=sys.stderr, flush=True), **kw)
     doc["quick"] = bool(args.quick)
     doc["wall_s"] = time.perf_counter() - t0
     print(format_table(doc))

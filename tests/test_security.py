@@ -1,0 +1,317 @@
+"""The secured deployment (deploy/zenoh/secure, docs/security.md) on loopback.
+
+A real edge process runs with the rendered ``edge-tls.json5`` (TLS only, mutual TLS, an
+ACL keyed on certificate common names); certificates are made at test time by
+``prc-host certs``. Each case asserts what zenoh 1.10 was observed to do:
+
+- a client whose certificate is not signed by the deployment's CA (or that has none, or
+  that does not trust the edge's CA, or that speaks plain TCP) fails in ``zenoh.open``
+  ("Unable to connect"); the same rogue certificate in peer mode opens a session that has
+  no peer, sees no liveliness token, gets no reply and whose puts have no effect;
+- a certificate signed by the CA with an unknown common name connects, but the ACL's
+  default deny leaves it nothing: no liveliness, no reply, no telemetry, puts dropped;
+- the logger's references and commands are dropped (counters, buffer, state and the
+  outputs it reads are unchanged), while it reads telemetry and status;
+- the host arms, sends a reference, starts, and the logger records the run.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+zenoh = pytest.importorskip("zenoh")
+pytest.importorskip("cryptography")
+
+from edge.runtime.supervisor import State  # noqa: E402
+from edge.runtime.telemetry import F  # noqa: E402
+from host.client import EdgeClient, open_session  # noqa: E402
+from host.net_cli import free_port  # noqa: E402
+from shared import protocol as P  # noqa: E402
+from shared.zenoh_config import make_config  # noqa: E402
+from tests.conftest import ROOT, run_cli  # noqa: E402
+
+DEVICE = "s1"
+KEYS = P.Keys("prc", DEVICE)
+EDGE_CONFIG = """
+[device]
+name = "{name}"
+[loop]
+realtime = false
+[hardware.sim]
+time_scale = 10.0
+[zenoh]
+config_file = "{config}"
+listen = ["{endpoint}"]
+"""
+SETTLE_S = 1.0  # wall time for a message to take effect: ~2000 cycles at time_scale 10
+
+
+@pytest.fixture(scope="module")
+def pki(tmp_path_factory):
+    """Certificates and rendered configurations from ``prc-host certs``, plus a CA-signed
+    certificate with an unknown common name ("intruder")."""
+    d = tmp_path_factory.mktemp("pki")
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    run_cli("prc-host", "certs", "--out", str(d), "--render-configs", "--endpoint", endpoint,
+            timeout=60)
+    from cryptography import x509
+    from cryptography.hazmat.primitives import serialization
+
+    from host.tools_security import _write_cert, _write_key, make_leaf
+
+    ca = x509.load_pem_x509_certificate((d / "ca.pem").read_bytes())
+    ca_key = serialization.load_pem_private_key((d / "ca-key.pem").read_bytes(), None)
+    cert, key = make_leaf(ca, ca_key, "intruder")
+    _write_cert(d / "intruder.pem", cert)
+    _write_key(d / "intruder-key.pem", key)
+    return SimpleNamespace(dir=d, endpoint=endpoint)
+
+
+def zconfig(pki, role: str, cert: str | None = None, ca: str | None = None,
+            mode: str | None = None):
+    """The rendered configuration of ``role`` ("host", "logger"), optionally presenting
+    another certificate (``cert``: a file stem in the pki folder, "" for none), trusting
+    another CA, or in another mode."""
+    cfg = make_config(str(pki.dir / f"{role}-tls.json5"))
+    tls = "transport/link/tls/"
+    if cert is not None:
+        for k, suffix in (("connect_certificate", ".pem"), ("connect_private_key", "-key.pem")):
+            value = str(pki.dir / f"{cert}{suffix}") if cert else None
+            cfg.insert_json5(tls + k, json.dumps(value))
+    if ca is not None:
+        cfg.insert_json5(tls + "root_ca_certificate", json.dumps(str(pki.dir / f"{ca}.pem")))
+    if mode is not None:
+        cfg.insert_json5("mode", json.dumps(mode))
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def edge(pki, tmp_path_factory):
+    """A simulated edge with the secured configuration; yields the host's EdgeClient."""
+    toml = tmp_path_factory.mktemp("edge") / "edge.toml"
+    toml.write_text(EDGE_CONFIG.format(name=DEVICE, config=pki.dir / "edge-tls.json5",
+                                       endpoint=pki.endpoint))
+    proc = subprocess.Popen([sys.executable, "-m", "edge.cli", "run", "--config", str(toml)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    session = None
+    try:
+        deadline = time.monotonic() + 60
+        while session is None:  # client mode: open fails until the edge listens
+            try:
+                session = zenoh.open(zconfig(pki, "host"))
+            except zenoh.ZError:
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    proc.kill()
+                    out, err = proc.communicate(timeout=10)
+                    pytest.fail(f"secured edge did not come up:\n{out}\n{err}")
+                time.sleep(0.2)
+        client = EdgeClient(session, DEVICE)
+        assert client.wait_alive(30), "secured edge: no liveliness token seen by the host"
+        yield client
+    finally:
+        if session is not None:
+            session.close()
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate(timeout=10)
+
+
+def vented(client: EdgeClient) -> dict:
+    st = client.command("status")
+    if st["state"] in ("RUNNING", "ARMED"):
+        if st["state"] == "RUNNING":
+            client.command("stop")
+        st = client.command("disarm")
+    assert st["state"] == "VENTED", st
+    return st
+
+
+def effect(st: dict) -> tuple:
+    """What a reference or a command would change."""
+    return (st["state"], st["references_accepted"], st["buffer_highest"], st["buffer_level"],
+            tuple(sorted(st["rejections"].items())), st["kp"], st["method"])
+
+
+def attempt_everything(session) -> dict:
+    """Try what only the host may do; return what came back."""
+    session.put(KEYS.reference, P.encode_reference(0, np.full(400, 25.0), end=400))
+    replies = {}
+    for cmd, args in (("arm", {}), ("set_gains", {"kp": 0.5}), ("status", {})):
+        t0 = time.monotonic()
+        got = list(session.get(KEYS.command, payload=P.encode_command(cmd, **args),
+                               timeout=1.0))
+        replies[cmd] = ([r.ok is not None for r in got], time.monotonic() - t0)
+    alive = [r for r in session.liveliness().get(KEYS.alive, timeout=1.0) if r.ok is not None]
+    return {"replies": replies, "alive": len(alive)}
+
+
+def assert_nothing_got_through(result: dict) -> None:
+    for cmd, (oks, _) in result["replies"].items():
+        assert not any(oks), f"{cmd}: got an answer {oks}"
+    assert result["alive"] == 0
+
+
+# ---- the certificate tool -----------------------------------------------------------------
+def test_certs_tool_writes_keys_privately_and_renders_absolute_paths(pki):
+    from cryptography import x509
+    from cryptography.x509.oid import NameOID
+
+    for name in ("edge", "host", "logger", "rogue-host"):
+        cert = x509.load_pem_x509_certificate((pki.dir / f"{name}.pem").read_bytes())
+        cn = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value
+        assert cn == ("host" if name == "rogue-host" else name)
+        san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+        assert [str(ip) for ip in san.get_values_for_type(x509.IPAddress)] == ["127.0.0.1"]
+        assert san.get_values_for_type(x509.DNSName) == ["localhost"]
+        assert (pki.dir / f"{name}-key.pem").stat().st_mode & 0o777 == 0o600
+    assert (pki.dir / "ca-key.pem").stat().st_mode & 0o777 == 0o600
+    rogue = x509.load_pem_x509_certificate((pki.dir / "rogue-host.pem").read_bytes())
+    assert rogue.issuer.rfc4514_string() == "CN=rogue-ca"
+    for role in ("edge", "host", "logger"):
+        cfg = make_config(str(pki.dir / f"{role}-tls.json5"))
+        tls = json.loads(cfg.get_json("transport/link/tls"))
+        paths = [v for k, v in tls.items() if k.endswith(("certificate", "private_key")) and v]
+        assert paths and all(Path(p).is_absolute() and Path(p).is_file() for p in paths)
+        key = "listen" if role == "edge" else "connect"
+        assert json.loads(cfg.get_json(f"{key}/endpoints")) == [pki.endpoint]
+    again = run_cli("prc-host", "certs", "--out", str(pki.dir), check=False, timeout=60)
+    assert again.returncode != 0 and "already exist" in again.stderr
+
+
+def test_secured_edge_refuses_to_listen_on_plain_tcp(pki):
+    """An edge TOML that leaves the default tcp/ listen endpoint fails loudly, not open."""
+    cfg = make_config(str(pki.dir / "edge-tls.json5"), "peer",
+                      [f"tcp/127.0.0.1:{free_port()}"], [])
+    with pytest.raises(zenoh.ZError, match="Unsupported protocol: tcp"):
+        zenoh.open(cfg)
+
+
+# ---- (a) refused identities ---------------------------------------------------------------
+@pytest.mark.parametrize("variant", ["rogue certificate", "no certificate",
+                                     "trusts the rogue CA", "plain tcp"])
+def test_unauthenticated_clients_fail_to_open(pki, edge, variant):
+    if variant == "plain tcp":
+        cfg = make_config("", "client", None, [pki.endpoint.replace("tls/", "tcp/")])
+    else:
+        cert, ca = {"rogue certificate": ("rogue-host", None), "no certificate": ("", None),
+                    "trusts the rogue CA": (None, "rogue-ca")}[variant]
+        cfg = zconfig(pki, "host", cert=cert, ca=ca)
+    t0 = time.monotonic()
+    with pytest.raises(zenoh.ZError, match="Unable to connect"):
+        zenoh.open(cfg)
+    assert time.monotonic() - t0 < 5.0
+
+
+def test_rogue_certificate_in_peer_mode_opens_but_reaches_nothing(pki, edge):
+    before = vented(edge)
+    with zenoh.open(zconfig(pki, "host", cert="rogue-host", mode="peer")) as rogue:
+        assert list(rogue.info.peers_zid()) == [] and list(rogue.info.routers_zid()) == []
+        result = attempt_everything(rogue)
+        time.sleep(SETTLE_S)
+    assert_nothing_got_through(result)
+    # No queryable was ever reachable: each get returned at once, well before its timeout.
+    assert all(dt < 0.5 for _, dt in result["replies"].values()), result
+    assert effect(edge.command("status")) == effect(before)
+
+
+def test_ca_signed_certificate_with_unknown_name_is_denied_everything(pki, edge):
+    before = vented(edge)
+    with zenoh.open(zconfig(pki, "host", cert="intruder")) as intruder:  # TLS accepts it
+        tel = intruder.declare_subscriber(KEYS.telemetry, zenoh.handlers.RingChannel(64))
+        st = intruder.declare_subscriber(KEYS.status, zenoh.handlers.RingChannel(64))
+        result = attempt_everything(intruder)
+        time.sleep(SETTLE_S)
+        assert tel.try_recv() is None and st.try_recv() is None
+    assert_nothing_got_through(result)
+    assert effect(edge.command("status")) == effect(before)
+
+
+# ---- (b), (d) the logger ----------------------------------------------------------------
+def test_logger_reads_outputs_but_its_references_and_commands_are_dropped(pki, edge):
+    before = vented(edge)
+    with zenoh.open(zconfig(pki, "logger")) as logger:
+        tel = logger.declare_subscriber(KEYS.telemetry, zenoh.handlers.RingChannel(4096))
+        st = logger.declare_subscriber(KEYS.status, zenoh.handlers.RingChannel(4096))
+        time.sleep(0.3)
+        drain(tel), drain(st)  # what came before the attempts
+        result = attempt_everything(logger)
+        time.sleep(SETTLE_S)
+        statuses = [P.decode_status(s.payload.to_bytes()) for s in drain(st)]
+        rows = telemetry_rows(drain(tel))
+    assert_nothing_got_through(result)
+    after = edge.command("status")
+    assert effect(after) == effect(before)
+    # The logger read the edge's outputs, and they show that nothing happened.
+    assert len(statuses) >= 3 and rows.shape[0] > 100
+    assert {effect(s) for s in statuses} == {effect(before)}
+    assert np.all(rows[:, F["state"]] == State.VENTED)
+    rx = rows[:, F["ref_rx_wall_s"]]  # when the last reference chunk was accepted
+    assert np.array_equal(rx, np.full_like(rx, rx[0]), equal_nan=True)
+
+
+# ---- (c) the host ---------------------------------------------------------------------------
+def test_host_runs_the_edge_and_the_logger_records_it(pki, edge):
+    before = vented(edge)
+    n = 600  # 3 s of reference: 0.3 s of wall time at time_scale 10
+    with zenoh.open(zconfig(pki, "logger")) as logger:
+        # Wildcards, as `prc-host record` subscribes.
+        tel = logger.declare_subscriber(P.wildcard("prc", "telemetry"),
+                                        zenoh.handlers.RingChannel(4096))
+        st = logger.declare_subscriber(P.wildcard("prc", "status"),
+                                       zenoh.handlers.RingChannel(4096))
+        assert edge.command("arm")["state"] == "ARMED"
+        edge.send_reference(0, np.full(n, 20.0), end=n)
+        assert edge.command("start")["state"] == "RUNNING"
+        deadline = time.monotonic() + 15
+        status = edge.command("status")
+        while status["completed_runs"] == before["completed_runs"] and time.monotonic() < deadline:
+            time.sleep(0.05)
+            status = edge.command("status")
+        time.sleep(0.5)
+        rows = telemetry_rows(drain(tel))
+        statuses = [P.decode_status(s.payload.to_bytes()) for s in drain(st)]
+    assert status["completed_runs"] == before["completed_runs"] + 1, status
+    assert status["state"] == "ARMED"  # the reference ran out: vented, still armed
+    assert status["references_accepted"] == before["references_accepted"] + 1
+    run = rows[rows[:, F["state"]] == State.RUNNING]
+    assert run.shape[0] > 0.9 * n
+    np.testing.assert_array_equal(run[:, F["ref_deg"]], 20.0)
+    assert np.all(np.diff(rows[:, F["cycle"]]) == 1), "telemetry batches were lost"
+    assert any(s["references_accepted"] == before["references_accepted"] + 1 for s in statuses)
+    assert edge.command("disarm")["state"] == "VENTED"
+
+
+def test_host_tools_open_the_secured_session(pki, edge):
+    """``open_session`` (every prc-host tool) with --zenoh-config host-tls.json5."""
+    session = open_session(str(pki.dir / "host-tls.json5"))
+    try:
+        assert EdgeClient(session, DEVICE).command("status")["device"] == DEVICE
+    finally:
+        session.close()
+    with pytest.raises(SystemExit, match="cannot open a session"):
+        open_session(str(pki.dir / "host-tls.json5"), connect=[f"tls/127.0.0.1:{free_port()}"])
+
+
+# ---- helpers ----------------------------------------------------------------------------------
+def drain(sub) -> list:
+    out = []
+    while (sample := sub.try_recv()) is not None:
+        out.append(sample)
+    return out
+
+
+def telemetry_rows(samples) -> np.ndarray:
+    chunks = [P.decode_telemetry(s.payload.to_bytes())[2] for s in samples]
+    return np.concatenate(chunks) if chunks else np.zeros((0, len(F)))
