@@ -39,8 +39,12 @@ test: $(STAMP_TEST) debian-deps
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
+# Long runs (about 30 min): the full wire fuzz, 16 edges x 10 min, 24 simulated hours.
 soak: $(STAMP_TEST)
-	$(BIN)/python -m pytest -q -m soak
+	mkdir -p soak-output
+	$(BIN)/python -m pytest -q -m soak -s
+	$(BIN)/prc-host bench soak --edges 16 --minutes 10 --json soak-output/soak.json
+	$(BIN)/prc-host bench endurance --hours 24 --json soak-output/endurance.json
 
 bench: $(STAMP_RUN)
 	$(BIN)/prc-edge bench step

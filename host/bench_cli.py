@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from host import bench_latency, fuzz
+from host import bench_latency, fuzz, soak
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
@@ -14,4 +14,5 @@ def add_parsers(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
     bench_sub = bench.add_subparsers(dest="bench", metavar="KIND", required=True)
     bench_latency.add_parser(bench_sub)
     fuzz.add_parser(bench_sub)
+    soak.add_parsers(bench_sub)
     return bench_sub

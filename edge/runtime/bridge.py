@@ -152,7 +152,9 @@ class ZenohBridge:
                 "telemetry_seq": self.seq, "rejections": dict(self.rejections),
                 "references_accepted": self.references_accepted,
                 "completed_runs": loop.completed_runs, "rls_resets": loop.rls_resets,
-                "rate_hz": self.app.cfg["loop"]["rate_hz"], "time_scale": self.app.time_scale}
+                "rate_hz": self.app.cfg["loop"]["rate_hz"], "time_scale": self.app.time_scale,
+                "trace_p": loop.ctrl.trace_p, "rss_mb": _rss_mb(),
+                "compute_p50_us": _finite(loop.compute.percentile(50.0))}
 
     def publish_status(self) -> None:
         try:
@@ -312,6 +314,14 @@ class ZenohBridge:
 
 class CommandError(Exception):
     """A command that is valid but not allowed now; the message says why."""
+
+
+def _rss_mb() -> float:
+    try:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
+    except (OSError, ValueError):
+        return -1.0
 
 
 def _finite(x: float) -> float:

@@ -30,6 +30,9 @@ from edge.runtime.telemetry import FIELDS, TelemetryRing
 from edge.runtime.timing import Histogram
 
 
+MIN_SLEEP_S = 1e-4
+
+
 @njit(cache=True, nogil=True)
 def fill_row(row, cycle, t_s, k_ref, ref_deg, angle_deg, u_ff, u_fb, cmd, p_in, p_out, state,
              fault, cnt, lateness_us, compute_us, overruns, level, t_wall_s, rx_index,
@@ -245,7 +248,7 @@ class ControlLoop:
         lead = 0.0  # how early the shadow cycle starts, from its measured duration
         while not self.stop_requested and self.cycles < limit:
             ahead = deadline - spin - lead - clock()
-            if ahead > 0:
+            if ahead > MIN_SLEEP_S:  # shorter waits are spun: a sleep costs ~60-150 us
                 sleep(ahead)
             if prewarm is not None:
                 t_warm = clock()

@@ -1,0 +1,189 @@
+"""``prc-host bench soak`` and ``bench endurance``: many edges for long, or one edge for
+24 simulated hours.
+
+soak: N simulated edge processes at real time (200 Hz), each streamed a continuous sine
+by this host, telemetry of all of them received here (one subscriber per device, FIFO
+channels), for ``--minutes``. Prints per edge: telemetry batches lost (sequence gaps),
+lateness p99, overruns, faults, RSS at start and end.
+
+endurance: one edge with ``time_scale`` high and overruns not faulting, so its loop runs
+as fast as it can through ``--hours`` of simulated operation on an endless local sine;
+trace(P), RSS and faults sampled from its status throughout.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from host.client import EdgeClient, open_session
+from host.net_cli import free_port
+from shared import protocol as P
+
+EDGE = """\
+[device]
+name = "{name}"
+[loop]
+realtime = {realtime}
+spin_us = {spin}
+prewarm = {prewarm}
+max_consecutive_overruns = {max_overruns}
+[hardware.sim]
+time_scale = {time_scale}
+seed = {seed}
+[zenoh]
+listen = ["tcp/127.0.0.1:{port}"]
+"""
+
+
+def start_edges(n: int, tmp: Path, time_scale: float = 1.0, realtime: bool = False,
+                spin: float = 0.0, prewarm: bool = False, max_overruns: int = 0,
+                reference: str | None = None) -> list[tuple[str, int, subprocess.Popen]]:
+    edges = []
+    for i in range(n):
+        name, port = f"soak{i:02d}", free_port()
+        cfg = tmp / f"{name}.toml"
+        cfg.write_text(EDGE.format(name=name, port=port, time_scale=time_scale, seed=i,
+                                   realtime=str(realtime).lower(), spin=spin,
+                                   prewarm=str(prewarm).lower(), max_overruns=max_overruns))
+        cmd = [sys.executable, "-m", "edge.cli", "run", "--config", str(cfg)]
+        if reference:
+            cmd += ["--reference", reference]
+        edges.append((name, port, subprocess.Popen(cmd, stdout=subprocess.DEVNULL,
+                                                   stderr=open(tmp / f"{name}.log", "w"))))
+    return edges
+
+
+def soak(n_edges: int, minutes: float, progress=print) -> dict:
+    import zenoh
+
+    tmp = Path(tempfile.mkdtemp(prefix="prc-soak-"))
+    edges = start_edges(n_edges, tmp)
+    session = open_session(connect=[f"tcp/127.0.0.1:{p}" for _, p, _ in edges])
+    seconds = minutes * 60.0
+    try:
+        clients = [EdgeClient(session, name) for name, _, _ in edges]
+        for c in clients:
+            if not c.wait_alive(120):
+                raise RuntimeError(f"{c.keys.device} did not start")
+        subs = [session.declare_subscriber(c.keys.telemetry, zenoh.handlers.FifoChannel(10**6))
+                for c in clients]
+        n = int((seconds + 20) * 200)
+        ref = 30.0 - 20.0 * np.cos(2 * np.pi * 0.1 * np.arange(n) * 5e-3)
+        start = [c.command("status") for c in clients]
+        for c in clients:
+            c.command("arm")
+            c.send_reference(0, ref[:4000], end=n)
+            c.command("start")
+        sent = [4000] * len(clients)
+        last_seq = [-1] * len(clients)
+        lost = [0] * len(clients)
+        batches = [0] * len(clients)
+        t0 = time.monotonic()
+        next_report = t0 + 30
+        while time.monotonic() - t0 < seconds:
+            for i, (c, sub) in enumerate(zip(clients, subs, strict=True)):
+                sample = sub.try_recv()
+                while sample is not None:
+                    seq, _, rows = P.decode_telemetry(sample.payload.to_bytes())
+                    if last_seq[i] >= 0 and seq != last_seq[i] + 1:
+                        lost[i] += seq - last_seq[i] - 1
+                    last_seq[i] = seq
+                    batches[i] += 1
+                    consumed = int(rows[-1, 2])
+                    sample = sub.try_recv()
+                    while sent[i] - consumed < 2000 and sent[i] < n:
+                        c.send_reference(sent[i], ref[sent[i]:sent[i] + 400], end=n)
+                        sent[i] += 400
+            time.sleep(0.01)
+            if time.monotonic() > next_report:
+                next_report += 30
+                progress(f"[soak] {time.monotonic() - t0:.0f}/{seconds:.0f} s, batches "
+                         f"{sum(batches)}, lost {sum(lost)}")
+        end = [c.command("status") for c in clients]
+        for c in clients:
+            c.command("stop")
+            c.command("disarm")
+    finally:
+        session.close()
+        for _, _, proc in edges:
+            proc.terminate()
+        for _, _, proc in edges:
+            proc.wait(timeout=60)
+    per = [{"device": e["device"], "batches": b, "lost": lo, "state": e["state"],
+            "fault": e["fault"], "overruns": e["overruns"],
+            "lateness_p99_us": e["lateness_p99_us"], "lateness_max_us": e["lateness_max_us"],
+            "rss_start_mb": s["rss_mb"], "rss_end_mb": e["rss_mb"],
+            "rss_growth": e["rss_mb"] / s["rss_mb"] - 1.0}
+           for s, e, b, lo in zip(start, end, batches, lost, strict=True)]
+    return {"edges": n_edges, "minutes": minutes, "total_batches": sum(batches),
+            "total_lost": sum(lost), "faults": sum(p["fault"] != "NONE" for p in per),
+            "worst_lateness_p99_us": max(p["lateness_p99_us"] for p in per),
+            "max_rss_growth": max(p["rss_growth"] for p in per), "per_edge": per}
+
+
+def endurance(hours: float, time_scale: float, progress=print) -> dict:
+    tmp = Path(tempfile.mkdtemp(prefix="prc-endurance-"))
+    (name, port, proc), = start_edges(1, tmp, time_scale=time_scale,
+                                      reference="sine:freq=0.1,min=10,max=50")
+    session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
+    samples = []
+    try:
+        client = EdgeClient(session, name)
+        if not client.wait_alive(120):
+            raise RuntimeError("edge did not start")
+        target = hours * 3600 * 200
+        t0 = time.monotonic()
+        while True:
+            st = client.command("status")
+            samples.append({"wall_s": time.monotonic() - t0, "cycle": st["cycle"],
+                            "trace_p": st["trace_p"], "rss_mb": st["rss_mb"],
+                            "state": st["state"], "fault": st["fault"]})
+            if st["cycle"] >= target or st["state"] != "RUNNING":
+                break
+            progress(f"[endurance] {st['cycle'] / 720000:.2f}/{hours:g} h simulated, "
+                     f"trace(P) {st['trace_p']:.3g}, RSS {st['rss_mb']:.1f} MB")
+            time.sleep(10)
+    finally:
+        session.close()
+        proc.terminate()
+        proc.wait(timeout=60)
+    rss = np.array([s["rss_mb"] for s in samples])
+    tr = np.array([s["trace_p"] for s in samples])
+    return {"hours_simulated": samples[-1]["cycle"] / 720000.0,
+            "wall_s": samples[-1]["wall_s"], "final_state": samples[-1]["state"],
+            "fault": samples[-1]["fault"], "trace_p_max": float(tr.max()),
+            "trace_p_final": float(tr[-1]), "rss_first_mb": float(rss[1] if len(rss) > 1
+                                                                else rss[0]),
+            "rss_last_mb": float(rss[-1]), "samples": len(samples)}
+
+
+def add_parsers(bench_sub) -> None:
+    p = bench_sub.add_parser("soak", help="N simulated edges at 200 Hz for M minutes",
+                             description=__doc__)
+    p.add_argument("--edges", type=int, default=16)
+    p.add_argument("--minutes", type=float, default=10.0)
+    p.add_argument("--json", metavar="PATH")
+    p.set_defaults(func=lambda a: _out(soak(a.edges, a.minutes), a.json))
+    e = bench_sub.add_parser("endurance", help="one edge through 24 simulated hours",
+                             description=__doc__)
+    e.add_argument("--hours", type=float, default=24.0)
+    e.add_argument("--time-scale", type=float, default=1000.0)
+    e.add_argument("--json", metavar="PATH")
+    e.set_defaults(func=lambda a: _out(endurance(a.hours, a.time_scale), a.json))
+
+
+def _out(result: dict, path: str | None) -> int:
+    text = json.dumps(result, indent=2)
+    print(text)
+    if path:
+        Path(path).write_text(text)
+    ok = result.get("total_lost", 0) == 0 and result.get("faults", 0) == 0 \
+        and result.get("fault", "NONE") == "NONE"
+    return 0 if ok else 1
