@@ -29,7 +29,6 @@ from edge.runtime.supervisor import Fault, State, Supervisor
 from edge.runtime.telemetry import FIELDS, TelemetryRing
 from edge.runtime.timing import Histogram
 
-
 MIN_SLEEP_S = 1e-4
 
 
