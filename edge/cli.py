@@ -26,6 +26,7 @@ Edge process of the online-learning reservoir-computing controller.
   vent           drive the outputs to the safe value (systemd ExecStartPre/ExecStopPost)
   bench step     per-step cost of the compiled controller step for each method
   bench loop     the real loop on simulated hardware: lateness, overruns, compute, RSS
+  bench cost     ESN vs PRC: per-step cost, flops, state memory, numpy speed-up
 """
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from host import bench_latency, fuzz, soak
+from host import bench_cost, bench_latency, fuzz, soak
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
@@ -13,6 +13,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
                            description="Benchmarks that print figures (JSON).")
     bench_sub = bench.add_subparsers(dest="bench", metavar="KIND", required=True)
     bench_latency.add_parser(bench_sub)
+    bench_cost.add_parser(bench_sub)
     fuzz.add_parser(bench_sub)
     soak.add_parsers(bench_sub)
     return bench_sub

@@ -1,8 +1,9 @@
 """``prc-host certs``: throwaway certificates and the secured zenoh configurations.
 
 Makes a certificate authority and, signed by it, one certificate per identity of the
-secured deployment (``deploy/zenoh/secure/``): the edge, the host and the logger. The
-edge's access-control list names these identities by their certificate common names.
+secured deployment (``deploy/zenoh/secure/``): the edge, the host, the logger and the
+router of a fleet. The access-control list (in the edge, or in the router of a fleet)
+names these identities by their certificate common names.
 A second, unrelated "rogue" CA and a rogue host certificate (common name ``host``, but
 not signed by the deployment's CA) are made too, for testing that a spoof is refused.
 
@@ -21,13 +22,16 @@ import os
 from pathlib import Path
 
 SECURE_DIR = Path(__file__).resolve().parents[1] / "deploy" / "zenoh" / "secure"
-TEMPLATES = ("edge-tls.json5", "host-tls.json5", "logger-tls.json5")
-DEFAULT_NAMES = ("edge", "host", "logger")
+TEMPLATES = ("edge-tls.json5", "host-tls.json5", "logger-tls.json5", "router-tls.json5",
+             "edge-client-tls.json5")
+DEFAULT_NAMES = ("edge", "host", "logger", "router")
 DEFAULT_HOSTS = ("127.0.0.1", "localhost")
 DEFAULT_ENDPOINT = "tls/127.0.0.1:7447"
+DEFAULT_ROUTER_ENDPOINT = "tls/127.0.0.1:7448"
 #: What the templates say, replaced by ``render_config``.
 TEMPLATE_CERTS = "certs/"
 TEMPLATE_ENDPOINT = "tls/127.0.0.1:7447"
+TEMPLATE_ROUTER_ENDPOINT = "tls/127.0.0.1:7448"
 TEMPLATE_PREFIX = "prc/*/"
 
 DESCRIPTION = """\
@@ -39,19 +43,26 @@ common names; see docs/security.md):
   edge.pem, edge-key.pem         common name "edge": the edge (TLS server and client)
   host.pem, host-key.pem         common name "host": may command the edge and send references
   logger.pem, logger-key.pem     common name "logger": may only read telemetry and status
+  router.pem, router-key.pem     common name "router": the router of a secured fleet
   rogue-ca.pem, rogue-host.pem, rogue-host-key.pem
                                  another CA and a "host" certificate signed by it (tests)
 
 Every certificate names the --hosts (default 127.0.0.1 and localhost) as
 subjectAltName, so a client that verifies the name on connect accepts it there.
---render-configs also writes edge-tls.json5, host-tls.json5 and logger-tls.json5 into
-the same folder: the templates of deploy/zenoh/secure/ with these files' absolute paths.
+--render-configs also writes the templates of deploy/zenoh/secure/ into the same folder
+(edge-tls, host-tls, logger-tls: the edge listening, host and logger connecting to it;
+router-tls, edge-client-tls: a fleet behind a router) with these files' absolute paths
+(or the paths under --installed-dir), the --endpoint of the edge, the --router-endpoint
+and the ACL for the --prefix.
 """
 
 EPILOG = """\
 examples:
   prc-host certs --out certs --render-configs
-  prc-host certs --out /etc/prc/certs --hosts 192.0.2.10 --hosts edge-1.local --days 90
+  prc-host certs --out pki --hosts 192.0.2.10 --hosts edge-1.local --days 90 \
+      --render-configs --endpoint tls/192.0.2.10:7447
+  prc-host certs --out board --render-only --endpoint tls/192.0.2.10:7447 \
+      --installed-dir /etc/prc-edge/certs          # the board's copy of the configurations
 """
 
 
@@ -186,51 +197,61 @@ def make_certificates(out: str | Path, hosts=DEFAULT_HOSTS, names=DEFAULT_NAMES,
 
 
 def render_config(template: str | Path, certs_dir: str | Path, endpoint: str = DEFAULT_ENDPOINT,
-                  prefix: str = "prc") -> str:
+                  prefix: str = "prc", router_endpoint: str = DEFAULT_ROUTER_ENDPOINT) -> str:
     """A template's text with its ``certs/...`` paths made absolute under ``certs_dir``,
-    its endpoint replaced by ``endpoint`` and its ACL key prefix by ``prefix``."""
+    the edge's and the router's endpoints replaced and its ACL key prefix by ``prefix``."""
     from shared.protocol import check_chunk
 
     for part in prefix.split("/"):
         check_chunk(part, "prefix chunk")
-    if not endpoint.startswith("tls/"):
-        raise ValueError(f"endpoint {endpoint!r}: the secured configurations use tls/HOST:PORT")
+    for ep in (endpoint, router_endpoint):
+        if not ep.startswith("tls/"):
+            raise ValueError(f"endpoint {ep!r}: the secured configurations use tls/HOST:PORT")
     text = Path(template).read_text()
-    base = str(Path(certs_dir).resolve()) + "/"
+    base = os.path.abspath(certs_dir) + "/"  # not resolve(): the folder may be elsewhere
     # json.dumps(...)[1:-1]: a path or endpoint with a quote or backslash stays a valid string.
     text = text.replace(f'"{TEMPLATE_CERTS}', '"' + json.dumps(base)[1:-1])
     text = text.replace(f'"{TEMPLATE_ENDPOINT}"', json.dumps(endpoint))
+    text = text.replace(f'"{TEMPLATE_ROUTER_ENDPOINT}"', json.dumps(router_endpoint))
     return text.replace(f'"{TEMPLATE_PREFIX}', '"' + json.dumps(f"{prefix}/*/")[1:-1])
 
 
 def render_configs(certs_dir: str | Path, out: str | Path | None = None,
-                   endpoint: str = DEFAULT_ENDPOINT, prefix: str = "prc") -> dict:
-    """Render every template of ``deploy/zenoh/secure`` into ``out`` (default: certs_dir)."""
+                   endpoint: str = DEFAULT_ENDPOINT, prefix: str = "prc",
+                   router_endpoint: str = DEFAULT_ROUTER_ENDPOINT) -> dict:
+    """Render every template of ``deploy/zenoh/secure`` into ``out`` (default: certs_dir),
+    naming the certificate files under ``certs_dir`` (which need not exist here)."""
     out = Path(out if out is not None else certs_dir)
     out.mkdir(parents=True, exist_ok=True)
     written = {}
     for name in TEMPLATES:
         path = out / name
-        path.write_text(render_config(SECURE_DIR / name, certs_dir, endpoint, prefix))
+        path.write_text(render_config(SECURE_DIR / name, certs_dir, endpoint, prefix,
+                                      router_endpoint))
         written[name] = path
     return written
 
 
 def _certs(args: argparse.Namespace) -> int:
     hosts = args.hosts or list(DEFAULT_HOSTS)
+    if args.days < 1:
+        raise SystemExit(f"prc-host certs: --days {args.days}: at least 1")
     try:
-        files = make_certificates(args.out, hosts, days=args.days, rogue=not args.no_rogue,
-                                  overwrite=args.force)
-        rendered = (render_configs(args.out, endpoint=args.endpoint, prefix=args.prefix)
-                    if args.render_configs else {})
+        files = {} if args.render_only else make_certificates(
+            args.out, hosts, days=args.days, rogue=not args.no_rogue, overwrite=args.force)
+        rendered = (render_configs(args.installed_dir or args.out, args.out,
+                                   endpoint=args.endpoint, prefix=args.prefix,
+                                   router_endpoint=args.router_endpoint)
+                    if args.render_configs or args.render_only else {})
     except (CertError, ValueError) as exc:
         raise SystemExit(f"prc-host certs: {exc}") from None
     for label, path in files.items():
-        print(f"{label:16s} {path}")
+        print(f"{label:21s} {path}")
     for name, path in rendered.items():
-        print(f"{name:16s} {path}")
-    print(f"subjectAltName: {', '.join(hosts)}; valid {args.days} days. The CA and the rogue "
-          f"files are throwaway: see docs/security.md before a real deployment.")
+        print(f"{name:21s} {path}")
+    if files:
+        print(f"subjectAltName: {', '.join(hosts)}; valid {args.days} days. The CA and the "
+              f"rogue files are throwaway: see docs/security.md before a real deployment.")
     return 0
 
 
@@ -247,11 +268,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="do not make the rogue CA and rogue host certificate")
     p.add_argument("--force", action="store_true", help="replace existing files")
     p.add_argument("--render-configs", action="store_true",
-                   help="also write edge-tls.json5, host-tls.json5 and logger-tls.json5 into "
-                        "DIR with the certificates' absolute paths")
+                   help="also write the configurations of deploy/zenoh/secure into DIR "
+                        "with the certificates' absolute paths")
+    p.add_argument("--render-only", action="store_true",
+                   help="only write the configurations (for certificates made before, e.g. "
+                        "a copy for another machine with --installed-dir)")
     p.add_argument("--endpoint", default=DEFAULT_ENDPOINT,
                    help=f"the edge's TLS endpoint in the rendered configurations "
                         f"(default {DEFAULT_ENDPOINT})")
+    p.add_argument("--router-endpoint", default=DEFAULT_ROUTER_ENDPOINT,
+                   help=f"the router's TLS endpoint in router-tls.json5 and "
+                        f"edge-client-tls.json5 (default {DEFAULT_ROUTER_ENDPOINT})")
+    p.add_argument("--installed-dir", metavar="DIR", default="",
+                   help="the folder the files will be in where the rendered configurations "
+                        "are used, e.g. /etc/prc-edge/certs on the board (default: DIR of --out)")
     p.add_argument("--prefix", default="prc",
                    help="key prefix that the rendered ACL protects (default prc)")
     p.set_defaults(func=_certs)

@@ -210,8 +210,10 @@ def cross_checks(cfg: dict) -> list[str]:
         out.append("supervisor.pressure_min_kpa must be < supervisor.pressure_max_kpa")
     if cfg["reference"]["buffer_samples"] < 2 * (c["lookahead"] + 1):
         out.append("reference.buffer_samples must hold at least twice lookahead + 1 samples")
+    if cfg["zenoh"]["telemetry_batch"] * 2 > cfg["telemetry"]["ring_records"]:
+        out.append("zenoh.telemetry_batch must be at most half of telemetry.ring_records")
     name = cfg["device"]["name"]
-    if not name or not all(ch.isalnum() or ch in "-_" for ch in name):
+    if not name or not all(ch.isascii() and (ch.isalnum() or ch in "-_") for ch in name):
         out.append(f"device.name: {name!r} must be non-empty letters, digits, '-' or '_'")
     return out
 

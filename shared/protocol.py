@@ -37,7 +37,7 @@ class ProtocolError(ValueError):
 
 # ---- keys ---------------------------------------------------------------------------------
 def check_chunk(name: str, what: str) -> str:
-    if not name or not all(c.isalnum() or c in "-_" for c in name):
+    if not name or not all(c.isascii() and (c.isalnum() or c in "-_") for c in name):
         raise ValueError(f"{what} {name!r}: use letters, digits, '-' and '_' only")
     return name
 
@@ -96,7 +96,7 @@ def _unpack(payload: bytes, what: str) -> dict:
     if not isinstance(msg, dict):
         raise ProtocolError("type", f"{what}: expected a map, got {type(msg).__name__}")
     v = msg.get("v")
-    if v != SCHEMA_VERSION:
+    if type(v) is not int or v != SCHEMA_VERSION:
         raise ProtocolError("schema_version", f"{what}: schema version {v!r}, this edge "
                                               f"speaks {SCHEMA_VERSION}")
     return msg

@@ -151,3 +151,22 @@ def test_large_reservoir_controller_equals_the_numpy_reference(method):
     assert kernel.counters()["updates"] == 250
     P = kernel.arrays["P"]
     assert np.array_equal(P, P.T)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, 1e300])
+def test_large_path_rejects_non_finite_data_and_keeps_the_last_good_state(bad):
+    d = SYMV_MIN_SIZE + 3
+    rng = np.random.default_rng(9)
+    w, P, g = np.zeros(d), np.zeros((d, d)), np.zeros(d)
+    cnt = np.zeros(N_COUNTERS, dtype=np.int64)
+    rls_reset(w, P, 1.0)
+    for _ in range(5):
+        rls_update(w, P, rng.normal(size=d), 1.0, 0.999, 1.0, 1e-12, math.inf, 0, g, cnt)
+    w0, P0 = w.copy(), P.copy()
+    phi = rng.normal(size=d)
+    phi[d // 2] = bad
+    phi[-1] = bad
+    assert not rls_update(w, P, phi, 1.0, 0.999, 1.0, 1e-12, math.inf, 0, g, cnt)
+    np.testing.assert_array_equal(w, w0)
+    np.testing.assert_array_equal(P, P0)
+    assert cnt[0] == 5 and cnt[1] + cnt[2] == 1

@@ -208,3 +208,13 @@ def test_killed_host_mid_run_makes_the_edge_vent(edge):
         time.sleep(0.02)
         st = client.command("status")
     assert st["fault"] == "REFERENCE_UNDERRUN"
+
+
+def test_edge_runs_the_cost_benchmark_on_command_while_controlling(edge):
+    _, _, port, _ = edge
+    proc = run_cli("prc-host", "bench", "cost", "--connect", f"tcp/127.0.0.1:{port}",
+                   "--device", "t1", timeout=600)
+    lines = [ln.split() for ln in proc.stdout.splitlines()[1:] if ln.strip()]
+    methods = {ln[0] for ln in lines}
+    assert {"prc", "esn", "linear", "pd"} <= methods
+    assert all(float(ln[2]) > 0 and float(ln[3]) > 0 for ln in lines)

@@ -12,11 +12,16 @@ ACL keyed on certificate common names); certificates are made at test time by
   default deny leaves it nothing: no liveliness, no reply, no telemetry, puts dropped;
 - the logger's references and commands are dropped (counters, buffer, state and the
   outputs it reads are unchanged), while it reads telemetry and status;
-- the host arms, sends a reference, starts, and the logger records the run.
+- the host arms, sends a reference, starts, and the logger records the run;
+- behind the secured router (``router-tls.json5``, the edge a client with
+  ``edge-client-tls.json5``) the same holds, the ACL being the router's: the host
+  commands the edge and the logger reads, while the logger, an unknown name and a second
+  holder of the edge's certificate cannot command, and a rogue certificate cannot connect.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import subprocess
@@ -27,19 +32,18 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import zenoh
 
-zenoh = pytest.importorskip("zenoh")
-pytest.importorskip("cryptography")
-
-from edge.runtime.supervisor import State  # noqa: E402
-from edge.runtime.telemetry import F  # noqa: E402
-from host.client import EdgeClient, open_session  # noqa: E402
-from host.net_cli import free_port  # noqa: E402
-from shared import protocol as P  # noqa: E402
-from shared.zenoh_config import make_config  # noqa: E402
-from tests.conftest import ROOT, run_cli  # noqa: E402
+from edge.runtime.supervisor import State
+from edge.runtime.telemetry import F
+from host.client import EdgeClient, open_session
+from host.net_cli import free_port
+from shared import protocol as P
+from shared.zenoh_config import make_config
+from tests.conftest import ROOT, run_cli
 
 DEVICE = "s1"
+FLEET_DEVICE = "f1"
 KEYS = P.Keys("prc", DEVICE)
 EDGE_CONFIG = """
 [device]
@@ -50,7 +54,7 @@ realtime = false
 time_scale = 10.0
 [zenoh]
 config_file = "{config}"
-listen = ["{endpoint}"]
+listen = []  # the file's (a tcp/ default here would make the secured edge refuse to start)
 """
 SETTLE_S = 1.0  # wall time for a message to take effect: ~2000 cycles at time_scale 10
 
@@ -61,8 +65,9 @@ def pki(tmp_path_factory):
     certificate with an unknown common name ("intruder")."""
     d = tmp_path_factory.mktemp("pki")
     endpoint = f"tls/127.0.0.1:{free_port()}"
+    router = f"tls/127.0.0.1:{free_port()}"
     run_cli("prc-host", "certs", "--out", str(d), "--render-configs", "--endpoint", endpoint,
-            timeout=60)
+            "--router-endpoint", router, timeout=60)
     from cryptography import x509
     from cryptography.hazmat.primitives import serialization
 
@@ -73,15 +78,15 @@ def pki(tmp_path_factory):
     cert, key = make_leaf(ca, ca_key, "intruder")
     _write_cert(d / "intruder.pem", cert)
     _write_key(d / "intruder-key.pem", key)
-    return SimpleNamespace(dir=d, endpoint=endpoint)
+    return SimpleNamespace(dir=d, endpoint=endpoint, router=router)
 
 
 def zconfig(pki, role: str, cert: str | None = None, ca: str | None = None,
-            mode: str | None = None):
+            mode: str | None = None, connect: str | None = None):
     """The rendered configuration of ``role`` ("host", "logger"), optionally presenting
     another certificate (``cert``: a file stem in the pki folder, "" for none), trusting
-    another CA, or in another mode."""
-    cfg = make_config(str(pki.dir / f"{role}-tls.json5"))
+    another CA, in another mode or connecting elsewhere (e.g. to the router)."""
+    cfg = make_config(str(pki.dir / f"{role}-tls.json5"), connect=[connect] if connect else None)
     tls = "transport/link/tls/"
     if cert is not None:
         for k, suffix in (("connect_certificate", ".pem"), ("connect_private_key", "-key.pem")):
@@ -94,38 +99,65 @@ def zconfig(pki, role: str, cert: str | None = None, ca: str | None = None,
     return cfg
 
 
-@pytest.fixture(scope="module")
-def edge(pki, tmp_path_factory):
-    """A simulated edge with the secured configuration; yields the host's EdgeClient."""
-    toml = tmp_path_factory.mktemp("edge") / "edge.toml"
-    toml.write_text(EDGE_CONFIG.format(name=DEVICE, config=pki.dir / "edge-tls.json5",
-                                       endpoint=pki.endpoint))
-    proc = subprocess.Popen([sys.executable, "-m", "edge.cli", "run", "--config", str(toml)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
-    session = None
+@contextlib.contextmanager
+def process(*args: str):
+    """A child process, stopped with SIGTERM (then killed) when the block ends."""
+    proc = subprocess.Popen([sys.executable, "-m", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=ROOT)
     try:
-        deadline = time.monotonic() + 60
-        while session is None:  # client mode: open fails until the edge listens
-            try:
-                session = zenoh.open(zconfig(pki, "host"))
-            except zenoh.ZError:
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    proc.kill()
-                    out, err = proc.communicate(timeout=10)
-                    pytest.fail(f"secured edge did not come up:\n{out}\n{err}")
-                time.sleep(0.2)
-        client = EdgeClient(session, DEVICE)
-        assert client.wait_alive(30), "secured edge: no liveliness token seen by the host"
-        yield client
+        yield proc
     finally:
-        if session is not None:
-            session.close()
         proc.send_signal(signal.SIGTERM)
         try:
             proc.communicate(timeout=20)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.communicate(timeout=10)
+
+
+def open_when_up(cfg_of, proc, what: str, timeout_s: float = 60.0):
+    """Open a client session as soon as ``proc`` accepts it (client mode fails until then)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return zenoh.open(cfg_of())
+        except zenoh.ZError:
+            if proc.poll() is not None or time.monotonic() > deadline:
+                proc.kill()
+                out, err = proc.communicate(timeout=10)
+                pytest.fail(f"{what} did not come up:\n{out}\n{err}")
+            time.sleep(0.2)
+
+
+def edge_toml(tmp_path_factory, name: str, config: Path) -> str:
+    toml = tmp_path_factory.mktemp(name) / "edge.toml"
+    toml.write_text(EDGE_CONFIG.format(name=name, config=config))
+    return str(toml)
+
+
+@pytest.fixture(scope="module")
+def edge(pki, tmp_path_factory):
+    """A simulated edge with the secured configuration; yields the host's EdgeClient."""
+    toml = edge_toml(tmp_path_factory, DEVICE, pki.dir / "edge-tls.json5")
+    with process("edge.cli", "run", "--config", toml) as proc, \
+            open_when_up(lambda: zconfig(pki, "host"), proc, "secured edge") as session:
+        client = EdgeClient(session, DEVICE)
+        assert client.wait_alive(30), "secured edge: no liveliness token seen by the host"
+        yield client
+
+
+@pytest.fixture(scope="module")
+def fleet(pki, tmp_path_factory):
+    """A secured router, an edge that is its client, and the host's EdgeClient through it."""
+    toml = edge_toml(tmp_path_factory, FLEET_DEVICE, pki.dir / "edge-client-tls.json5")
+    with process("host.cli", "router", "--config", str(pki.dir / "router-tls.json5"),
+                 "--quiet") as router, \
+            open_when_up(lambda: zconfig(pki, "host", connect=pki.router), router,
+                         "secured router") as session, \
+            process("edge.cli", "run", "--config", toml):
+        client = EdgeClient(session, FLEET_DEVICE)
+        assert client.wait_alive(60), "fleet edge: no liveliness token seen through the router"
+        yield client
 
 
 def vented(client: EdgeClient) -> dict:
@@ -144,16 +176,16 @@ def effect(st: dict) -> tuple:
             tuple(sorted(st["rejections"].items())), st["kp"], st["method"])
 
 
-def attempt_everything(session) -> dict:
+def attempt_everything(session, keys: P.Keys = KEYS) -> dict:
     """Try what only the host may do; return what came back."""
-    session.put(KEYS.reference, P.encode_reference(0, np.full(400, 25.0), end=400))
+    session.put(keys.reference, P.encode_reference(0, np.full(400, 25.0), end=400))
     replies = {}
     for cmd, args in (("arm", {}), ("set_gains", {"kp": 0.5}), ("status", {})):
         t0 = time.monotonic()
-        got = list(session.get(KEYS.command, payload=P.encode_command(cmd, **args),
+        got = list(session.get(keys.command, payload=P.encode_command(cmd, **args),
                                timeout=1.0))
         replies[cmd] = ([r.ok is not None for r in got], time.monotonic() - t0)
-    alive = [r for r in session.liveliness().get(KEYS.alive, timeout=1.0) if r.ok is not None]
+    alive = [r for r in session.liveliness().get(keys.alive, timeout=1.0) if r.ok is not None]
     return {"replies": replies, "alive": len(alive)}
 
 
@@ -168,7 +200,7 @@ def test_certs_tool_writes_keys_privately_and_renders_absolute_paths(pki):
     from cryptography import x509
     from cryptography.x509.oid import NameOID
 
-    for name in ("edge", "host", "logger", "rogue-host"):
+    for name in ("edge", "host", "logger", "router", "rogue-host"):
         cert = x509.load_pem_x509_certificate((pki.dir / f"{name}.pem").read_bytes())
         cn = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value
         assert cn == ("host" if name == "rogue-host" else name)
@@ -179,23 +211,45 @@ def test_certs_tool_writes_keys_privately_and_renders_absolute_paths(pki):
     assert (pki.dir / "ca-key.pem").stat().st_mode & 0o777 == 0o600
     rogue = x509.load_pem_x509_certificate((pki.dir / "rogue-host.pem").read_bytes())
     assert rogue.issuer.rfc4514_string() == "CN=rogue-ca"
-    for role in ("edge", "host", "logger"):
+    for role, key, endpoint in (("edge", "listen", pki.endpoint), ("host", "connect", pki.endpoint),
+                                ("logger", "connect", pki.endpoint),
+                                ("router", "listen", pki.router),
+                                ("edge-client", "connect", pki.router)):
         cfg = make_config(str(pki.dir / f"{role}-tls.json5"))
         tls = json.loads(cfg.get_json("transport/link/tls"))
         paths = [v for k, v in tls.items() if k.endswith(("certificate", "private_key")) and v]
         assert paths and all(Path(p).is_absolute() and Path(p).is_file() for p in paths)
-        key = "listen" if role == "edge" else "connect"
-        assert json.loads(cfg.get_json(f"{key}/endpoints")) == [pki.endpoint]
+        assert json.loads(cfg.get_json(f"{key}/endpoints")) == [endpoint]
     again = run_cli("prc-host", "certs", "--out", str(pki.dir), check=False, timeout=60)
     assert again.returncode != 0 and "already exist" in again.stderr
 
 
-def test_secured_edge_refuses_to_listen_on_plain_tcp(pki):
-    """An edge TOML that leaves the default tcp/ listen endpoint fails loudly, not open."""
-    cfg = make_config(str(pki.dir / "edge-tls.json5"), "peer",
-                      [f"tcp/127.0.0.1:{free_port()}"], [])
-    with pytest.raises(zenoh.ZError, match="Unsupported protocol: tcp"):
-        zenoh.open(cfg)
+def test_render_for_another_machine_prefix_and_endpoint(pki, tmp_path):
+    from host.tools_security import render_configs
+
+    written = render_configs("/etc/prc-edge/certs", tmp_path, "tls/192.0.2.10:7447", "lab/a")
+    cfg = make_config(str(written["edge-tls.json5"]))
+    tls = json.loads(cfg.get_json("transport/link/tls"))
+    assert tls["listen_private_key"] == "/etc/prc-edge/certs/edge-key.pem"
+    assert json.loads(cfg.get_json("listen/endpoints")) == ["tls/192.0.2.10:7447"]
+    keys = {k for r in json.loads(cfg.get_json("access_control/rules")) for k in r["key_exprs"]}
+    assert keys == {f"lab/a/*/{t}" for t in ("reference", "command", "alive", "telemetry",
+                                               "status")}
+    with pytest.raises(ValueError, match="tls/HOST:PORT"):
+        render_configs(pki.dir, tmp_path, "tcp/127.0.0.1:7447")
+
+
+def test_secured_edge_refuses_to_start_on_the_default_tcp_endpoint(pki, tmp_path):
+    """An edge TOML that leaves the default listen (tcp/127.0.0.1:7447) in place: the
+    endpoint replaces the file's, and the TLS-only edge fails closed instead of open."""
+    toml = tmp_path / "edge.toml"
+    toml.write_text(EDGE_CONFIG.format(name=DEVICE, config=pki.dir / "edge-tls.json5")
+                    .replace("listen = []", "# listen: the default"))
+    proc = subprocess.run([sys.executable, "-m", "edge.cli", "run", "--config", str(toml)],
+                          capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert proc.returncode != 0
+    assert "cannot open a session (listen ['tcp/127.0.0.1:7447']" in proc.stderr
+    assert "Unsupported protocol: tcp" in proc.stderr
 
 
 # ---- (a) refused identities ---------------------------------------------------------------
@@ -248,8 +302,13 @@ def test_logger_reads_outputs_but_its_references_and_commands_are_dropped(pki, e
         drain(tel), drain(st)  # what came before the attempts
         result = attempt_everything(logger)
         time.sleep(SETTLE_S)
-        statuses = [P.decode_status(s.payload.to_bytes()) for s in drain(st)]
-        rows = telemetry_rows(drain(tel))
+        statuses, samples = [], []
+        deadline = time.monotonic() + 10  # a loaded machine publishes status more slowly
+        while len(statuses) < 3 and time.monotonic() < deadline:
+            statuses += [P.decode_status(s.payload.to_bytes()) for s in drain(st)]
+            samples += drain(tel)
+            time.sleep(0.05)
+        rows = telemetry_rows(samples + drain(tel))
     assert_nothing_got_through(result)
     after = edge.command("status")
     assert effect(after) == effect(before)
@@ -259,6 +318,41 @@ def test_logger_reads_outputs_but_its_references_and_commands_are_dropped(pki, e
     assert np.all(rows[:, F["state"]] == State.VENTED)
     rx = rows[:, F["ref_rx_wall_s"]]  # when the last reference chunk was accepted
     assert np.array_equal(rx, np.full_like(rx, rx[0]), equal_nan=True)
+
+
+def test_logger_puts_and_queries_are_denied_on_arrival_too(pki):
+    """Two layers: the edge declares its reference subscriber and command queryable to the
+    host only, so the logger never routes a reference or a command to it (above). Here a
+    stand-in edge with the same ACL, loosened to declare them to the logger as well, shows
+    that the logger's put and query are still dropped when they arrive."""
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    cfg = make_config(str(pki.dir / "edge-tls.json5"), listen=[endpoint])
+    acl = json.loads(cfg.get_json("access_control"))
+    logger_policy = next(p for p in acl["policies"] if p["id"] == "logger")
+    logger_policy["rules"] += ["edge-declares-reference", "edge-declares-command",
+                               "edge-replies"]
+    cfg.insert_json5("access_control", json.dumps(acl))
+    received, queried = [], []
+
+    def on_query(query):
+        with query:
+            queried.append(1)
+            query.reply(KEYS.command, P.encode_reply(True, {}))
+
+    with zenoh.open(cfg) as stand_in:
+        stand_in.declare_subscriber(KEYS.reference, lambda s: received.append(1))
+        stand_in.declare_queryable(KEYS.command, on_query)
+        for role, expect in (("logger", 0), ("host", 1)):  # the host: the control case
+            peer_cfg = zconfig(pki, role)
+            peer_cfg.insert_json5("connect/endpoints", json.dumps([endpoint]))
+            with zenoh.open(peer_cfg) as peer:
+                time.sleep(0.3)
+                peer.put(KEYS.reference, P.encode_reference(0, np.full(10, 20.0)))
+                replies = list(peer.get(KEYS.command, payload=P.encode_command("status"),
+                                        timeout=1.0))
+                time.sleep(0.3)
+            assert (len(received), len(queried)) == (expect, expect), role
+            assert [r.ok is not None for r in replies] == [True] * expect, role
 
 
 # ---- (c) the host ---------------------------------------------------------------------------
@@ -287,7 +381,8 @@ def test_host_runs_the_edge_and_the_logger_records_it(pki, edge):
     assert status["references_accepted"] == before["references_accepted"] + 1
     run = rows[rows[:, F["state"]] == State.RUNNING]
     assert run.shape[0] > 0.9 * n
-    np.testing.assert_array_equal(run[:, F["ref_deg"]], 20.0)
+    # The reference arrived (the first RUNNING row may still show the pre-start value).
+    assert np.count_nonzero(run[:, F["ref_deg"]] == 20.0) >= run.shape[0] - 1
     assert np.all(np.diff(rows[:, F["cycle"]]) == 1), "telemetry batches were lost"
     assert any(s["references_accepted"] == before["references_accepted"] + 1 for s in statuses)
     assert edge.command("disarm")["state"] == "VENTED"
@@ -302,6 +397,50 @@ def test_host_tools_open_the_secured_session(pki, edge):
         session.close()
     with pytest.raises(SystemExit, match="cannot open a session"):
         open_session(str(pki.dir / "host-tls.json5"), connect=[f"tls/127.0.0.1:{free_port()}"])
+
+
+# ---- a fleet behind the secured router -------------------------------------------------------
+def test_fleet_host_commands_the_edge_and_the_logger_reads_through_the_router(pki, fleet):
+    before = vented(fleet)
+    n = 400
+    with zenoh.open(zconfig(pki, "logger", connect=pki.router)) as logger:
+        tel = logger.declare_subscriber(P.wildcard("prc", "telemetry"),
+                                        zenoh.handlers.RingChannel(4096))
+        time.sleep(0.3)
+        assert fleet.command("arm")["state"] == "ARMED"
+        fleet.send_reference(0, np.full(n, 20.0), end=n)
+        assert fleet.command("start")["state"] == "RUNNING"
+        deadline = time.monotonic() + 15
+        status = fleet.command("status")
+        while status["completed_runs"] == before["completed_runs"] and time.monotonic() < deadline:
+            time.sleep(0.05)
+            status = fleet.command("status")
+        time.sleep(0.5)
+        rows = telemetry_rows(drain(tel))
+    assert status["references_accepted"] == before["references_accepted"] + 1, status
+    assert status["completed_runs"] == before["completed_runs"] + 1
+    assert np.count_nonzero(rows[:, F["state"]] == State.RUNNING) > 0.9 * n
+    assert fleet.command("disarm")["state"] == "VENTED"
+
+
+@pytest.mark.parametrize("who", ["logger", "intruder", "edge"])
+def test_fleet_router_lets_only_the_host_command(pki, fleet, who):
+    """The logger, a CA-signed unknown name, and a second client holding the edge's own
+    certificate (a stolen or duplicated edge identity) can neither command nor feed the
+    edge through the router."""
+    before = vented(fleet)
+    cfg = zconfig(pki, "logger", connect=pki.router) if who == "logger" else \
+        zconfig(pki, "host", cert=who, connect=pki.router)
+    with zenoh.open(cfg) as session:  # each is a valid member of the PKI: TLS accepts it
+        result = attempt_everything(session, fleet.keys)
+        time.sleep(SETTLE_S)
+    assert_nothing_got_through(result)
+    assert effect(fleet.command("status")) == effect(before)
+
+
+def test_fleet_router_refuses_a_rogue_certificate(pki, fleet):
+    with pytest.raises(zenoh.ZError, match="Unable to connect"):
+        zenoh.open(zconfig(pki, "host", cert="rogue-host", connect=pki.router))
 
 
 # ---- helpers ----------------------------------------------------------------------------------

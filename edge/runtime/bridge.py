@@ -77,6 +77,14 @@ class ZenohBridge:
     def close(self) -> None:
         if self.session is None:
             return
+        if self._pending_bench is not None:  # answer it: the process is going away
+            query, proc, path, _ = self._pending_bench
+            proc.kill()
+            proc.wait()
+            self._pending_bench = None
+            self._answer(query, P.encode_reply(False, error="bench: edge shutting down",
+                                               cause="range"))
+            os.unlink(path)
         self.publish_telemetry()
         self.publish_status()
         for entity in (self.token, self.queryable, self.sub_ref, self.pub_status, self.pub_tel):
@@ -214,6 +222,7 @@ class ZenohBridge:
         """Gains change in place: the incremental law makes it bumpless."""
         app, ctrl = self.app, self.loop.ctrl
         app.ctrl_config = app.ctrl_config.replace(**args)
+        app.cfg["controller"].update(args)
         cfg = ctrl.arrays["cfg"]
         if "kp" in args:
             cfg[C_KP] = args["kp"]
@@ -229,7 +238,7 @@ class ZenohBridge:
             app.ctrl_config = app.ctrl_config.replace(**args)
         except ValueError as exc:
             raise CommandError(str(exc)) from None
-        app.cfg["controller"]["method"] = args["method"]
+        app.cfg["controller"].update(args)
         old = loop.ctrl
         new = Controller(app.ctrl_config)
         if loop.sup.state == State.RUNNING:
@@ -246,6 +255,10 @@ class ZenohBridge:
     def _set_config(self, changes: dict) -> dict:
         if self.loop.sup.state == State.RUNNING:
             raise CommandError("set_config: not while RUNNING (stop first)")
+        if "lookahead" in changes.get("controller", {}) and \
+                changes["controller"]["lookahead"] != self.app.cfg["controller"]["lookahead"]:
+            raise CommandError("set_config: controller.lookahead sizes the loop's buffers; "
+                               "change it in the file and restart")
         bad = [k for k in changes if k not in RUNTIME_SECTIONS]
         if bad:
             raise CommandError(f"set_config: section(s) {', '.join(map(str, bad))} cannot "

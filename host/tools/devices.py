@@ -14,7 +14,8 @@ List the devices that are alive right now and their state.
 Every edge holds a zenoh liveliness token <prefix>/<device>/alive while it runs; this
 command finds them all (<prefix>/*/alive), then asks each device's command queryable for
 its status at the same time, waiting at most --timeout seconds. A device that holds a
-token but does not answer in time is listed with state '?' and the reason."""
+token but does not answer in time is listed with state '?' and the reason. Exit status 1
+when no device is alive."""
 
 EXAMPLES = """\
   prc-host devices                                  # the edge on tcp/127.0.0.1:7447

@@ -36,6 +36,7 @@ EXAMPLES = """\
 """
 
 EXTRA = ("seq", "recv_time_s")
+MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
 @dataclass
@@ -56,6 +57,9 @@ def iter_messages(path: str, out: Recording) -> Iterator[tuple[str, str, int, by
     from mcap.reader import NonSeekingReader
 
     with open(path, "rb") as fh:
+        if fh.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise ValueError("no MCAP magic at the start")
+        fh.seek(0)
         reader = NonSeekingReader(fh, record_size_limit=1 << 30)
         try:
             for _schema, channel, message in reader.iter_messages(log_time_order=False):
@@ -134,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
         rec = read_recording(args.file)
     except OSError as exc:
         raise SystemExit(f"prc-host export: {args.file}: {exc.strerror}") from None
-    except Exception as exc:  # noqa: BLE001 - not an MCAP file at all
+    except ValueError as exc:
         raise SystemExit(f"prc-host export: {args.file}: not a readable MCAP file ({exc})") \
             from None
     if rec.truncated:

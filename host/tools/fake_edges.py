@@ -4,7 +4,7 @@ One process, one zenoh peer session, N devices ``fake-00 .. fake-NN``. Each devi
 publishes a telemetry batch of ``--batch`` rows every ``batch / rate`` seconds on
 ``<prefix>/<device>/telemetry`` (congestion control DROP, like the edge), a status every
 0.2 s, holds ``<prefix>/<device>/alive`` and answers the ``status`` command. The rows are
-synthetic (a sine reference, an angle that lags it) but have the edge's 20 fields, so
+synthetic (a sine reference, an angle that lags it) but have the edge's fields, so
 ``record``, ``monitor``, ``devices`` and ``export`` can be exercised, and benchmarked,
 without numba or a plant. Run as ``prc-host fake-edges`` or ``python -m
 host.tools.fake_edges``; on exit it prints one JSON line with what it published.
@@ -27,8 +27,8 @@ from shared import protocol as P
 
 DESCRIPTION = """\
 Start N simulated edges in one process: telemetry batches in the edge's real format
-(20 fields, --batch rows per message, --rate rows per second per device), status every
-0.2 s, liveliness tokens, and answers to the 'status' command. For trying and
+(every telemetry field, --batch rows per message, --rate rows per second per device), status
+every 0.2 s, liveliness tokens, and answers to the 'status' command. For trying and
 benchmarking host tools (record, monitor, devices) without a real edge.
 
 With --wait-go it waits for a line 'go' on standard input (and for a subscriber on every

@@ -14,10 +14,10 @@ from shared import protocol as P
 
 DESCRIPTION = """\
 A live view per device, refreshed about 5 times a second: state and fault, the reference
-and the measured angle (numbers, and a gauge: R reference, A angle, * both), the error
-and its RMS over the last second of RUNNING rows, the valve command, the wake-up lateness
-(last row, and the edge's p99 from its status), overruns, the reference buffer level,
-the telemetry rate and lost batches (from gaps in seq). Data come from <prefix>/*/telemetry,
+(while RUNNING) and the measured angle (numbers, and a gauge: R reference, A angle, * both),
+the error and its RMS over the last second of RUNNING rows, the valve command, the wake-up
+lateness (last row, and the edge's p99 from its status), overruns, the reference buffer
+level, the telemetry rate and lost batches (from gaps in seq). Data come from <prefix>/*/telemetry,
 <prefix>/*/status and the liveliness tokens <prefix>/*/alive; a device silent for 2 s is
 shown as stale, one whose token went away as gone. Ctrl-C quits. --once waits --wait
 seconds, prints one plain snapshot (no escape codes) and exits."""
@@ -166,7 +166,8 @@ class Monitor:
             state = v.state(now)
             errs = [e for _, e in v.errors]
             rms = math.sqrt(sum(e * e for e in errs) / len(errs)) if errs else math.nan
-            ref, ang = r.get("ref_deg"), r.get("angle_deg")
+            ang = r.get("angle_deg")
+            ref = r.get("ref_deg") if r.get("state") == 2.0 else None  # stale otherwise
             err = ref - ang if ref is not None and ang is not None else None
             fault = st.get("fault") or (f"code {int(r['fault'])}" if r.get("fault") else "NONE")
             level = st.get("buffer_level", r.get("ref_level"))
