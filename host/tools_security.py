@@ -63,6 +63,7 @@ examples:
       --render-configs --endpoint tls/192.0.2.10:7447
   prc-host certs --out board --render-only --endpoint tls/192.0.2.10:7447 \
       --installed-dir /etc/prc-edge/certs          # the board's copy of the configurations
+  prc-host certs --out pki --add edge --force --days 90   # renew the edge's certificate
 """
 
 
@@ -196,6 +197,30 @@ def make_certificates(out: str | Path, hosts=DEFAULT_HOSTS, names=DEFAULT_NAMES,
     return files
 
 
+def add_certificate(out: str | Path, name: str, hosts=DEFAULT_HOSTS, days: int = 365,
+                    overwrite: bool = False) -> dict:
+    """Sign one more certificate (common name ``name``) with the CA already in ``out``
+    (``ca.pem``, ``ca-key.pem``): another identity, or a renewal. Returns its two files."""
+    x509, _, serialization, _, _, _ = _crypto()
+    from shared.protocol import check_chunk
+
+    check_chunk(name, "certificate name")
+    out = Path(out)
+    try:
+        ca_cert = x509.load_pem_x509_certificate((out / "ca.pem").read_bytes())
+        ca_key = serialization.load_pem_private_key((out / "ca-key.pem").read_bytes(), None)
+    except (OSError, ValueError) as exc:
+        raise CertError(f"{out}: cannot load the CA (ca.pem, ca-key.pem): {exc}") from None
+    files = {name: out / f"{name}.pem", f"{name}-key": out / f"{name}-key.pem"}
+    existing = [str(p) for p in files.values() if p.exists()]
+    if existing and not overwrite:
+        raise CertError(f"{', '.join(existing)}: already exist(s); use --force to replace")
+    cert, key = make_leaf(ca_cert, ca_key, name, hosts, days)
+    _write_cert(files[name], cert)
+    _write_key(files[f"{name}-key"], key)
+    return files
+
+
 def render_config(template: str | Path, certs_dir: str | Path, endpoint: str = DEFAULT_ENDPOINT,
                   prefix: str = "prc", router_endpoint: str = DEFAULT_ROUTER_ENDPOINT) -> str:
     """A template's text with its ``certs/...`` paths made absolute under ``certs_dir``,
@@ -221,6 +246,10 @@ def render_configs(certs_dir: str | Path, out: str | Path | None = None,
                    router_endpoint: str = DEFAULT_ROUTER_ENDPOINT) -> dict:
     """Render every template of ``deploy/zenoh/secure`` into ``out`` (default: certs_dir),
     naming the certificate files under ``certs_dir`` (which need not exist here)."""
+    missing = [n for n in TEMPLATES if not (SECURE_DIR / n).is_file()]
+    if missing:
+        raise CertError(f"{SECURE_DIR}: template(s) {', '.join(missing)} not found (render "
+                        f"from a checkout of the repository)")
     out = Path(out if out is not None else certs_dir)
     out.mkdir(parents=True, exist_ok=True)
     written = {}
@@ -237,8 +266,15 @@ def _certs(args: argparse.Namespace) -> int:
     if args.days < 1:
         raise SystemExit(f"prc-host certs: --days {args.days}: at least 1")
     try:
-        files = {} if args.render_only else make_certificates(
-            args.out, hosts, days=args.days, rogue=not args.no_rogue, overwrite=args.force)
+        if args.add:
+            files = {}
+            for name in args.add:
+                files.update(add_certificate(args.out, name, hosts, args.days, args.force))
+        elif args.render_only:
+            files = {}
+        else:
+            files = make_certificates(args.out, hosts, days=args.days, rogue=not args.no_rogue,
+                                      overwrite=args.force)
         rendered = (render_configs(args.installed_dir or args.out, args.out,
                                    endpoint=args.endpoint, prefix=args.prefix,
                                    router_endpoint=args.router_endpoint)
@@ -250,8 +286,9 @@ def _certs(args: argparse.Namespace) -> int:
     for name, path in rendered.items():
         print(f"{name:21s} {path}")
     if files:
-        print(f"subjectAltName: {', '.join(hosts)}; valid {args.days} days. The CA and the "
-              f"rogue files are throwaway: see docs/security.md before a real deployment.")
+        print(f"subjectAltName: {', '.join(hosts)}; valid {args.days} days." + (
+            "" if args.add else " The CA and the rogue files are throwaway: see "
+                                "docs/security.md before a real deployment."))
     return 0
 
 
@@ -270,6 +307,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--render-configs", action="store_true",
                    help="also write the configurations of deploy/zenoh/secure into DIR "
                         "with the certificates' absolute paths")
+    p.add_argument("--add", action="append", metavar="NAME",
+                   help="sign one more certificate, common name NAME, with the CA already in "
+                        "DIR (repeatable): another identity or a renewal; makes nothing else")
     p.add_argument("--render-only", action="store_true",
                    help="only write the configurations (for certificates made before, e.g. "
                         "a copy for another machine with --installed-dir)")

@@ -61,6 +61,8 @@ SCHEMA: dict[str, Any] = {
         "priority": Key(int, 80, 1, 99, doc="SCHED_FIFO priority"),
         "cpu": Key(int, -1, -1, 1023, doc="pin the control thread to this CPU; -1: no pinning"),
         "lock_memory": Key(bool, True, doc="mlockall(MCL_CURRENT|MCL_FUTURE|MCL_ONFAULT)"),
+        "cpu_latency_us": Key(int, 0, -1, 1_000_000,
+                              doc="PM QoS wake-up latency request (/dev/cpu_dma_latency); -1 off"),
         "max_consecutive_overruns": Key(int, 20, 0, 1_000_000,
                                         doc="fault after this many overrun cycles in a row; 0 off"),
     },
@@ -108,7 +110,8 @@ SCHEMA: dict[str, Any] = {
     "zenoh": {
         "enabled": Key(bool, True, doc="run the zenoh bridge (references, telemetry, commands)"),
         "config_file": Key(str, "", doc="zenoh JSON5 configuration; empty: a loopback peer"),
-        "listen": Key(list, ["tcp/127.0.0.1:7447"], doc="endpoints to listen on (with no file)"),
+        "listen": Key(list, [], doc="endpoints to listen on; empty with no file: "
+                                    "tcp/127.0.0.1:7447; empty with a file: the file's"),
         "connect": Key(list, [], doc="endpoints to connect to"),
         "prefix": Key(str, "prc", doc="key prefix: <prefix>/<device>/..."),
         "telemetry_batch": Key(int, 10, 1, 1000, doc="cycles per telemetry message"),

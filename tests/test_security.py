@@ -68,16 +68,7 @@ def pki(tmp_path_factory):
     router = f"tls/127.0.0.1:{free_port()}"
     run_cli("prc-host", "certs", "--out", str(d), "--render-configs", "--endpoint", endpoint,
             "--router-endpoint", router, timeout=60)
-    from cryptography import x509
-    from cryptography.hazmat.primitives import serialization
-
-    from host.tools_security import _write_cert, _write_key, make_leaf
-
-    ca = x509.load_pem_x509_certificate((d / "ca.pem").read_bytes())
-    ca_key = serialization.load_pem_private_key((d / "ca-key.pem").read_bytes(), None)
-    cert, key = make_leaf(ca, ca_key, "intruder")
-    _write_cert(d / "intruder.pem", cert)
-    _write_key(d / "intruder-key.pem", key)
+    run_cli("prc-host", "certs", "--out", str(d), "--add", "intruder", timeout=60)
     return SimpleNamespace(dir=d, endpoint=endpoint, router=router)
 
 
@@ -220,8 +211,12 @@ def test_certs_tool_writes_keys_privately_and_renders_absolute_paths(pki):
         paths = [v for k, v in tls.items() if k.endswith(("certificate", "private_key")) and v]
         assert paths and all(Path(p).is_absolute() and Path(p).is_file() for p in paths)
         assert json.loads(cfg.get_json(f"{key}/endpoints")) == [endpoint]
-    again = run_cli("prc-host", "certs", "--out", str(pki.dir), check=False, timeout=60)
-    assert again.returncode != 0 and "already exist" in again.stderr
+    intruder = x509.load_pem_x509_certificate((pki.dir / "intruder.pem").read_bytes())
+    assert intruder.issuer.rfc4514_string() == "CN=prc-ca"  # --add: signed by the same CA
+    for args in ((), ("--add", "host")):
+        again = run_cli("prc-host", "certs", "--out", str(pki.dir), *args, check=False,
+                        timeout=60)
+        assert again.returncode != 0 and "already exist" in again.stderr
 
 
 def test_render_for_another_machine_prefix_and_endpoint(pki, tmp_path):

@@ -141,7 +141,8 @@ class EdgeApp:
             loop_cfg = self.cfg["loop"]
             if loop_cfg["realtime"]:
                 self.warnings = setup_realtime(loop_cfg["priority"], loop_cfg["cpu"],
-                                               loop_cfg["lock_memory"])
+                                               loop_cfg["lock_memory"],
+                                               loop_cfg["cpu_latency_us"])
                 for w in self.warnings:
                     self.log(f"warning: {w}")
             self.hw.activate()

@@ -26,7 +26,7 @@ from edge.runtime.supervisor import State
 from edge.runtime.telemetry import FIELDS
 from shared import protocol as P
 from shared.config import cross_checks, merge
-from shared.zenoh_config import make_config
+from shared.zenoh_config import DEFAULT_EDGE_ENDPOINT, make_config
 
 RUNTIME_SECTIONS = ("controller", "supervisor")
 
@@ -56,7 +56,8 @@ class ZenohBridge:
     def open(self) -> None:
         import zenoh
 
-        cfg = make_config(self.z["config_file"], "peer", self.z["listen"], self.z["connect"])
+        listen = self.z["listen"] or ([] if self.z["config_file"] else [DEFAULT_EDGE_ENDPOINT])
+        cfg = make_config(self.z["config_file"], "peer", listen, self.z["connect"])
         try:
             self.session = zenoh.open(cfg)
         except zenoh.ZError as exc:

@@ -17,9 +17,35 @@ import sys
 MCL_CURRENT, MCL_FUTURE, MCL_ONFAULT = 1, 2, 4
 
 
-def setup_realtime(priority: int, cpu: int, lock_memory: bool) -> list[str]:
-    """Apply SCHED_FIFO, affinity, mlockall and gc.freeze; return the warnings."""
+_LATENCY_FD: list[int] = []  # kept open for the life of the process
+
+
+def request_cpu_latency(max_us: int) -> str | None:
+    """Ask the kernel's PM QoS to keep CPUs out of idle states slower than ``max_us``.
+
+    The standard real-time measure (``cyclictest`` does the same): writing 0 to
+    ``/dev/cpu_dma_latency`` keeps the idle loop polling instead of halting, so a sleeping
+    loop wakes without the idle-exit latency (on a VM a halt is a VM exit). It costs idle
+    power. The request lasts while the file stays open.
+    """
+    try:
+        fd = os.open("/dev/cpu_dma_latency", os.O_WRONLY)
+        os.write(fd, int(max_us).to_bytes(4, "little"))
+    except OSError as exc:
+        return f"cannot request a CPU wake-up latency of {max_us} us ({exc.strerror})"
+    _LATENCY_FD.append(fd)
+    return None
+
+
+def setup_realtime(priority: int, cpu: int, lock_memory: bool,
+                   cpu_latency_us: int = -1) -> list[str]:
+    """Apply SCHED_FIFO, affinity, mlockall, a CPU latency request and gc.freeze;
+    return the warnings."""
     warnings: list[str] = []
+    if cpu_latency_us >= 0:
+        msg = request_cpu_latency(cpu_latency_us)
+        if msg:
+            warnings.append(msg)
     if cpu >= 0:
         try:
             os.sched_setaffinity(0, {cpu})

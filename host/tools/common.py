@@ -21,7 +21,7 @@ def add_zenoh_args(p: argparse.ArgumentParser) -> None:
                         f" unless --zenoh-config is given)")
     g.add_argument("--zenoh-config", metavar="FILE.json5", default="",
                    help="zenoh JSON5 configuration, e.g. deploy/zenoh/host-client.json5 "
-                        "(--connect endpoints are added to it)")
+                        "(--connect endpoints replace the file's endpoints)")
     g.add_argument("--prefix", default=P.DEFAULT_PREFIX,
                    help=f"key prefix: <prefix>/<device>/... (default {P.DEFAULT_PREFIX})")
 
