@@ -13,6 +13,7 @@ preallocated ``readings`` array (indices ``R_*``) and returns it.
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from enum import IntEnum
 
 import numpy as np
@@ -32,7 +33,7 @@ class Lifecycle(IntEnum):
     FINALIZED = 3
 
 
-class Hardware:
+class Hardware(ABC):
     """Base class; backends implement the ``_configure``, ``_read``, ``_write``, ``_close`` hooks.
 
     Attributes
@@ -111,6 +112,7 @@ class Hardware:
 
     def prewarm(self) -> None:
         """Exercise the read path on scratch state (no device access); default: nothing."""
+        return None
 
     def _expect(self, state: Lifecycle, action: str) -> None:
         if self.state != state:
@@ -118,14 +120,18 @@ class Hardware:
                                 f"hardware is {self.state.name}")
 
     # ---- backend hooks ---------------------------------------------------------------
+    @abstractmethod
     def _configure(self) -> None:
-        raise NotImplementedError
+        """Open the device and check every channel."""
 
+    @abstractmethod
     def _read(self, out: np.ndarray) -> None:
-        raise NotImplementedError
+        """Fill ``out`` (indices ``R_*``) with the current sensor values."""
 
+    @abstractmethod
     def _write(self, actuator_kpa: float, reservoir_kpa: float) -> None:
-        raise NotImplementedError
+        """Drive both valves with these set-points (kPa)."""
 
     def _close(self) -> None:
         """Release the device (default: nothing to release)."""
+        return None

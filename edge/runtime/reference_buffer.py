@@ -58,7 +58,8 @@ class ReferenceBuffer:
 
     def __init__(self, capacity: int) -> None:
         self.capacity = int(capacity)
-        self.values = np.zeros(self.capacity)
+        self.values = np.empty(self.capacity)
+        self.values.fill(0.0)  # resident now, not on first use
         self.index = np.full(self.capacity, -1, dtype=np.int64)
         self.end = -1           # one past the last sample, -1 while open-ended
         self.highest = -1       # highest index received

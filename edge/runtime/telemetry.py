@@ -34,7 +34,10 @@ class TelemetryRing:
 
     def __init__(self, capacity: int) -> None:
         self.capacity = int(capacity)
-        self.rows = np.zeros((self.capacity, N_FIELDS))
+        # Written once now so every page is resident from the start: a lazily zeroed ring
+        # would grow the process by its size (12 MB by default) during the first minutes.
+        self.rows = np.empty((self.capacity, N_FIELDS))
+        self.rows.fill(0.0)
         self.written = 0
 
     def next_row(self) -> np.ndarray:
