@@ -234,12 +234,12 @@ def test_render_for_another_machine_prefix_and_endpoint(pki, tmp_path):
         render_configs(pki.dir, tmp_path, "tcp/127.0.0.1:7447")
 
 
-def test_secured_edge_refuses_to_start_on_the_default_tcp_endpoint(pki, tmp_path):
-    """An edge TOML that leaves the default listen (tcp/127.0.0.1:7447) in place: the
-    endpoint replaces the file's, and the TLS-only edge fails closed instead of open."""
+def test_secured_edge_refuses_to_start_on_a_plain_tcp_endpoint(pki, tmp_path):
+    """An edge TOML that adds a plain TCP listen endpoint to the secured file: the endpoint
+    replaces the file's, and the TLS-only edge fails closed instead of open."""
     toml = tmp_path / "edge.toml"
     toml.write_text(EDGE_CONFIG.format(name=DEVICE, config=pki.dir / "edge-tls.json5")
-                    .replace("listen = []", "# listen: the default"))
+                    .replace("listen = []", 'listen = ["tcp/127.0.0.1:7447"]'))
     proc = subprocess.run([sys.executable, "-m", "edge.cli", "run", "--config", str(toml)],
                           capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert proc.returncode != 0
