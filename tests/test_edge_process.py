@@ -21,6 +21,7 @@ SIM_CONFIG = """
 enabled = false
 [loop]
 realtime = false
+max_consecutive_overruns = 0  # a loaded test machine must not fault the edge
 [hardware.sim]
 time_scale = {time_scale}
 faults = {faults}
@@ -180,6 +181,7 @@ IIO_CONFIG = """
 enabled = false
 [loop]
 realtime = false
+max_consecutive_overruns = 0  # a loaded test machine must not fault the edge
 [controller]
 method = "linear"
 [supervisor]

@@ -21,6 +21,7 @@ EDGE_CONFIG = """
 name = "{name}"
 [loop]
 realtime = false
+max_consecutive_overruns = 0  # a loaded test machine must not fault the edge
 [supervisor]
 reference_timeout_s = {timeout}
 [hardware.sim]

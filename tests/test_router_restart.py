@@ -17,6 +17,7 @@ EDGE = """
 name = "r1"
 [loop]
 realtime = false
+max_consecutive_overruns = 0  # a loaded test machine must not fault the edge
 [hardware.sim]
 time_scale = 5.0
 [zenoh]

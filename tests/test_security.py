@@ -50,6 +50,7 @@ EDGE_CONFIG = """
 name = "{name}"
 [loop]
 realtime = false
+max_consecutive_overruns = 0  # a loaded test machine must not fault the edge
 [hardware.sim]
 time_scale = 10.0
 [zenoh]
