@@ -130,10 +130,11 @@ def _send(args: argparse.Namespace) -> int:
 # ---- experiment -------------------------------------------------------------------------
 def _experiment(args: argparse.Namespace) -> int:
     from host import net_experiment
-    from host.simulate.experiment_cli import _split, write_figures
+    from host.cliutil import split_choices
+    from host.simulate.experiment_cli import write_figures
 
-    refs = _split(args.references, "--references", ex.REFERENCES)
-    methods = _split(args.methods, "--methods", ex.METHODS)
+    refs = split_choices(args.references, "--references", ex.REFERENCES, "prc-host experiment")
+    methods = split_choices(args.methods, "--methods", ex.METHODS, "prc-host experiment")
     if not args.duration > ex.SKIP_S:
         raise SystemExit(f"prc-host experiment: --duration {args.duration}: must exceed "
                          f"{ex.SKIP_S:g} s")

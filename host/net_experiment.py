@@ -147,8 +147,6 @@ def run_experiment(client: EdgeClient, session, references: list[str], methods: 
               "traces": traces, "reference_arrays": refs, "telemetry_lost": lost,
               "device": client.keys.device}
     if "prc" in methods and "linear" in methods:
-        result["prc_vs_linear_reduction"] = float(np.mean(
-            [1.0 - table[r]["prc"]["rmse_mean"] / table[r]["linear"]["rmse_mean"]
-             for r in references]))
+        result["prc_vs_linear_reduction"] = ex.prc_vs_linear_reduction(table)
     result["wall_s"] = time.perf_counter() - t0
     return result

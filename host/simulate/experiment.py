@@ -145,11 +145,15 @@ def run_experiment(references: list[str], methods: list[str], seeds: int,
                              for m in methods} for r in references},
               "reference_arrays": ref_arrays}
     if "prc" in methods and "linear" in methods:
-        result["prc_vs_linear_reduction"] = float(np.mean(
-            [1.0 - table[r]["prc"]["rmse_mean"] / table[r]["linear"]["rmse_mean"]
-             for r in references]))
+        result["prc_vs_linear_reduction"] = prc_vs_linear_reduction(table)
     result["wall_s"] = time.perf_counter() - t0
     return result
+
+
+def prc_vs_linear_reduction(table: dict) -> float:
+    """Mean over references of ``1 - rmse_prc / rmse_linear`` (the paper's > 37 % claim)."""
+    return float(np.mean([1.0 - per["prc"]["rmse_mean"] / per["linear"]["rmse_mean"]
+                          for per in table.values()]))
 
 
 def format_table(result: dict) -> str:

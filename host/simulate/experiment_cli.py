@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from host.cliutil import split_choices
 from host.simulate import experiment as ex
 
 DESCRIPTION = """\
@@ -86,12 +87,7 @@ def load_plant_factory(spec: str):
 
 
 def _split(text: str, option: str, allowed) -> list[str]:
-    items = [t.strip() for t in text.split(",") if t.strip()]
-    bad = [t for t in items if t not in allowed]
-    if bad or not items:
-        raise SystemExit(f"prc-host simulate experiment: {option} {text!r}: unknown "
-                         f"{', '.join(bad) or '(empty)'}; choose from {', '.join(allowed)}")
-    return items
+    return split_choices(text, option, allowed, "prc-host simulate experiment")
 
 
 def run(args: argparse.Namespace) -> int:
