@@ -26,6 +26,8 @@ import math
 import numpy as np
 from numba import njit
 
+from edge.control.linalg import accumulate_rows
+
 
 def esn_weights(size: int, spectral_radius: float, input_scaling: float,
                 rng: np.random.RandomState) -> tuple[np.ndarray, np.ndarray]:
@@ -122,31 +124,10 @@ def tanh_vec(x: float) -> float:
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _recurrent(pre: np.ndarray, w_r_t: np.ndarray, x: np.ndarray) -> None:
-    """``pre += W_r x`` (``w_r_t`` transposed), eight rows of ``w_r_t`` per pass."""
-    n = x.shape[0]
-    n8 = n - n % 8
-    for j in range(0, n8, 8):
-        x0, x1, x2, x3 = x[j], x[j + 1], x[j + 2], x[j + 3]
-        x4, x5, x6, x7 = x[j + 4], x[j + 5], x[j + 6], x[j + 7]
-        r0, r1, r2, r3 = w_r_t[j], w_r_t[j + 1], w_r_t[j + 2], w_r_t[j + 3]
-        r4, r5, r6, r7 = w_r_t[j + 4], w_r_t[j + 5], w_r_t[j + 6], w_r_t[j + 7]
-        for i in range(n):
-            a = ((pre[i] + r0[i] * x0) + r1[i] * x1) + r2[i] * x2
-            a = (((a + r3[i] * x3) + r4[i] * x4) + r5[i] * x5) + r6[i] * x6
-            pre[i] = a + r7[i] * x7
-    for j in range(n8, n):
-        xj = x[j]
-        r0 = w_r_t[j]
-        for i in range(n):
-            pre[i] += r0[i] * xj
-
-
-@njit(cache=True, nogil=True, inline="always")
 def _recurrent2(pre: np.ndarray, pre2: np.ndarray, w_r_t: np.ndarray, x: np.ndarray,
                 x2: np.ndarray) -> None:
     """``pre += W_r x`` and ``pre2 += W_r x2`` in one pass over ``w_r_t``, four rows at a
-    time, in the same summation order as ``_recurrent``."""
+    time, in the same summation order as ``linalg.accumulate_rows``."""
     n = x.shape[0]
     n4 = n - n % 4
     for j in range(0, n4, 4):
@@ -189,7 +170,7 @@ def esn_update(x_new: np.ndarray, x_old: np.ndarray, w_r_t: np.ndarray, w_in: np
     n = x_old.shape[0]
     for i in range(n):
         pre[i] = w_in[i] * u
-    _recurrent(pre, w_r_t, x_old)
+    accumulate_rows(pre, w_r_t, x_old)  # pre += W_r x_old
     _leaky_tanh(x_new, x_old, pre, leak)
 
 

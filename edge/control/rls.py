@@ -40,6 +40,8 @@ import math
 import numpy as np
 from numba import njit
 
+from edge.control.linalg import accumulate_rows
+
 # Indices into the int64 counter array a caller can read.
 CNT_UPDATES = 0  # accepted updates
 CNT_REJECT_DEN = 1  # denominator not finite or <= den_min
@@ -85,37 +87,11 @@ def rls_trace(P: np.ndarray) -> float:
 
 @njit(cache=True, nogil=True, inline="always")
 def matvec_columns(P: np.ndarray, phi: np.ndarray, g: np.ndarray) -> None:
-    """``g = P phi`` for symmetric P, summed column by column (``g_i = sum_j P[j, i] phi_j``).
-
-    Eight rows of P (then four, then one) are folded into ``g`` per pass, in the order
-    ``j = 0, 1, ...``, so the result is bitwise that of the one-row-at-a-time loop with an
-    eighth of the traffic on ``g``. Contiguous inner loops; no re-association.
-    """
-    d = phi.shape[0]
-    for i in range(d):
+    """``g = P phi`` for symmetric P, summed column by column (``g_i = sum_j P[j, i] phi_j``,
+    see ``edge.control.linalg.accumulate_rows``)."""
+    for i in range(phi.shape[0]):
         g[i] = 0.0
-    d8 = d - d % 8
-    for j in range(0, d8, 8):
-        p0, p1, p2, p3 = phi[j], phi[j + 1], phi[j + 2], phi[j + 3]
-        p4, p5, p6, p7 = phi[j + 4], phi[j + 5], phi[j + 6], phi[j + 7]
-        r0, r1, r2, r3 = P[j], P[j + 1], P[j + 2], P[j + 3]
-        r4, r5, r6, r7 = P[j + 4], P[j + 5], P[j + 6], P[j + 7]
-        for i in range(d):
-            a = ((g[i] + r0[i] * p0) + r1[i] * p1) + r2[i] * p2
-            a = (((a + r3[i] * p3) + r4[i] * p4) + r5[i] * p5) + r6[i] * p6
-            g[i] = a + r7[i] * p7
-    j0 = d8
-    if d - d8 >= 4:
-        p0, p1, p2, p3 = phi[d8], phi[d8 + 1], phi[d8 + 2], phi[d8 + 3]
-        r0, r1, r2, r3 = P[d8], P[d8 + 1], P[d8 + 2], P[d8 + 3]
-        for i in range(d):
-            g[i] = (((g[i] + r0[i] * p0) + r1[i] * p1) + r2[i] * p2) + r3[i] * p3
-        j0 = d8 + 4
-    for j in range(j0, d):
-        pj = phi[j]
-        r0 = P[j]
-        for i in range(d):
-            g[i] += r0[i] * pj
+    accumulate_rows(g, P, phi)
 
 
 @njit(cache=True, nogil=True, fastmath=_REDUCE)
