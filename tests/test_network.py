@@ -39,13 +39,15 @@ def edge(tmp_path):
     cfg.write_text(EDGE_CONFIG.format(name="t1", port=port, time_scale=10.0, timeout=0.5))
     proc = subprocess.Popen([sys.executable, "-m", "edge.cli", "run", "--config", str(cfg)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
-    session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
-    client = EdgeClient(session, "t1")
-    try:
+    session = None
+    try:  # the edge is stopped whatever fails from here on
+        session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
+        client = EdgeClient(session, "t1")
         assert client.wait_alive(60), "edge did not come up"
         yield client, session, port, proc
     finally:
-        session.close()
+        if session is not None:
+            session.close()
         proc.send_signal(signal.SIGTERM)
         try:
             proc.communicate(timeout=20)

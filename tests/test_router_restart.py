@@ -53,16 +53,18 @@ def test_edge_reconnects_after_a_router_restart_and_the_gap_shows_in_seq(tmp_pat
     from shared.zenoh_config import make_config
 
     port = free_port()
-    router = start_router(port)
-    host_cfg = make_config(str(ROOT / "deploy/zenoh/host-client.json5"),
-                           connect=[f"tcp/127.0.0.1:{port}"])
-    session = open_when_up(host_cfg)  # the router is up once a client can open
     cfg = tmp_path / "edge.toml"
     cfg.write_text(EDGE.format(root=ROOT, port=port))
-    edge = subprocess.Popen([sys.executable, "-m", "edge.cli", "run", "--config", str(cfg)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    host_cfg = make_config(str(ROOT / "deploy/zenoh/host-client.json5"),
+                           connect=[f"tcp/127.0.0.1:{port}"])
     seqs: list[tuple[float, int]] = []
-    try:
+    router = start_router(port)
+    edge = session = None
+    try:  # everything started is stopped in `finally`, whatever fails
+        session = open_when_up(host_cfg)  # the router is up once a client can open
+        edge = subprocess.Popen([sys.executable, "-m", "edge.cli", "run", "--config",
+                                 str(cfg)], stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL, cwd=ROOT)
         client = EdgeClient(session, "r1")
         assert client.wait_alive(60)
         sub = session.declare_subscriber(client.keys.telemetry, zenoh.handlers.RingChannel(10000))
@@ -97,15 +99,15 @@ def test_edge_reconnects_after_a_router_restart_and_the_gap_shows_in_seq(tmp_pat
         assert client.command("status", timeout_s=10)["state"] == "VENTED"
         assert edge.poll() is None, "the edge crashed"
     finally:
-        session.close()
-        edge.send_signal(signal.SIGTERM)
-        try:
-            out, err = edge.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            edge.kill()
-        router.send_signal(signal.SIGTERM)
-        try:
-            router.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            router.kill()
+        if session is not None:
+            session.close()
+        for proc, grace_s in ((edge, 20), (router, 10)):
+            if proc is None:
+                continue
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.communicate(timeout=grace_s)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
     assert edge.returncode == 0
