@@ -29,8 +29,8 @@ def test_flops_and_state_bytes_follow_the_array_sizes(method, n):
     expected_flops += reservoirs * (2 * a["w_r_t"].size + 5 * a["w_in"].size + 1)
     expected_flops += 5 if method == "prc" else 0
     assert cost.step_flops(config) == expected_flops
-    # cfg, fst, w, P, work, xh, x2, yh, uh, then w_r_t, w_in, pre; cnt is int64.
-    doubles = (N_CFG + N_FST + d + d * d + 3 * d + (delta + 1) * r
+    # cfg, fst, w, P, hp, work, xh, x2, yh, uh, then w_r_t, w_in, pre; cnt is int64.
+    doubles = (N_CFG + N_FST + d + d * d + (d + 1) + 3 * d + (delta + 1) * r
                + (r if method == "esn2" else 0) + delta + (delta + 1)
                + (n * n + 2 * n if method in ("esn", "esn2") else 0))
     assert cost.state_bytes(a) == 8 * doubles + 8 * N_CNT

@@ -22,9 +22,12 @@ from edge.control.rls import (
     N_COUNTERS,
     SYMV_MIN_SIZE,
     TRACE_RESCALE,
+    TRACE_RESET,
     matvec_columns,
     matvec_upper,
+    rls_flush,
     rls_reset,
+    rls_trace,
     rls_update,
 )
 
@@ -58,20 +61,28 @@ def test_upper_triangle_form_equals_the_product_and_reads_one_triangle(d):
     np.testing.assert_allclose(g, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
 
 
+def _ridge_matrix(X: np.ndarray, lam: float, alpha: float) -> np.ndarray:
+    n, d = X.shape
+    weights = lam ** (n - 1 - np.arange(n))
+    return (X * weights[:, None]).T @ X + lam ** n * alpha * np.eye(d)
+
+
 def test_rls_on_the_large_path_is_the_closed_form_ridge_and_exactly_symmetric():
     d, n, lam, alpha = SYMV_MIN_SIZE + 10, 700, 0.999, 2.0
     rng = np.random.default_rng(3)
     X, true_w = rng.normal(size=(n, d)), rng.normal(size=d)
     y = X @ true_w + 0.05 * rng.normal(size=n)
-    w, P, g = np.zeros(d), np.zeros((d, d)), np.zeros(d)
+    w, P, g, hp = np.zeros(d), np.zeros((d, d)), np.zeros(d), np.zeros(d + 1)
     cnt = np.zeros(N_COUNTERS, dtype=np.int64)
-    rls_reset(w, P, alpha)
+    rls_reset(w, P, hp, alpha)
     for x, t in zip(X, y, strict=True):
-        rls_update(w, P, x, t, lam, alpha, 1e-12, math.inf, TRACE_RESCALE, g, cnt)
+        rls_update(w, P, hp, x, t, lam, alpha, 1e-12, math.inf, TRACE_RESCALE, g, cnt)
     assert cnt[0] == n
+    rls_flush(P, hp)
     assert np.array_equal(P, P.T)
+    np.testing.assert_allclose(P, np.linalg.inv(A := _ridge_matrix(X, lam, alpha)),
+                               rtol=1e-7, atol=1e-12)
     weights = lam ** (n - 1 - np.arange(n))
-    A = (X * weights[:, None]).T @ X + lam ** n * alpha * np.eye(d)
     np.testing.assert_allclose(w, np.linalg.solve(A, (X * weights[:, None]).T @ y),
                                rtol=1e-8, atol=1e-10)
 
@@ -149,7 +160,7 @@ def test_large_reservoir_controller_equals_the_numpy_reference(method):
     np.testing.assert_allclose(u_kernel, u_ref, rtol=1e-9, atol=1e-9 * np.abs(u_ref).max())
     assert np.ptp(u_kernel) > 10.0
     assert kernel.counters()["updates"] == 250
-    P = kernel.arrays["P"]
+    P = kernel.covariance()
     assert np.array_equal(P, P.T)
 
 
@@ -157,16 +168,60 @@ def test_large_reservoir_controller_equals_the_numpy_reference(method):
 def test_large_path_rejects_non_finite_data_and_keeps_the_last_good_state(bad):
     d = SYMV_MIN_SIZE + 3
     rng = np.random.default_rng(9)
-    w, P, g = np.zeros(d), np.zeros((d, d)), np.zeros(d)
+    w, P, g, hp = np.zeros(d), np.zeros((d, d)), np.zeros(d), np.zeros(d + 1)
     cnt = np.zeros(N_COUNTERS, dtype=np.int64)
-    rls_reset(w, P, 1.0)
+    rls_reset(w, P, hp, 1.0)
     for _ in range(5):
-        rls_update(w, P, rng.normal(size=d), 1.0, 0.999, 1.0, 1e-12, math.inf, 0, g, cnt)
-    w0, P0 = w.copy(), P.copy()
+        rls_update(w, P, hp, rng.normal(size=d), 1.0, 0.999, 1.0, 1e-12, math.inf, 0, g, cnt)
+    w0, P0, hp0 = w.copy(), P.copy(), hp.copy()
+    rls_flush(P0, hp0)
     phi = rng.normal(size=d)
     phi[d // 2] = bad
     phi[-1] = bad
-    assert not rls_update(w, P, phi, 1.0, 0.999, 1.0, 1e-12, math.inf, 0, g, cnt)
+    assert not rls_update(w, P, hp, phi, 1.0, 0.999, 1.0, 1e-12, math.inf, 0, g, cnt)
     np.testing.assert_array_equal(w, w0)
+    rls_flush(P, hp)
     np.testing.assert_array_equal(P, P0)
     assert cnt[0] == 5 and cnt[1] + cnt[2] == 1
+
+
+def _large(d: int, alpha: float = 1.0):
+    w, P, g, hp = np.zeros(d), np.zeros((d, d)), np.zeros(d), np.zeros(d + 1)
+    rls_reset(w, P, hp, alpha)
+    return w, P, g, hp, np.zeros(N_COUNTERS, dtype=np.int64)
+
+
+def test_deferred_update_never_reads_the_lower_triangle_and_flush_makes_p_whole():
+    d = SYMV_MIN_SIZE + 5
+    rng = np.random.default_rng(10)
+    X, t = rng.normal(size=(40, d)), rng.normal(size=40)
+    runs = []
+    for poison in (False, True):
+        w, P, g, hp, cnt = _large(d)
+        if poison:
+            P[np.tril_indices(d, -1)] = np.nan
+        for x, y in zip(X, t, strict=True):
+            rls_update(w, P, hp, x, y, 0.99, 1.0, 1e-12, math.inf, TRACE_RESCALE, g, cnt)
+        assert cnt[0] == 40 and hp[d] != 0.0  # the last update is pending
+        trace = rls_trace(P, hp)
+        rls_flush(P, hp)
+        assert hp[d] == 0.0 and rls_trace(P, hp) == pytest.approx(trace, rel=1e-14)
+        assert np.array_equal(P, P.T) and np.all(np.isfinite(P))
+        runs.append((w, P))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+
+
+@pytest.mark.parametrize("policy", [TRACE_RESCALE, TRACE_RESET])
+def test_trace_bound_holds_on_the_deferred_path(policy):
+    d, alpha = SYMV_MIN_SIZE + 1, 2.0
+    w, P, g, hp, cnt = _large(d, alpha)
+    bound = d / alpha * 1.5  # zero regressors: P grows by 1/lam per step (windup)
+    for _ in range(30):
+        rls_update(w, P, hp, np.zeros(d), 0.0, 0.9, alpha, 1e-12, bound, policy, g, cnt)
+        assert rls_trace(P, hp) <= bound * (1 + 1e-12)
+    assert cnt[3 + policy] > 0 and cnt[0] == 30
+    rls_flush(P, hp)
+    if policy == TRACE_RESCALE:
+        assert np.trace(P) == pytest.approx(bound, rel=1e-12)
+    assert np.array_equal(P, np.diag(np.diag(P))) and np.ptp(np.diag(P)) == 0.0

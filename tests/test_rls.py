@@ -23,9 +23,9 @@ from edge.control.rls import (
 
 
 def _fresh(d: int, alpha: float = 1.0):
-    w, P = np.zeros(d), np.zeros((d, d))
-    rls_reset(w, P, alpha)
-    return w, P, np.zeros(d), np.zeros(N_COUNTERS, dtype=np.int64)
+    w, P, hp = np.zeros(d), np.zeros((d, d)), np.zeros(d + 1)
+    rls_reset(w, P, hp, alpha)
+    return w, P, hp, np.zeros(d), np.zeros(N_COUNTERS, dtype=np.int64)
 
 
 def _data(n: int, d: int, seed: int = 0):
@@ -37,9 +37,9 @@ def _data(n: int, d: int, seed: int = 0):
 
 
 def _run(X, y, lam, alpha, trace_max=math.inf, policy=TRACE_RESCALE):
-    w, P, g, cnt = _fresh(X.shape[1], alpha)
+    w, P, hp, g, cnt = _fresh(X.shape[1], alpha)
     for x, t in zip(X, y, strict=True):
-        rls_update(w, P, x, t, lam, alpha, 1e-12, trace_max, policy, g, cnt)
+        rls_update(w, P, hp, x, t, lam, alpha, 1e-12, trace_max, policy, g, cnt)
     return w, P, cnt
 
 
@@ -78,12 +78,12 @@ def test_weights_equal_reservoirpy_rls_node():
 
 
 def test_non_positive_denominator_keeps_last_good_weights():
-    w, P, g, cnt = _fresh(3)
-    rls_update(w, P, np.array([1.0, 0.0, 0.0]), 2.0, 1.0, 1.0, 1e-12, math.inf, 0, g, cnt)
+    w, P, hp, g, cnt = _fresh(3)
+    rls_update(w, P, hp, np.array([1.0, 0.0, 0.0]), 2.0, 1.0, 1.0, 1e-12, math.inf, 0, g, cnt)
     w_good, P_good = w.copy(), P.copy()
     P[:] = -np.eye(3)  # an indefinite P makes lam + phi'P phi negative
     P_bad = P.copy()
-    ok = rls_update(w, P, np.array([2.0, 0.0, 0.0]), 1.0, 1.0, 1.0, 1e-12, math.inf, 0, g, cnt)
+    ok = rls_update(w, P, hp, np.array([2.0, 0.0, 0.0]), 1.0, 1.0, 1.0, 1e-12, math.inf, 0, g, cnt)
     assert not ok
     assert cnt[CNT_REJECT_DEN] == 1
     np.testing.assert_array_equal(w, w_good)
@@ -94,10 +94,10 @@ def test_non_positive_denominator_keeps_last_good_weights():
 @pytest.mark.parametrize("phi,target", [([np.nan, 1.0], 1.0), ([1.0, 1.0], np.inf),
                                          ([1e300, 1e300], 1e300)])
 def test_non_finite_values_are_rejected_and_counted(phi, target):
-    w, P, g, cnt = _fresh(2)
-    rls_update(w, P, np.array([1.0, 0.5]), 1.0, 1.0, 1.0, 1e-12, math.inf, 0, g, cnt)
+    w, P, hp, g, cnt = _fresh(2)
+    rls_update(w, P, hp, np.array([1.0, 0.5]), 1.0, 1.0, 1.0, 1e-12, math.inf, 0, g, cnt)
     w0, P0 = w.copy(), P.copy()
-    ok = rls_update(w, P, np.array(phi), target, 1.0, 1.0, 1e-12, math.inf, 0, g, cnt)
+    ok = rls_update(w, P, hp, np.array(phi), target, 1.0, 1.0, 1e-12, math.inf, 0, g, cnt)
     assert not ok
     assert cnt[CNT_REJECT_DEN] + cnt[CNT_REJECT_NONFINITE] == 1
     np.testing.assert_array_equal(w, w0)
@@ -106,28 +106,28 @@ def test_non_finite_values_are_rejected_and_counted(phi, target):
 
 def test_trace_bound_rescales_p_to_the_bound():
     # Zero regressors excite nothing: P only grows by 1/lam each step (covariance windup).
-    w, P, g, cnt = _fresh(4)
+    w, P, hp, g, cnt = _fresh(4)
     for _ in range(200):
-        rls_update(w, P, np.zeros(4), 0.0, 0.9, 1.0, 1e-12, 100.0, TRACE_RESCALE, g, cnt)
+        rls_update(w, P, hp, np.zeros(4), 0.0, 0.9, 1.0, 1e-12, 100.0, TRACE_RESCALE, g, cnt)
     assert cnt[CNT_TRACE_RESCALE] > 0
-    assert rls_trace(P) == pytest.approx(100.0, rel=1e-12)
+    assert rls_trace(P, hp) == pytest.approx(100.0, rel=1e-12)
     assert np.array_equal(P, P.T)
 
 
 def test_trace_bound_reset_policy_restores_initial_covariance():
-    w, P, g, cnt = _fresh(4, alpha=2.0)
+    w, P, hp, g, cnt = _fresh(4, alpha=2.0)
     resets = 0
     for _ in range(200):
-        rls_update(w, P, np.zeros(4), 0.0, 0.9, 2.0, 1e-12, 100.0, TRACE_RESET, g, cnt)
+        rls_update(w, P, hp, np.zeros(4), 0.0, 0.9, 2.0, 1e-12, 100.0, TRACE_RESET, g, cnt)
         if cnt[CNT_TRACE_RESET] > resets:
             resets = cnt[CNT_TRACE_RESET]
             np.testing.assert_array_equal(P, np.eye(4) / 2.0)
     assert resets >= 2
-    assert rls_trace(P) <= 100.0
+    assert rls_trace(P, hp) <= 100.0
 
 
 def test_without_bound_windup_grows_as_one_over_lambda():
-    w, P, g, cnt = _fresh(2)
+    w, P, hp, g, cnt = _fresh(2)
     for _ in range(50):
-        rls_update(w, P, np.zeros(2), 0.0, 0.9, 1.0, 1e-12, math.inf, TRACE_RESCALE, g, cnt)
-    assert rls_trace(P) == pytest.approx(2.0 / 0.9 ** 50, rel=1e-12)
+        rls_update(w, P, hp, np.zeros(2), 0.0, 0.9, 1.0, 1e-12, math.inf, TRACE_RESCALE, g, cnt)
+    assert rls_trace(P, hp) == pytest.approx(2.0 / 0.9 ** 50, rel=1e-12)

@@ -89,7 +89,7 @@ _plant_advance = njit(cache=True, nogil=True)(plant_advance)
 
 
 @njit(cache=True, nogil=True)
-def timed_steps(cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pre, ref, noise,
+def timed_steps(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre, ref, noise,
                 plant, k0, t_ns):
     """Run ``t_ns.shape[0]`` closed-loop steps from step ``k0``; write ns per step.
 
@@ -106,7 +106,7 @@ def timed_steps(cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pre, ref
         y_meas = plant[1] + 0.2 * noise[k % nn]
         p_meas = plant[3] + 0.3 * noise[k % nn + 1]
         t0 = _clock_ns()
-        u = controller_step(cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pre,
+        u = controller_step(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
                             window, y_meas, p_meas)
         t_ns[i] = _clock_ns() - t0
         _plant_advance(plant, u, fst[S_PIN])

@@ -20,7 +20,7 @@ from edge.plants.nonlinear_map import nonlinear_map_step
 
 
 @njit(cache=True, nogil=True)
-def _steps(cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pre, ref, noise,
+def _steps(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre, ref, noise,
            y0, k0, n):
     """``n`` closed-loop steps from step ``k0`` and output ``y0``; return the last output."""
     delta = int(cfg[C_DELTA])
@@ -28,7 +28,7 @@ def _steps(cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pre, ref, noi
     y = y0
     for i in range(n):
         k = (k0 + i) % m
-        u = controller_step(cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pre,
+        u = controller_step(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
                             ref[k:k + delta + 1], y + noise[k], 100.0 + 10.0 * math.sin(0.01 * k))
         y = nonlinear_map_step(y, u * 0.05)
     return y

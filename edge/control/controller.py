@@ -15,7 +15,14 @@ import numpy as np
 
 from edge.control import kernel as K
 from edge.control.esn import esn_weights
-from edge.control.rls import COUNTER_NAMES, TRACE_RESCALE, TRACE_RESET, rls_reset, rls_trace
+from edge.control.rls import (
+    COUNTER_NAMES,
+    TRACE_RESCALE,
+    TRACE_RESET,
+    rls_flush,
+    rls_reset,
+    rls_trace,
+)
 
 METHODS = K.METHOD_NAMES
 TRACE_POLICIES = {"rescale": TRACE_RESCALE, "reset": TRACE_RESET}
@@ -168,6 +175,7 @@ def allocate(config: ControllerConfig, w_r_t: np.ndarray | None = None,
         "cnt": np.zeros(K.N_CNT, dtype=np.int64),
         "w": np.zeros(d),
         "P": np.zeros((d, d)),
+        "hp": np.zeros(d + 1),
         "work": np.zeros((3, d)),
         "xh": np.zeros((delta + 1, r)),
         "x2": np.zeros(r if config.method == "esn2" else 0),
@@ -177,7 +185,7 @@ def allocate(config: ControllerConfig, w_r_t: np.ndarray | None = None,
         "w_in": np.ascontiguousarray(w_in, dtype=np.float64),
         "pre": np.zeros(n),
     }
-    rls_reset(arrays["w"], arrays["P"], config.alpha)
+    rls_reset(arrays["w"], arrays["P"], arrays["hp"], config.alpha)
     return arrays
 
 
@@ -234,7 +242,17 @@ class Controller:
 
     @property
     def trace_p(self) -> float:
-        return float(rls_trace(self.arrays["P"]))
+        return float(rls_trace(self.arrays["P"], self.arrays["hp"]))
+
+    def covariance(self) -> np.ndarray:
+        """The RLS matrix P, whole and exactly symmetric (applies a pending update in place;
+        call it between steps, from the thread that steps the controller)."""
+        rls_flush(self.arrays["P"], self.arrays["hp"])
+        return self.arrays["P"]
+
+    def reset_readout(self) -> None:
+        """``w = 0``, ``P = I / alpha``: the readout starts learning again from scratch."""
+        rls_reset(self.arrays["w"], self.arrays["P"], self.arrays["hp"], self.config.alpha)
 
     def counters(self) -> dict[str, int]:
         """RLS and input counters by name."""

@@ -63,7 +63,7 @@ N_CNT = 6
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _learn(cfg, cnt, w, P, work, xh, x2, yh, uh, k, delta, r, method):
+def _learn(cfg, cnt, w, P, hp, work, xh, x2, yh, uh, k, delta, r, method):
     h = delta + 1
     phi = work[1]
     if method == ESN2:
@@ -76,7 +76,7 @@ def _learn(cfg, cnt, w, P, work, xh, x2, yh, uh, k, delta, r, method):
     for j in range(delta):
         phi[r + j] = yh[(k - delta + 1 + j) % delta]
     target = uh[(k - delta) % h]
-    rls_update(w, P, phi, target, cfg[C_LAM], cfg[C_ALPHA], cfg[C_DENMIN], cfg[C_TRMAX],
+    rls_update(w, P, hp, phi, target, cfg[C_LAM], cfg[C_ALPHA], cfg[C_DENMIN], cfg[C_TRMAX],
                int(cfg[C_TRPOL]), work[0], cnt)
 
 
@@ -111,13 +111,13 @@ def _reservoir(cfg, fst, xh, x2, w_r_t, w_in, pre, work, ref_win, y_meas, p_out_
 
 
 @njit(cache=True, nogil=True)
-def controller_step(cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pre,
+def controller_step(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
                     ref_win, y_meas, p_out_kpa):
     """Advance the controller one period; return the saturated command ``ubar_k``.
 
     Parameters
     ----------
-    cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pre : arrays
+    cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre : arrays
         Controller state from ``layout.allocate`` (see that module).
     ref_win : (delta + 1,) float64
         ``[y^d_k, ..., y^d_{k+delta}]`` (deg on the actuator).
@@ -152,7 +152,7 @@ def controller_step(cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pre,
     u_ff = 0.0
     if method != PD and k >= delta:
         if cfg[C_LEARN] != 0.0:
-            _learn(cfg, cnt, w, P, work, xh, x2, yh, uh, k, delta, r, method)
+            _learn(cfg, cnt, w, P, hp, work, xh, x2, yh, uh, k, delta, r, method)
         u_ff = _feedforward(w, work, xh, ref_win, k, delta, r)
         if fst[S_PRIME] != 0.0:
             fst[S_UFF] = u_ff
@@ -182,5 +182,5 @@ def tuple_args(arrays: dict[str, np.ndarray]) -> tuple:
     return tuple(arrays[name] for name in STATE_ORDER)
 
 
-STATE_ORDER = ("cfg", "fst", "cnt", "w", "P", "work", "xh", "x2", "yh", "uh", "w_r_t",
+STATE_ORDER = ("cfg", "fst", "cnt", "w", "P", "hp", "work", "xh", "x2", "yh", "uh", "w_r_t",
                "w_in", "pre")

@@ -27,10 +27,20 @@ gain ``g = P phi`` and the rank-1 update. Both are memory-bound for large regres
 - ``g`` for ``d >= SYMV_MIN_SIZE``: symmetric product from the upper triangle only (half the
   memory traffic; exact because P is exactly symmetric); the row sums use re-associated
   (vectorised) additions, so ``g`` differs from the column form in the last bits.
-- the update always rewrites the whole of P (both triangles, the same products), so P stays
-  exactly symmetric for every reader (``rls_reset``, telemetry, checkpoints).
+- the update for ``d < SYMV_MIN_SIZE`` rewrites the whole of P (both triangles, the same
+  products) at once.
+- the update for ``d >= SYMV_MIN_SIZE`` is *deferred* to the next step's gain: the step
+  keeps ``h`` and the factor ``1 / lambda`` in ``hp`` ("pending"), and the next gain pass
+  applies ``P[i, j] = (P[i, j] - h_i h_j) / lambda`` to each upper-triangle value just before
+  it multiplies it (``gain_deferred``). One read and one write of one triangle per step
+  instead of a read for the gain plus a read and a write of both triangles for the update:
+  about a third of the memory traffic (``docs/cost.md``). P's strict lower triangle is then
+  stale; ``rls_flush`` applies what is pending and mirrors the triangle, so a reader gets
+  the whole, exactly symmetric P (``Controller.covariance``); ``rls_trace`` and the trace
+  bound account for the pending term in O(d).
 
-All kernels work in place on preallocated arrays and allocate nothing.
+``hp`` (length ``d + 1``): ``hp[:d]`` the pending ``h``, ``hp[d]`` its factor (0: nothing
+pending). All kernels work in place on preallocated arrays and allocate nothing.
 """
 
 from __future__ import annotations
@@ -65,24 +75,48 @@ _REDUCE = {"reassoc", "contract"}
 
 
 @njit(cache=True, nogil=True)
-def rls_reset(w: np.ndarray, P: np.ndarray, alpha: float) -> None:
-    """Set ``w = 0`` and ``P = I / alpha`` in place."""
+def rls_reset(w: np.ndarray, P: np.ndarray, hp: np.ndarray, alpha: float) -> None:
+    """Set ``w = 0`` and ``P = I / alpha`` in place, with nothing pending in ``hp``."""
     d = w.shape[0]
     inv_alpha = 1.0 / alpha
     for i in range(d):
         w[i] = 0.0
+        hp[i] = 0.0
         for j in range(d):
             P[i, j] = 0.0
         P[i, i] = inv_alpha
+    hp[d] = 0.0
 
 
 @njit(cache=True, nogil=True)
-def rls_trace(P: np.ndarray) -> float:
-    """Return trace(P)."""
+def rls_trace(P: np.ndarray, hp: np.ndarray) -> float:
+    """Return trace(P), including the pending update held in ``hp``."""
+    d = P.shape[0]
+    f = hp[d]
     tr = 0.0
-    for i in range(P.shape[0]):
-        tr += P[i, i]
+    for i in range(d):
+        tr += P[i, i] if f == 0.0 else (P[i, i] - hp[i] * hp[i]) * f
     return tr
+
+
+@njit(cache=True, nogil=True)
+def rls_flush(P: np.ndarray, hp: np.ndarray) -> None:
+    """Apply the pending update to P and make P whole (both triangles, exactly symmetric).
+
+    Idempotent; the values are those the next step's gain pass would have used.
+    """
+    d = P.shape[0]
+    f = hp[d]
+    if f != 0.0:
+        for i in range(d):
+            hi = hp[i]
+            for j in range(i, d):
+                P[i, j] = (P[i, j] - hi * hp[j]) * f
+        hp[d] = 0.0
+    if d >= SYMV_MIN_SIZE:
+        for i in range(d):
+            for j in range(i):
+                P[i, j] = P[j, i]
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -118,17 +152,52 @@ def matvec_upper(P: np.ndarray, phi: np.ndarray, g: np.ndarray) -> None:
         g[i] += P[i, i] * pi + acc
 
 
+@njit(cache=True, nogil=True, fastmath={"reassoc"})
+def gain_deferred(P: np.ndarray, hp: np.ndarray, phi: np.ndarray, g: np.ndarray) -> None:
+    """Apply the pending ``P = (P - h h^T) f`` to the upper triangle and, in the same pass,
+    ``g = P phi`` from the new values (the ``matvec_upper`` scheme).
+
+    Each value of the triangle is read once and written once; the values written are those
+    the immediate update would have stored in that triangle (no fused multiply-add here, so
+    ``rls_flush`` computes them bit for bit alike). Re-associated sums only.
+    """
+    d = phi.shape[0]
+    f = hp[d]
+    for i in range(d):
+        g[i] = 0.0
+    for i in range(d):
+        row = P[i, i + 1:]
+        hh = hp[i + 1:]
+        ph = phi[i + 1:]
+        gg = g[i + 1:]
+        pi = phi[i]
+        hi = hp[i]
+        acc = 0.0
+        for j in range(row.shape[0]):
+            p = (row[j] - hi * hh[j]) * f
+            row[j] = p
+            acc += p * ph[j]
+            gg[j] += p * pi
+        p_ii = (P[i, i] - hi * hi) * f
+        P[i, i] = p_ii
+        g[i] += p_ii * pi + acc
+    hp[d] = 0.0
+
+
 @njit(cache=True, nogil=True, inline="always")
-def rls_gain(P: np.ndarray, phi: np.ndarray, g: np.ndarray) -> None:
-    """``g = P phi`` by the faster scheme for the size (see ``SYMV_MIN_SIZE``)."""
-    if phi.shape[0] >= SYMV_MIN_SIZE:
-        matvec_upper(P, phi, g)
-    else:
+def rls_gain(P: np.ndarray, hp: np.ndarray, phi: np.ndarray, g: np.ndarray) -> None:
+    """``g = P phi`` by the faster scheme for the size (see ``SYMV_MIN_SIZE``), applying
+    any pending update first."""
+    if phi.shape[0] < SYMV_MIN_SIZE:
         matvec_columns(P, phi, g)
+    elif hp[phi.shape[0]] != 0.0:
+        gain_deferred(P, hp, phi, g)
+    else:
+        matvec_upper(P, phi, g)
 
 
 @njit(cache=True, nogil=True, inline="always")
-def rls_update(w: np.ndarray, P: np.ndarray, phi: np.ndarray, target: float,
+def rls_update(w: np.ndarray, P: np.ndarray, hp: np.ndarray, phi: np.ndarray, target: float,
                lam: float, alpha: float, den_min: float, trace_max: float,
                trace_policy: int, g: np.ndarray, counters: np.ndarray) -> bool:
     """One RLS step in place; return True when the update was accepted.
@@ -138,7 +207,10 @@ def rls_update(w: np.ndarray, P: np.ndarray, phi: np.ndarray, target: float,
     w : (d,) float64
         Readout weights, updated in place.
     P : (d, d) float64
-        Symmetric inverse-correlation estimate, updated in place.
+        Symmetric inverse-correlation estimate, updated in place (for
+        ``d >= SYMV_MIN_SIZE`` its upper triangle, with the last update pending in ``hp``).
+    hp : (d + 1,) float64
+        Pending update ``h`` and its factor (see the module docstring).
     phi : (d,) float64
         Regressor.
     target : float
@@ -159,7 +231,7 @@ def rls_update(w: np.ndarray, P: np.ndarray, phi: np.ndarray, target: float,
         Incremented in place (see the ``CNT_*`` indices).
     """
     d = w.shape[0]
-    rls_gain(P, phi, g)
+    rls_gain(P, hp, phi, g)
     s = 0.0
     e = -target
     for i in range(d):
@@ -186,11 +258,17 @@ def rls_update(w: np.ndarray, P: np.ndarray, phi: np.ndarray, target: float,
         g[i] *= root
     inv_lam = 1.0 / lam
     tr = 0.0
-    for i in range(d):
-        hi = g[i]
-        for j in range(d):
-            P[i, j] = (P[i, j] - hi * g[j]) * inv_lam
-        tr += P[i, i]
+    if d >= SYMV_MIN_SIZE:  # deferred to the next gain pass
+        for i in range(d):
+            hp[i] = g[i]
+            tr += (P[i, i] - g[i] * g[i]) * inv_lam
+        hp[d] = inv_lam
+    else:
+        for i in range(d):
+            hi = g[i]
+            for j in range(d):
+                P[i, j] = (P[i, j] - hi * g[j]) * inv_lam
+            tr += P[i, i]
     counters[CNT_UPDATES] += 1
     if tr > trace_max or not math.isfinite(tr):
         if trace_policy == TRACE_RESET or not math.isfinite(tr):
@@ -199,12 +277,16 @@ def rls_update(w: np.ndarray, P: np.ndarray, phi: np.ndarray, target: float,
                 for j in range(d):
                     P[i, j] = 0.0
                 P[i, i] = inv_alpha
+            hp[d] = 0.0
             counters[CNT_TRACE_RESET] += 1
         else:
             scale = trace_max / tr
-            for i in range(d):
-                for j in range(d):
-                    P[i, j] *= scale
+            if hp[d] != 0.0:
+                hp[d] *= scale
+            else:
+                for i in range(d):
+                    for j in range(d):
+                        P[i, j] *= scale
             counters[CNT_TRACE_RESCALE] += 1
     return True
 

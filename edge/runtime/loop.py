@@ -18,11 +18,7 @@ from numba import njit
 
 from edge.control.controller import Controller
 from edge.control.kernel import S_UFB, S_UFF
-from edge.control.rls import (
-    CNT_REJECT_DEN,
-    CNT_REJECT_NONFINITE,
-    rls_reset,
-)
+from edge.control.rls import CNT_REJECT_DEN, CNT_REJECT_NONFINITE
 from edge.hardware.base import R_ANGLE, R_P_OUT, Hardware, HardwareError
 from edge.runtime.reference_buffer import ReferenceBuffer
 from edge.runtime.supervisor import Fault, State, Supervisor
@@ -191,7 +187,7 @@ class ControlLoop:
         if bad != self._rls_bad or not max_abs(ctrl.arrays["w"]) <= self.weight_limit:
             self._rls_bad = bad
             if self.rls_policy == "reset":
-                rls_reset(ctrl.arrays["w"], ctrl.arrays["P"], ctrl.config.alpha)
+                ctrl.reset_readout()
                 self.rls_resets += 1
                 self._event("RLS diverged: readout reset (policy reset)")
             else:

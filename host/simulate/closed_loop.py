@@ -18,7 +18,7 @@ from edge.plants.reservoir import reservoir_step
 
 
 @njit(cache=True, nogil=True)
-def run_nonlinear_map(cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pre,
+def run_nonlinear_map(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
                       ref_padded, noise, y_out, u_out):
     """Run the paper's Section 4 loop for ``y_out.shape[0]`` steps.
 
@@ -40,14 +40,14 @@ def run_nonlinear_map(cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pr
     for k in range(n):
         y_out[k] = y
         y_meas = y if k == 0 else y + noise[k - 1]
-        u = controller_step(cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pre,
+        u = controller_step(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
                             ref_padded[k:k + delta + 1], y_meas, math.nan)
         u_out[k] = u
         y = nonlinear_map_step(y, u)
 
 
 @njit(cache=True, nogil=True)
-def run_pneumatic(cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pre,
+def run_pneumatic(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
                   a_prm, a_st, a_rng, r_prm, r_st, r_rng, drive_reservoir, ref_padded,
                   angle_meas_out, angle_out, u_out, p_out_out):
     """The experiment loop of Section 5 against the compiled actuator and reservoir.
@@ -69,7 +69,7 @@ def run_pneumatic(cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pre,
         angle_meas_out[k] = y_meas
         angle_out[k] = a_st[SA_THETA]
         p_out_out[k] = p_out
-        u = controller_step(cfg, fst, cnt, w, P, work, xh, x2, yh, uh, w_r_t, w_in, pre,
+        u = controller_step(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
                             ref_padded[k:k + delta + 1], y_meas, p_out)
         u_out[k] = u
         y_meas = actuator_step(a_prm, a_st, a_rng, u)
