@@ -3,8 +3,14 @@
 
 soak: N simulated edge processes at real time (200 Hz), each streamed a continuous sine
 by this host, telemetry of all of them received here (one subscriber per device, FIFO
-channels), for ``--minutes``. Prints per edge: telemetry batches lost (sequence gaps),
-lateness p99, overruns, faults, RSS at start and end.
+channels), for ``--minutes``. The edges run as in service (SCHED_FIFO, memory locked
+when permitted) but without the spin tail and the shadow prewarm: N busy-waiting FIFO
+loops on a few cores would delay each other (equal FIFO priorities never preempt).
+Prints per edge: telemetry batches lost (sequence gaps), lateness p99, overruns, faults,
+and RSS sampled every 30 s: at start (idle, before arming), once warm (after the first
+``--warm-s`` seconds of running) and at the end; the growth that counts for a leak is
+the one after warm-up (the first minute allocates the running state: controller, zenoh
+buffers, telemetry).
 
 endurance: one edge with ``time_scale`` high and overruns not faulting, so its loop runs
 as fast as it can through ``--hours`` of simulated operation on an endless local sine;
@@ -44,9 +50,10 @@ listen = ["tcp/127.0.0.1:{port}"]
 
 def start_edges(n: int, tmp: Path, time_scale: float = 1.0, realtime: bool = False,
                 spin: float = 0.0, prewarm: bool = False, max_overruns: int = 0,
-                reference: str | None = None) -> list[tuple[str, int, subprocess.Popen]]:
+                reference: str | None = None,
+                first: int = 0) -> list[tuple[str, int, subprocess.Popen]]:
     edges = []
-    for i in range(n):
+    for i in range(first, first + n):
         name, port = f"soak{i:02d}", free_port()
         cfg = tmp / f"{name}.toml"
         cfg.write_text(EDGE.format(name=name, port=port, time_scale=time_scale, seed=i,
@@ -60,18 +67,24 @@ def start_edges(n: int, tmp: Path, time_scale: float = 1.0, realtime: bool = Fal
     return edges
 
 
-def soak(n_edges: int, minutes: float, progress=print) -> dict:
+def soak(n_edges: int, minutes: float, progress=print, warm_s: float = 60.0) -> dict:
     import zenoh
 
     tmp = Path(tempfile.mkdtemp(prefix="prc-soak-"))
-    edges = start_edges(n_edges, tmp)
-    session = open_session(connect=[f"tcp/127.0.0.1:{p}" for _, p, _ in edges])
+    # One edge first: it fills the numba cache (minutes when it is cold), the others load it.
+    edges = start_edges(1, tmp, realtime=True)
+    session = open_session(connect=[f"tcp/127.0.0.1:{edges[0][1]}"])
     seconds = minutes * 60.0
     try:
+        if not EdgeClient(session, edges[0][0]).wait_alive(600):
+            raise RuntimeError(f"{edges[0][0]} did not start: see {tmp}")
+        session.close()
+        edges += start_edges(n_edges - 1, tmp, realtime=True, first=1)
+        session = open_session(connect=[f"tcp/127.0.0.1:{p}" for _, p, _ in edges])
         clients = [EdgeClient(session, name) for name, _, _ in edges]
         for c in clients:
             if not c.wait_alive(120):
-                raise RuntimeError(f"{c.keys.device} did not start")
+                raise RuntimeError(f"{c.keys.device} did not start: see {tmp}")
         subs = [session.declare_subscriber(c.keys.telemetry, zenoh.handlers.FifoChannel(10**6))
                 for c in clients]
         n = int((seconds + 20) * 200)
@@ -87,6 +100,8 @@ def soak(n_edges: int, minutes: float, progress=print) -> dict:
         batches = [0] * len(clients)
         t0 = time.monotonic()
         next_report = t0 + 30
+        rss: list[list[float]] = []  # one row per 30 s sample: the RSS of every edge, MB
+        warm = None
         while time.monotonic() - t0 < seconds:
             for i, (c, sub) in enumerate(zip(clients, subs, strict=True)):
                 sample = sub.try_recv()
@@ -102,10 +117,14 @@ def soak(n_edges: int, minutes: float, progress=print) -> dict:
                         c.send_reference(sent[i], ref[sent[i]:sent[i] + 400], end=n)
                         sent[i] += 400
             time.sleep(0.01)
+            if warm is None and time.monotonic() - t0 >= min(warm_s, seconds / 2):
+                warm = [c.command("status")["rss_mb"] for c in clients]
             if time.monotonic() > next_report:
                 next_report += 30
+                rss.append([c.command("status")["rss_mb"] for c in clients])
                 progress(f"[soak] {time.monotonic() - t0:.0f}/{seconds:.0f} s, batches "
-                         f"{sum(batches)}, lost {sum(lost)}")
+                         f"{sum(batches)}, lost {sum(lost)}, RSS max "
+                         f"{max(rss[-1]):.1f} MB")
         end = [c.command("status") for c in clients]
         for c in clients:
             c.command("stop")
@@ -116,16 +135,24 @@ def soak(n_edges: int, minutes: float, progress=print) -> dict:
             proc.terminate()
         for _, _, proc in edges:
             proc.wait(timeout=60)
+    warm = warm or [s["rss_mb"] for s in start]
     per = [{"device": e["device"], "batches": b, "lost": lo, "state": e["state"],
-            "fault": e["fault"], "overruns": e["overruns"],
+            "fault": e["fault"], "overruns": e["overruns"], "cycles": e["cycle"],
             "lateness_p99_us": e["lateness_p99_us"], "lateness_max_us": e["lateness_max_us"],
-            "rss_start_mb": s["rss_mb"], "rss_end_mb": e["rss_mb"],
-            "rss_growth": e["rss_mb"] / s["rss_mb"] - 1.0}
-           for s, e, b, lo in zip(start, end, batches, lost, strict=True)]
-    return {"edges": n_edges, "minutes": minutes, "total_batches": sum(batches),
+            "rss_start_mb": s["rss_mb"], "rss_warm_mb": w, "rss_end_mb": e["rss_mb"],
+            "rss_growth": e["rss_mb"] / s["rss_mb"] - 1.0,
+            "rss_growth_after_warm": e["rss_mb"] / w - 1.0,
+            "rss_samples_mb": [row[i] for row in rss]}
+           for i, (s, w, e, b, lo) in enumerate(zip(start, warm, end, batches, lost,
+                                                      strict=True))]
+    return {"edges": n_edges, "minutes": minutes, "warm_s": warm_s,
+            "total_batches": sum(batches),
             "total_lost": sum(lost), "faults": sum(p["fault"] != "NONE" for p in per),
             "worst_lateness_p99_us": max(p["lateness_p99_us"] for p in per),
-            "max_rss_growth": max(p["rss_growth"] for p in per), "per_edge": per}
+            "worst_overrun_fraction": max(p["overruns"] / max(1, p["cycles"]) for p in per),
+            "max_rss_growth": max(p["rss_growth"] for p in per),
+            "max_rss_growth_after_warm": max(p["rss_growth_after_warm"] for p in per),
+            "per_edge": per}
 
 
 def endurance(hours: float, time_scale: float, progress=print) -> dict:
@@ -169,8 +196,10 @@ def add_parsers(bench_sub) -> None:
                              description=__doc__)
     p.add_argument("--edges", type=int, default=16)
     p.add_argument("--minutes", type=float, default=10.0)
+    p.add_argument("--warm-s", type=float, default=60.0,
+                   help="seconds of running before the warm RSS sample (default 60)")
     p.add_argument("--json", metavar="PATH")
-    p.set_defaults(func=lambda a: _out(soak(a.edges, a.minutes), a.json))
+    p.set_defaults(func=lambda a: _out(soak(a.edges, a.minutes, warm_s=a.warm_s), a.json))
     e = bench_sub.add_parser("endurance", help="one edge through 24 simulated hours",
                              description=__doc__)
     e.add_argument("--hours", type=float, default=24.0)

@@ -116,6 +116,8 @@ SCHEMA: dict[str, Any] = {
         "prefix": Key(str, "prc", doc="key prefix: <prefix>/<device>/..."),
         "telemetry_batch": Key(int, 10, 1, 1000, doc="cycles per telemetry message"),
         "status_period_s": Key(float, 0.2, 0.01, 60.0, doc="status publication period (wall)"),
+        "wake_on_reference": Key(bool, True,
+                                 doc="wake the loop when a reference chunk arrives"),
         "max_messages_per_cycle": Key(int, 8, 1, 1000,
                                       doc="reference messages and commands handled per cycle"),
     },

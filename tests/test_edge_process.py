@@ -174,6 +174,19 @@ def test_bench_loop_prints_the_documented_figures(tmp_path):
     assert set(doc["compute_us"]) == {"p50", "p99"}
     assert doc["rss_mb"] > 0 and doc["ready_s"] > 0
     assert F["command_kpa"] == 7
+    assert "floor" not in doc
+
+
+def test_bench_loop_floor_paces_an_empty_cycle_with_the_same_settings(tmp_path):
+    out = tmp_path / "loop.json"
+    run_cli("prc-edge", "bench", "loop", "--seconds", "1", "--rate", "500", "--floor",
+            "--json", str(out))
+    doc = json.loads(out.read_text())
+    floor = doc["floor"]
+    assert floor["cycles"] == 500 and 0 <= floor["overruns"] < 500
+    assert set(floor["lateness_us"]) == {"p50", "p99", "p999", "max"}
+    assert 0.0 <= floor["lateness_us"]["p50"] <= floor["lateness_us"]["max"]
+    assert doc["rate_hz"] == 500.0 and doc["cycles"] >= 450
 
 
 IIO_CONFIG = """

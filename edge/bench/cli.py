@@ -44,7 +44,7 @@ def _bench_loop(args: argparse.Namespace) -> int:
         raise SystemExit(f"prc-edge bench loop: --seconds {args.seconds}: must be > 0")
     try:
         result = bench_loop(args.seconds, args.rate, args.config, args.method,
-                            zenoh=args.zenoh)
+                            zenoh=args.zenoh, floor=args.floor)
     except ValueError as exc:
         raise SystemExit(f"prc-edge bench loop: {exc}") from None
     text = json.dumps(result, indent=2)
@@ -72,6 +72,10 @@ def add_parsers(bench_sub: argparse._SubParsersAction) -> None:
     lp.add_argument("--method", default=None, choices=("pd", "linear", "esn", "prc", "esn2"))
     lp.add_argument("--zenoh", action="store_true",
                     help="run the zenoh bridge too (publishes telemetry and status)")
+    lp.add_argument("--floor", action="store_true",
+                    help="first measure the machine's timing floor for as long: the same "
+                         "pacing and scheduling with an empty cycle, in a child process "
+                         "(reported under \"floor\"); the loop cannot beat its floor")
     lp.add_argument("--json", type=Path, help="also write the figures to this file")
     lp.set_defaults(func=_bench_loop)
     p = bench_sub.add_parser(

@@ -14,13 +14,34 @@ def rss_mb() -> float:
     return float("nan")
 
 
+def measure_floor(cfg: dict, seconds: float) -> dict:
+    """The machine's timing floor (``edge.bench.floor``) with the loop's settings."""
+    import json
+    import subprocess
+    import sys
+
+    lp = cfg["loop"]
+    realtime = bool(lp["realtime"])
+    args = [str(seconds), str(lp["rate_hz"]), str(lp["spin_us"]),
+            str(lp["priority"] if realtime else 0), str(lp["cpu"] if realtime else -1),
+            "1" if realtime and lp["lock_memory"] else "0",
+            str(lp["cpu_latency_us"] if realtime else -1)]
+    out = subprocess.run([sys.executable, "-m", "edge.bench.floor", *args],
+                         capture_output=True, text=True, timeout=seconds * 3 + 60)
+    if out.returncode != 0:
+        raise RuntimeError(f"floor measurement failed: {out.stdout}{out.stderr[-500:]}")
+    return json.loads(out.stdout)
+
+
 def bench_loop(seconds: float, rate_hz: float | None = None, config: str | None = None,
                method: str | None = None, overrides: dict | None = None,
-               zenoh: bool = False) -> dict:
+               zenoh: bool = False, floor: bool = False) -> dict:
     """Run the loop for ``seconds`` on a 0.1 Hz 10-50 deg sine; return the figures.
 
     With ``zenoh`` the bridge runs too (telemetry batches and status published, as in
-    service), listening where the configuration says.
+    service), listening where the configuration says. With ``floor`` the machine's timing
+    floor (the same pacing with an empty cycle, ``edge.bench.floor``) is measured first
+    for the same duration and reported under ``"floor"``.
     """
     from edge.runtime.app import EdgeApp
 
@@ -40,12 +61,13 @@ def bench_loop(seconds: float, rate_hz: float | None = None, config: str | None 
         # The plant profile is sampled at 200 Hz; other rates use the nonlinear-map-free
         # sim with the profile's period matched to the loop (see edge/plants/profile.py).
         cfg["hardware"]["sim"]["profile"] = _profile_for_rate(cfg["loop"]["rate_hz"])
+    floor_result = measure_floor(cfg, seconds) if floor else None
     app = EdgeApp(cfg, reference="sine:freq=0.1,min=10,max=50", seconds=seconds,
                   log=lambda _m: None)
     app.run()
     loop = app.loop
     lat, comp = loop.lateness.summary(), loop.compute.summary()
-    return {"rate_hz": cfg["loop"]["rate_hz"], "cycles": loop.cycles,
+    result = {"rate_hz": cfg["loop"]["rate_hz"], "cycles": loop.cycles,
             "overruns": loop.overruns,
             "overrun_fraction": loop.overruns / max(1, loop.cycles),
             "lateness_us": {"p50": lat["p50"], "p99": lat["p99"], "p999": lat["p999"],
@@ -55,16 +77,24 @@ def bench_loop(seconds: float, rate_hz: float | None = None, config: str | None 
             "method": cfg["controller"]["method"], "faults": loop.sup.faults_total,
             "zenoh": bool(zenoh),
             "scheduling": app.warnings or "as configured"}
+    if floor_result is not None:
+        result["floor"] = floor_result
+    return result
 
 
 def _profile_for_rate(rate_hz: float) -> str:
-    """A copy of the default plant profile with ``timing.period_s = 1 / rate_hz``."""
+    """A copy of the default plant profile with ``timing.period_s = 1 / rate_hz`` (and as
+    many integration sub-steps as keep each at <= 0.5 ms)."""
     import importlib.resources
+    import math
     import re
     import tempfile
 
     text = importlib.resources.files("edge.plants").joinpath("default_profile.toml").read_text()
     text = re.sub(r"(?m)^period_s\s*=\s*[0-9.eE+-]+", f"period_s = {1.0 / rate_hz!r}", text)
+    # At least the profile's 10 sub-steps, and none longer than its 0.5 ms.
+    substeps = max(10, math.ceil(1.0 / rate_hz / 5e-4 - 1e-9))
+    text = re.sub(r"(?m)^substeps\s*=\s*[0-9]+", f"substeps = {substeps}", text)
     fh = tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False)
     fh.write(text)
     fh.close()

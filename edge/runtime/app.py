@@ -138,6 +138,8 @@ class EdgeApp:
             self.printer.start()
             if self.bridge is not None:
                 self.bridge.open()  # zenoh's threads start before the loop raises itself
+                if self.cfg["zenoh"]["wake_on_reference"]:
+                    self.loop.waiter = self.bridge.wait
             loop_cfg = self.cfg["loop"]
             if loop_cfg["realtime"]:
                 self.warnings = setup_realtime(loop_cfg["priority"], loop_cfg["cpu"],

@@ -1,18 +1,24 @@
-"""The zenoh bridge, serviced by the control loop's own thread after each valve write.
+"""The zenoh bridge, serviced by the control loop's own thread.
 
-No Python callback threads: the reference subscriber and the command queryable deliver
-into zenoh ``RingChannel`` s (filled by zenoh's Rust threads without the GIL), drained
-here with ``try_recv()``; telemetry and status go out with ``put()`` under congestion
-control DROP, so a stalled consumer can never block the loop. All of it runs after the
-cycle's outputs are written, so it delays no valve command (see the README for the
-measurement that chose this over a separate bridge process).
+Commands arrive in a zenoh ``RingChannel`` (filled by zenoh's Rust threads without the
+GIL) and are drained with ``try_recv()`` after each valve write. References arrive
+through a minimal callback on zenoh's callback thread: it copies the payload into an
+inbox (a deque) and rings a doorbell (one byte into a non-blocking pipe), nothing else.
+The loop waits for its next deadline on that doorbell (``wait``) instead of sleeping
+blind, so a reference chunk is decoded into the buffer within a few hundred microseconds
+of its arrival rather than up to a period later; the wait never runs into the spin tail.
+Telemetry and status go out with ``put()`` under congestion control DROP after the
+cycle's outputs are written, so a stalled consumer can never block the loop (see the
+README for the measurements behind this design).
 """
 
 from __future__ import annotations
 
+import collections
 import copy
 import math
 import os
+import select
 import subprocess
 import sys
 import tempfile
@@ -29,6 +35,8 @@ from shared.config import cross_checks, merge
 from shared.zenoh_config import DEFAULT_EDGE_ENDPOINT, make_config
 
 RUNTIME_SECTIONS = ("controller", "supervisor")
+INBOX_MAX = 4096          #: reference payloads held between two drains, at most
+DRAIN_MARGIN_S = 1e-4     #: an early drain stops this long before the loop's wake-up time
 
 
 class ZenohBridge:
@@ -52,6 +60,10 @@ class ZenohBridge:
         self.status_every = max(1, int(round(z["status_period_s"] / wall)))
         self.batch = z["telemetry_batch"]
         self.max_msgs = z["max_messages_per_cycle"]
+        self._inbox: collections.deque[bytes] = collections.deque()
+        self.inbox_overflow = 0  # written by the callback thread only
+        self.early_drains = 0
+        self._bell_r = self._bell_w = -1
 
     def open(self) -> None:
         import zenoh
@@ -70,7 +82,8 @@ class ZenohBridge:
         self.pub_status = s.declare_publisher(self.keys.status,
                                               encoding="application/msgpack",
                                               congestion_control=drop)
-        self.sub_ref = s.declare_subscriber(self.keys.reference, zenoh.handlers.RingChannel(4096))
+        self._bell_r, self._bell_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
+        self.sub_ref = s.declare_subscriber(self.keys.reference, self._on_reference_sample)
         self.queryable = s.declare_queryable(self.keys.command, zenoh.handlers.RingChannel(64))
         self.token = s.liveliness().declare_token(self.keys.alive)
         self.published_rows = self.loop.tel.written
@@ -95,14 +108,50 @@ class ZenohBridge:
                 pass
         self.session.close()
         self.session = None
+        for fd in (self._bell_r, self._bell_w):
+            os.close(fd)
+        self._bell_r = self._bell_w = -1
+
+    # ---- zenoh's callback thread: copy, ring, return -------------------------------------
+    def _on_reference_sample(self, sample) -> None:
+        if len(self._inbox) >= INBOX_MAX:
+            self.inbox_overflow += 1
+            return
+        self._inbox.append(sample.payload.to_bytes())
+        try:
+            os.write(self._bell_w, b"\0")
+        except OSError:  # the pipe is full: the loop is due to wake anyway
+            pass
+
+    # ---- the loop's wait for its next deadline ----------------------------------------
+    def wait(self, until_s: float) -> bool:
+        """Sleep until ``perf_counter() >= until_s`` or a reference arrives; on arrival,
+        decode what came (stopping ``DRAIN_MARGIN_S`` before ``until_s``) and return True."""
+        timeout_s = until_s - time.perf_counter()
+        if timeout_s <= 0.0:
+            return False
+        ready, _, _ = select.select((self._bell_r,), (), (), timeout_s)
+        if not ready:
+            return False
+        try:
+            os.read(self._bell_r, 4096)
+        except BlockingIOError:
+            pass
+        self.early_drains += 1
+        self.drain_references(until_s - DRAIN_MARGIN_S)
+        return True
+
+    def drain_references(self, until_s: float = math.inf) -> None:
+        """Decode up to ``max_messages_per_cycle`` inbox payloads, stopping at ``until_s``."""
+        inbox = self._inbox
+        for _ in range(self.max_msgs):
+            if not inbox or time.perf_counter() >= until_s:
+                break
+            self._on_reference(inbox.popleft())
 
     # ---- once per cycle ---------------------------------------------------------------
     def service(self, loop) -> None:
-        for _ in range(self.max_msgs):
-            sample = self.sub_ref.try_recv()
-            if sample is None:
-                break
-            self._on_reference(sample.payload.to_bytes())
+        self.drain_references()
         for _ in range(self.max_msgs):
             query = self.queryable.try_recv()
             if query is None:
@@ -158,8 +207,11 @@ class ZenohBridge:
                 "kd": loop.ctrl.config.kd, "overruns": loop.overruns,
                 "lateness_p99_us": _finite(loop.lateness.percentile(99.0)),
                 "lateness_max_us": loop.lateness.max_us,
-                "telemetry_seq": self.seq, "rejections": dict(self.rejections),
+                "telemetry_seq": self.seq,
+                "rejections": {**self.rejections,
+                               "buffer": self.rejections["buffer"] + self.inbox_overflow},
                 "references_accepted": self.references_accepted,
+                "early_drains": self.early_drains,
                 "completed_runs": loop.completed_runs, "rls_resets": loop.rls_resets,
                 "rate_hz": self.app.cfg["loop"]["rate_hz"], "time_scale": self.app.time_scale,
                 "trace_p": loop.ctrl.trace_p, "rss_mb": _rss_mb(),

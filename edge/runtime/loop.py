@@ -102,6 +102,10 @@ class ControlLoop:
         self.exit_when_done = False
         self.on_tick = None                 # optional callable(loop), once per cycle
         self.prewarm = None                 # optional callable, in the spin tail
+        # Optional callable(until_s) -> bool replacing the sleep before each deadline: wait
+        # until perf_counter() reaches until_s, or return True early after handling input
+        # (the bridge's doorbell wait); the loop then waits again for what is left.
+        self.waiter = None
         self._warm_ewma = 0.0
         self.prewarm_lead_s = 0.0
         self._rls_bad = 0
@@ -242,9 +246,14 @@ class ControlLoop:
         limit = math.inf if max_cycles is None else max_cycles
         lead = 0.0  # how early the shadow cycle starts, from its measured duration
         while not self.stop_requested and self.cycles < limit:
-            ahead = deadline - spin - lead - clock()
-            if ahead > MIN_SLEEP_S:  # shorter waits are spun: a sleep costs ~60-150 us
-                sleep(ahead)
+            wake_s = deadline - spin - lead
+            waiter = self.waiter
+            while wake_s - clock() > MIN_SLEEP_S:  # shorter waits are spun (a sleep costs
+                if waiter is None:                 # ~60-150 us)
+                    sleep(wake_s - clock())
+                    break
+                if not waiter(wake_s):
+                    break
             if prewarm is not None:
                 t_warm = clock()
                 if t_warm < deadline - 0.5 * spin:
