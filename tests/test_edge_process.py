@@ -265,3 +265,28 @@ def test_outputs_are_vented_on_sigterm_and_by_prc_edge_vent_after_sigkill(tmp_pa
         out = run_cli("prc-edge", "vent", "--config", str(cfg)).stdout
         assert "safe value" in out
         assert dac(root, "out_voltage0_raw") == 0 and dac(root, "out_voltage1_raw") == 0
+
+
+def test_compiled_spin_reads_the_clock_of_perf_counter_and_waits_without_the_gil():
+    import threading
+
+    from edge.runtime.clock import spin_until
+
+    assert time.get_clock_info("perf_counter").implementation.endswith("CLOCK_MONOTONIC)")
+    t0 = time.perf_counter()
+    end_ns = spin_until(int((t0 + 0.02) * 1e9))
+    t1 = time.perf_counter()
+    assert t0 + 0.02 <= end_ns * 1e-9 <= t1
+    ticks = []
+
+    def other() -> None:  # a pure-Python thread that needs the interpreter meanwhile
+        while len(ticks) < 1000:
+            ticks.append(time.perf_counter())
+
+    th = threading.Thread(target=other)
+    start = time.perf_counter()
+    th.start()
+    spin_until(int((start + 0.3) * 1e9))
+    th.join()
+    # A compiled loop holding the GIL would keep the thread out for the whole 0.3 s.
+    assert len(ticks) == 1000 and ticks[-1] < start + 0.3

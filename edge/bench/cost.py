@@ -31,15 +31,14 @@ from pathlib import Path
 
 import numba
 import numpy as np
-from llvmlite import ir
-from numba import njit, types
-from numba.extending import intrinsic
+from numba import njit
 
 from edge.control.controller import ControllerConfig, allocate
 from edge.control.esn import esn_weights
 from edge.control.kernel import C_DELTA, S_PIN, controller_step, tuple_args
 from edge.control.reference import ReferenceController
 from edge.control.rls import CNT_UPDATES
+from edge.runtime.clock import clock_ns
 
 PERIOD_NS = 5_000_000  #: the hardware control period, 5 ms
 DELTA = 50
@@ -48,33 +47,12 @@ ESN_SIZES = (50, 100, 200, 500, 1000)
 LARGE_N = 1000  #: sizes from this one use ``steps_large`` timed steps
 
 
-@intrinsic
-def _clock_ns(typingctx):
-    """``clock_gettime(CLOCK_MONOTONIC)`` in ns from compiled code (64-bit Linux)."""
-
-    def codegen(context, builder, signature, args):
-        i32, i64 = ir.IntType(32), ir.IntType(64)
-        ts_t = ir.LiteralStructType([i64, i64])  # struct timespec {tv_sec, tv_nsec}
-        fn = builder.module.globals.get("clock_gettime")
-        if fn is None:
-            fn = ir.Function(builder.module, ir.FunctionType(i32, [i32, ts_t.as_pointer()]),
-                             "clock_gettime")
-        ts = builder.alloca(ts_t)
-        builder.call(fn, [ir.Constant(i32, 1), ts])  # 1 = CLOCK_MONOTONIC on Linux
-        zero = ir.Constant(i32, 0)
-        sec = builder.load(builder.gep(ts, [zero, zero]))
-        nsec = builder.load(builder.gep(ts, [zero, ir.Constant(i32, 1)]))
-        return builder.add(builder.mul(sec, ir.Constant(i64, 1_000_000_000)), nsec)
-
-    return types.int64(), codegen
-
-
 @njit(cache=True, nogil=True)
 def clock_overhead_ns(out: np.ndarray) -> None:
     """Fill ``out`` with the ns between two back-to-back clock reads."""
     for i in range(out.shape[0]):
-        t0 = _clock_ns()
-        out[i] = _clock_ns() - t0
+        t0 = clock_ns()
+        out[i] = clock_ns() - t0
 
 
 def plant_advance(plant: np.ndarray, u_kpa: float, p_in_cmd_kpa: float) -> None:
@@ -105,10 +83,10 @@ def timed_steps(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
         window = ref[kr:kr + delta + 1]
         y_meas = plant[1] + 0.2 * noise[k % nn]
         p_meas = plant[3] + 0.3 * noise[k % nn + 1]
-        t0 = _clock_ns()
+        t0 = clock_ns()
         u = controller_step(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
                             window, y_meas, p_meas)
-        t_ns[i] = _clock_ns() - t0
+        t_ns[i] = clock_ns() - t0
         _plant_advance(plant, u, fst[S_PIN])
 
 

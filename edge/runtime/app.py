@@ -121,9 +121,11 @@ class EdgeApp:
         buf = ReferenceBuffer(self.cfg["reference"]["buffer_samples"])
         buf.put(0, window)
         buf.window(0, window)
+        from edge.runtime.clock import spin_until
         from edge.runtime.loop import max_abs
 
         max_abs(window)
+        spin_until(0)
 
     def run(self) -> int:
         self.stop_signal = ""

@@ -20,6 +20,7 @@ from edge.control.controller import Controller
 from edge.control.kernel import S_UFB, S_UFF
 from edge.control.rls import CNT_REJECT_DEN, CNT_REJECT_NONFINITE
 from edge.hardware.base import R_ANGLE, R_P_OUT, Hardware, HardwareError
+from edge.runtime.clock import spin_until
 from edge.runtime.reference_buffer import ReferenceBuffer
 from edge.runtime.supervisor import Fault, State, Supervisor
 from edge.runtime.telemetry import FIELDS, TelemetryRing
@@ -263,7 +264,8 @@ class ControlLoop:
                 self._warm_ewma += 0.05 * (took - self._warm_ewma)
                 lead = min(max(2.0 * self._warm_ewma, self.prewarm_lead_s), period / 3.0)
             now = clock()
-            while now < deadline:
+            if now < deadline:  # the spin tail, compiled and without the GIL
+                spin_until(int(deadline * 1e9))
                 now = clock()
             lateness_us = (now - deadline) * 1e6
             self.lateness.add(lateness_us)
