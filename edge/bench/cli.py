@@ -73,7 +73,7 @@ def add_parsers(bench_sub: argparse._SubParsersAction) -> None:
     lp.add_argument("--zenoh", action="store_true",
                     help="run the zenoh bridge too (publishes telemetry and status)")
     lp.add_argument("--floor", action="store_true",
-                    help="first measure the machine's timing floor for as long: the same "
+                    help="then measure the machine's timing floor for as long: the same "
                          "pacing and scheduling with an empty cycle, in a child process "
                          "(reported under \"floor\"); the loop cannot beat its floor")
     lp.add_argument("--json", type=Path, help="also write the figures to this file")

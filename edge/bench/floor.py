@@ -2,7 +2,7 @@
 
 ``prc-edge bench loop --floor`` runs this in a child process, on the same CPU, with the
 same scheduling (SCHED_FIFO, pinning, memory lock, CPU latency request), rate and spin
-tail as the real loop, for the same duration, just before the real loop. Whatever
+tail as the real loop, for the same duration, right after the real loop. Whatever
 lateness and overruns it shows are the machine's (a VM that deschedules its vCPU, a
 board's interrupts), not the controller's: the real loop cannot do better than its floor.
 On this project's 2-core VM the floor moves from minute to minute (vCPU stalls of

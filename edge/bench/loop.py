@@ -40,8 +40,8 @@ def bench_loop(seconds: float, rate_hz: float | None = None, config: str | None 
 
     With ``zenoh`` the bridge runs too (telemetry batches and status published, as in
     service), listening where the configuration says. With ``floor`` the machine's timing
-    floor (the same pacing with an empty cycle, ``edge.bench.floor``) is measured first
-    for the same duration and reported under ``"floor"``.
+    floor (the same pacing with an empty cycle, ``edge.bench.floor``) is measured right
+    after, for the same duration, and reported under ``"floor"``.
     """
     from edge.runtime.app import EdgeApp
 
@@ -61,7 +61,6 @@ def bench_loop(seconds: float, rate_hz: float | None = None, config: str | None 
         # The plant profile is sampled at 200 Hz; other rates use the nonlinear-map-free
         # sim with the profile's period matched to the loop (see edge/plants/profile.py).
         cfg["hardware"]["sim"]["profile"] = _profile_for_rate(cfg["loop"]["rate_hz"])
-    floor_result = measure_floor(cfg, seconds) if floor else None
     app = EdgeApp(cfg, reference="sine:freq=0.1,min=10,max=50", seconds=seconds,
                   log=lambda _m: None)
     app.run()
@@ -77,8 +76,8 @@ def bench_loop(seconds: float, rate_hz: float | None = None, config: str | None 
             "method": cfg["controller"]["method"], "faults": loop.sup.faults_total,
             "zenoh": bool(zenoh),
             "scheduling": app.warnings or "as configured"}
-    if floor_result is not None:
-        result["floor"] = floor_result
+    if floor:  # after the loop, so that ready_s stays the time from process start
+        result["floor"] = measure_floor(cfg, seconds)
     return result
 
 
