@@ -6,7 +6,10 @@ by this host, telemetry of all of them received here (one subscriber per device,
 channels), for ``--minutes``. The edges run as in service (SCHED_FIFO, memory locked
 when permitted) but without the spin tail and the shadow prewarm: N busy-waiting FIFO
 loops on a few cores would delay each other (equal FIFO priorities never preempt).
-Prints per edge: telemetry batches lost (sequence gaps), lateness p99, overruns, faults,
+Edge i's deadlines lie at phase i/N of the period (``loop.phase_us``), as loops sharing a
+board's cores would be configured, so that they take turns instead of colliding.
+Prints per edge: telemetry batches lost (sequence gaps), lateness p99 and overruns since
+start (status) and in the steady state after ``--warm-s`` (from the telemetry rows), faults,
 and RSS sampled every 30 s: at start (idle, before arming), once warm (after the first
 ``--warm-s`` seconds of running) and at the end; the growth that counts for a leak is
 the one after warm-up (the first minute allocates the running state: controller, zenoh
@@ -38,6 +41,7 @@ name = "{name}"
 [loop]
 realtime = {realtime}
 spin_us = {spin}
+phase_us = {phase}
 prewarm = {prewarm}
 max_consecutive_overruns = {max_overruns}
 [hardware.sim]
@@ -50,14 +54,17 @@ listen = ["tcp/127.0.0.1:{port}"]
 
 def start_edges(n: int, tmp: Path, time_scale: float = 1.0, realtime: bool = False,
                 spin: float = 0.0, prewarm: bool = False, max_overruns: int = 0,
-                reference: str | None = None,
-                first: int = 0) -> list[tuple[str, int, subprocess.Popen]]:
+                reference: str | None = None, first: int = 0,
+                stagger_of: int = 0) -> list[tuple[str, int, subprocess.Popen]]:
+    """Start edges ``first .. first + n - 1``; with ``stagger_of = N`` edge i's deadlines
+    lie at phase i / N of the 5 ms period (``loop.phase_us``), else free-running."""
     edges = []
     for i in range(first, first + n):
+        phase = 5000.0 * i / stagger_of if stagger_of else -1.0
         name, port = f"soak{i:02d}", free_port()
         cfg = tmp / f"{name}.toml"
         cfg.write_text(EDGE.format(name=name, port=port, time_scale=time_scale, seed=i,
-                                   realtime=str(realtime).lower(), spin=spin,
+                                   realtime=str(realtime).lower(), spin=spin, phase=phase,
                                    prewarm=str(prewarm).lower(), max_overruns=max_overruns))
         cmd = [sys.executable, "-m", "edge.cli", "run", "--config", str(cfg)]
         if reference:
@@ -67,19 +74,21 @@ def start_edges(n: int, tmp: Path, time_scale: float = 1.0, realtime: bool = Fal
     return edges
 
 
-def soak(n_edges: int, minutes: float, progress=print, warm_s: float = 60.0) -> dict:
+def soak(n_edges: int, minutes: float, progress=print, warm_s: float = 60.0,
+         spin_us: float = 0.0) -> dict:
     import zenoh
 
     tmp = Path(tempfile.mkdtemp(prefix="prc-soak-"))
     # One edge first: it fills the numba cache (minutes when it is cold), the others load it.
-    edges = start_edges(1, tmp, realtime=True)
+    edges = start_edges(1, tmp, realtime=True, spin=spin_us, stagger_of=n_edges)
     session = open_session(connect=[f"tcp/127.0.0.1:{edges[0][1]}"])
     seconds = minutes * 60.0
     try:
         if not EdgeClient(session, edges[0][0]).wait_alive(600):
             raise RuntimeError(f"{edges[0][0]} did not start: see {tmp}")
         session.close()
-        edges += start_edges(n_edges - 1, tmp, realtime=True, first=1)
+        edges += start_edges(n_edges - 1, tmp, realtime=True, spin=spin_us, first=1,
+                             stagger_of=n_edges)
         session = open_session(connect=[f"tcp/127.0.0.1:{p}" for _, p, _ in edges])
         clients = [EdgeClient(session, name) for name, _, _ in edges]
         for c in clients:
@@ -102,15 +111,21 @@ def soak(n_edges: int, minutes: float, progress=print, warm_s: float = 60.0) -> 
         next_report = t0 + 30
         rss: list[list[float]] = []  # one row per 30 s sample: the RSS of every edge, MB
         warm = None
+        steady_lat: list[list[np.ndarray]] = [[] for _ in clients]
+        steady_ovr: list[list[tuple[float, float]]] = [[] for _ in clients]
         while time.monotonic() - t0 < seconds:
             for i, (c, sub) in enumerate(zip(clients, subs, strict=True)):
                 sample = sub.try_recv()
                 while sample is not None:
-                    seq, _, rows = P.decode_telemetry(sample.payload.to_bytes())
+                    seq, names, rows = P.decode_telemetry(sample.payload.to_bytes())
                     if last_seq[i] >= 0 and seq != last_seq[i] + 1:
                         lost[i] += seq - last_seq[i] - 1
                     last_seq[i] = seq
                     batches[i] += 1
+                    if warm is not None:  # steady state: the rows' own lateness, overruns
+                        lc, oc = names.index("lateness_us"), names.index("overruns")
+                        steady_lat[i].append(rows[:, lc].copy())
+                        steady_ovr[i].append((rows[0, oc], rows[-1, oc]))
                     consumed = int(rows[-1, 2])
                     sample = sub.try_recv()
                     while sent[i] - consumed < 2000 and sent[i] < n:
@@ -136,19 +151,27 @@ def soak(n_edges: int, minutes: float, progress=print, warm_s: float = 60.0) -> 
         for _, _, proc in edges:
             proc.wait(timeout=60)
     warm = warm or [s["rss_mb"] for s in start]
+    lat = [np.concatenate(x) if x else np.zeros(1) for x in steady_lat]
+    ovr = [int(x[-1][1] - x[0][0]) if x else 0 for x in steady_ovr]
     per = [{"device": e["device"], "batches": b, "lost": lo, "state": e["state"],
             "fault": e["fault"], "overruns": e["overruns"], "cycles": e["cycle"],
             "lateness_p99_us": e["lateness_p99_us"], "lateness_max_us": e["lateness_max_us"],
+            "steady_cycles": int(len(lat[i])), "steady_overruns": ovr[i],
+            "steady_lateness_us": {q: float(np.percentile(lat[i], v)) for q, v in
+                                   (("p50", 50), ("p99", 99), ("p999", 99.9), ("max", 100))},
             "rss_start_mb": s["rss_mb"], "rss_warm_mb": w, "rss_end_mb": e["rss_mb"],
             "rss_growth": e["rss_mb"] / s["rss_mb"] - 1.0,
             "rss_growth_after_warm": e["rss_mb"] / w - 1.0,
             "rss_samples_mb": [row[i] for row in rss]}
            for i, (s, w, e, b, lo) in enumerate(zip(start, warm, end, batches, lost,
                                                       strict=True))]
-    return {"edges": n_edges, "minutes": minutes, "warm_s": warm_s,
+    return {"edges": n_edges, "minutes": minutes, "warm_s": warm_s, "spin_us": spin_us,
             "total_batches": sum(batches),
             "total_lost": sum(lost), "faults": sum(p["fault"] != "NONE" for p in per),
             "worst_lateness_p99_us": max(p["lateness_p99_us"] for p in per),
+            "worst_steady_lateness_p99_us": max(p["steady_lateness_us"]["p99"] for p in per),
+            "worst_steady_overrun_fraction": max(p["steady_overruns"] / max(1, p["steady_cycles"])
+                                                 for p in per),
             "worst_overrun_fraction": max(p["overruns"] / max(1, p["cycles"]) for p in per),
             "max_rss_growth": max(p["rss_growth"] for p in per),
             "max_rss_growth_after_warm": max(p["rss_growth_after_warm"] for p in per),
@@ -199,7 +222,11 @@ def add_parsers(bench_sub) -> None:
     p.add_argument("--warm-s", type=float, default=60.0,
                    help="seconds of running before the warm RSS sample (default 60)")
     p.add_argument("--json", metavar="PATH")
-    p.set_defaults(func=lambda a: _out(soak(a.edges, a.minutes, warm_s=a.warm_s), a.json))
+    p.add_argument("--spin-us", type=float, default=100.0,
+                   help="the edges' spin tail, us (default 100: with staggered phases the "
+                        "N spinning loops take turns)")
+    p.set_defaults(func=lambda a: _out(soak(a.edges, a.minutes, warm_s=a.warm_s,
+                                            spin_us=a.spin_us), a.json))
     e = bench_sub.add_parser("endurance", help="one edge through 24 simulated hours",
                              description=__doc__)
     e.add_argument("--hours", type=float, default=24.0)

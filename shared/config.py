@@ -54,6 +54,9 @@ SCHEMA: dict[str, Any] = {
     "loop": {
         "rate_hz": Key(float, 200.0, 1.0, 1000.0, doc="control rate"),
         "spin_us": Key(float, 200.0, 0.0, 2000.0, doc="busy-wait before each deadline"),
+        "phase_us": Key(float, -1.0, -1.0, 1_000_000.0,
+                        doc="deadlines at CLOCK_MONOTONIC multiples of the period plus this "
+                            "offset; -1: one period after start"),
         "realtime": Key(bool, True, doc="try SCHED_FIFO, affinity, mlockall, gc.freeze"),
         "prewarm": Key(bool, True, doc="run a shadow cycle before each deadline (warm caches)"),
         "prewarm_lead_us": Key(float, 300.0, 0.0, 5000.0,
@@ -217,6 +220,10 @@ def cross_checks(cfg: dict) -> list[str]:
         out.append("reference.buffer_samples must hold at least twice lookahead + 1 samples")
     if cfg["zenoh"]["telemetry_batch"] * 2 > cfg["telemetry"]["ring_records"]:
         out.append("zenoh.telemetry_batch must be at most half of telemetry.ring_records")
+    phase_us, period_us = cfg["loop"]["phase_us"], 1e6 / cfg["loop"]["rate_hz"]
+    if phase_us >= period_us:
+        out.append(f"loop.phase_us: {phase_us:g} must be below the period, {period_us:g} us "
+                   f"(or -1)")
     name = cfg["device"]["name"]
     if not name or not all(ch.isascii() and (ch.isalnum() or ch in "-_") for ch in name):
         out.append(f"device.name: {name!r} must be non-empty letters, digits, '-' or '_'")

@@ -69,6 +69,16 @@ def max_abs(w: np.ndarray) -> float:
     return m
 
 
+def first_deadline(now_s: float, period_s: float, phase_s: float) -> float:
+    """One period from ``now_s``; with ``phase_s >= 0``, the next instant after that of
+    the grid ``k * period_s + phase_s`` (CLOCK_MONOTONIC): loops sharing a machine can
+    take turns instead of colliding (``loop.phase_us``)."""
+    t = now_s + period_s
+    if phase_s < 0.0:
+        return t
+    return math.ceil((t - phase_s) / period_s) * period_s + phase_s
+
+
 class ControlLoop:
     """One device's loop. ``make_controller()`` builds a fresh controller for each run."""
 
@@ -86,6 +96,7 @@ class ControlLoop:
         self.period_s = 1.0 / cfg["loop"]["rate_hz"]
         self.wall_period_s = self.period_s / time_scale
         self.spin_s = cfg["loop"]["spin_us"] * 1e-6
+        self.phase_s = cfg["loop"]["phase_us"] * 1e-6  # < 0: free-running
         self.safe_kpa = cfg["supervisor"]["safe_pressure_kpa"]
         self.rls_policy = cfg["supervisor"]["rls_policy"]
         self.weight_limit = cfg["supervisor"]["rls_weight_limit"]
@@ -243,7 +254,7 @@ class ControlLoop:
         period, spin = self.wall_period_s, self.spin_s
         clock, sleep = time.perf_counter, time.sleep
         prewarm = self.prewarm
-        deadline = clock() + period
+        deadline = first_deadline(clock(), period, self.phase_s)
         limit = math.inf if max_cycles is None else max_cycles
         lead = 0.0  # how early the shadow cycle starts, from its measured duration
         while not self.stop_requested and self.cycles < limit:
