@@ -73,8 +73,14 @@ def _learn(cfg, cnt, w, P, hp, work, xh, x2, yh, uh, k, delta, r, method):
         xs = xh[(k - delta) % h]
         for i in range(r):
             phi[i] = xs[i]
-    for j in range(delta):
-        phi[r + j] = yh[(k - delta + 1 + j) % delta]
+    # y~_{k-delta+1} .. y~_k from the ring yh (slot m % delta): two contiguous runs, not a
+    # modulo per sample (an integer division each, ~10 % of the prc step).
+    start = (k + 1) % delta
+    for j in range(delta - start):
+        phi[r + j] = yh[start + j]
+    off = r + delta - start
+    for j in range(start):
+        phi[off + j] = yh[j]
     target = uh[(k - delta) % h]
     rls_update(w, P, hp, phi, target, cfg[C_LAM], cfg[C_ALPHA], cfg[C_DENMIN], cfg[C_TRMAX],
                int(cfg[C_TRPOL]), work[0], cnt)
