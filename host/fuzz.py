@@ -91,13 +91,16 @@ def judge(payload: bytes, topic: str, lo: float, hi: float) -> str | None:
 
 def run(client, session, count: int, seed: int = 0, lo: float = -10.0, hi: float = 90.0,
         progress=None) -> dict:
-    """Send ``count`` rejected payloads; return the expected counts by cause and the
-    number of command replies that carried the expected specific cause."""
+    """Send exactly ``count`` rejected payloads (a mutation the decoder accepts is not sent
+    and another is drawn); return the expected counts by cause, the number generated and
+    the number of command replies that carried the expected specific cause."""
     rng = random.Random(seed)
     expected: dict[str, int] = {}
-    replies_ok = replies = 0
+    replies_ok = replies = sent = 0
     ref_pub = client.ref_pub
-    for i in range(count):
+    i = -1
+    while sent < count:
+        i += 1
         topic = "reference" if i % 2 == 0 else "command"
         if i % 1000 == 999:
             payload = oversized()
@@ -107,6 +110,7 @@ def run(client, session, count: int, seed: int = 0, lo: float = -10.0, hi: float
         cause = judge(payload, topic, lo, hi)
         if cause is None:
             continue
+        sent += 1
         expected[cause] = expected.get(cause, 0) + 1
         if topic == "reference":
             ref_pub.put(payload)
@@ -118,9 +122,9 @@ def run(client, session, count: int, seed: int = 0, lo: float = -10.0, hi: float
                 if reply.ok is not None:
                     msg = msgpack.unpackb(reply.ok.payload.to_bytes())
                     replies_ok += int(msg.get("ok") is False and msg.get("cause") == cause)
-        if progress and i % 5000 == 0:
-            progress(i, count)
-    return {"sent": sum(expected.values()), "expected_by_cause": expected,
+        if progress and sent % 5000 == 0:
+            progress(sent, count)
+    return {"sent": sent, "generated": i + 1, "expected_by_cause": expected,
             "replies": replies, "replies_with_expected_cause": replies_ok}
 
 
@@ -164,6 +168,7 @@ def add_parser(bench_sub) -> None:
     p = bench_sub.add_parser("fuzz", help="malformed payloads at a running edge",
                              description=__doc__)
     add_connection_args(p)
-    p.add_argument("--count", type=int, default=100_000, help="payloads (default 100000)")
+    p.add_argument("--count", type=int, default=100_000,
+                   help="rejected payloads to send (default 100000)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_run_cli)

@@ -183,7 +183,8 @@ def test_fuzzed_payloads_are_rejected_by_cause_and_change_nothing(edge):
     after = client.command("status")
     rows = tel.take()
     tel.close()
-    assert result["sent"] > 2500 and len(result["expected_by_cause"]) >= 6
+    assert result["sent"] == 3000 < result["generated"]
+    assert len(result["expected_by_cause"]) >= 6
     for cause, n in result["expected_by_cause"].items():
         assert after["rejections"][cause] - before["rejections"][cause] == n, cause
     assert result["replies"] == result["replies_with_expected_cause"] > 1000

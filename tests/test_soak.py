@@ -18,7 +18,7 @@ def test_full_fuzz_run_of_100k_payloads(edge):  # noqa: F811
     result = fuzz.run(client, session, 100_000, seed=7)
     after = client.command("status")
     print("fuzz:", result)
-    assert result["sent"] > 90_000
+    assert result["sent"] == 100_000 == sum(result["expected_by_cause"].values())
     for cause, n in result["expected_by_cause"].items():
         assert after["rejections"][cause] - before["rejections"][cause] == n, cause
     assert after["state"] == "ARMED" and after["references_accepted"] == 0
