@@ -15,6 +15,7 @@ import numpy as np
 
 from edge.control import kernel as K
 from edge.control.esn import esn_weights
+from edge.control.linalg import aligned_copy, aligned_zeros
 from edge.control.rls import (
     COUNTER_NAMES,
     TRACE_RESCALE,
@@ -169,21 +170,22 @@ def allocate(config: ControllerConfig, w_r_t: np.ndarray | None = None,
         w_r_t, w_in = np.zeros((0, 0)), np.zeros(0)
     if w_r_t.shape != (n, n) or w_in.shape != (n,):
         raise ValueError(f"ESN weights of shape {w_r_t.shape}/{w_in.shape}, expected ({n}, {n})")
+    z = aligned_zeros
     arrays = {
-        "cfg": pack_cfg(config),
-        "fst": np.zeros(K.N_FST),
-        "cnt": np.zeros(K.N_CNT, dtype=np.int64),
-        "w": np.zeros(d),
-        "P": np.zeros((d, d)),
-        "hp": np.zeros(d + 1),
-        "work": np.zeros((3, d)),
-        "xh": np.zeros((delta + 1, r)),
-        "x2": np.zeros(r if config.method == "esn2" else 0),
-        "yh": np.zeros(delta),
-        "uh": np.zeros(delta + 1),
-        "w_r_t": np.ascontiguousarray(w_r_t, dtype=np.float64),
-        "w_in": np.ascontiguousarray(w_in, dtype=np.float64),
-        "pre": np.zeros(n),
+        "cfg": aligned_copy(pack_cfg(config)),
+        "fst": z(K.N_FST),
+        "cnt": z(K.N_CNT, dtype=np.int64),
+        "w": z(d),
+        "P": z((d, d)),
+        "hp": z(d + 1),
+        "work": z((3, d)),
+        "xh": z((delta + 1, r)),
+        "x2": z(r if config.method == "esn2" else 0),
+        "yh": z(delta),
+        "uh": z(delta + 1),
+        "w_r_t": aligned_copy(w_r_t),
+        "w_in": aligned_copy(w_in),
+        "pre": z(n),
     }
     rls_reset(arrays["w"], arrays["P"], arrays["hp"], config.alpha)
     return arrays

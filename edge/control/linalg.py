@@ -5,6 +5,28 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+#: Byte alignment of controller state arrays: a cache line, and a whole number of AVX-512
+#: vectors. numpy's own allocations are only 16-byte aligned, and a P whose rows start off
+#: a 32-byte boundary made the RLS step up to 30 % slower (``docs/cost.md``).
+ALIGN_BYTES = 64
+
+
+def aligned_zeros(shape: int | tuple[int, ...], dtype=np.float64) -> np.ndarray:
+    """Return a C-contiguous array of zeros whose first element is ``ALIGN_BYTES``-aligned."""
+    shape = (shape,) if isinstance(shape, int) else tuple(shape)
+    dtype = np.dtype(dtype)
+    count = int(np.prod(shape, dtype=np.int64))
+    buf = np.zeros(count * dtype.itemsize + ALIGN_BYTES, dtype=np.uint8)
+    start = -buf.ctypes.data % ALIGN_BYTES
+    return buf[start:start + count * dtype.itemsize].view(dtype).reshape(shape)
+
+
+def aligned_copy(a: np.ndarray, dtype=np.float64) -> np.ndarray:
+    """Return a C-contiguous, ``ALIGN_BYTES``-aligned copy of ``a``."""
+    out = aligned_zeros(np.shape(a), dtype)
+    out[...] = a
+    return out
+
 
 @njit(cache=True, nogil=True, inline="always")
 def accumulate_rows(acc: np.ndarray, M: np.ndarray, v: np.ndarray) -> None:
