@@ -10,6 +10,7 @@ import pytest
 from edge.bench import cost
 from edge.control.controller import Controller, allocate
 from edge.control.kernel import N_CFG, N_CNT, N_FST, tuple_args
+from edge.control.rls import padded_size
 
 KEYS = {"method": str, "n": int, "delta": int, "median_ns": float, "p99_ns": float,
         "flops": int, "state_bytes": int, "numpy_median_ns": float}
@@ -19,18 +20,20 @@ KEYS = {"method": str, "n": int, "delta": int, "median_ns": float, "p99_ns": flo
 def test_flops_and_state_bytes_follow_the_array_sizes(method, n):
     config = cost.case_config(method, n)
     a = allocate(config)
-    d, r, delta = a["P"].shape[0], config.state_size, config.lookahead
-    assert a["P"].size == d * d and a["w"].size == d == r + delta
+    r, delta = config.state_size, config.lookahead
+    d, dp = r + delta, padded_size(r + delta)  # regressor; RLS arrays padded to dp
+    assert dp % 4 == 0 and d <= dp < d + 4
+    assert a["P"].shape == (dp, dp) and a["w"].size == dp
     assert a["w_r_t"].size == (n * n if method in ("esn", "esn2") else 0)
-    expected_flops = 9
+    expected_flops = 9  # analytic: on the regressor, the padding's zeros not counted
     if method != "pd":
-        expected_flops += 5 * a["P"].size + 8 * a["w"].size + 5 + 2 * a["w"].size
+        expected_flops += 5 * d * d + 8 * d + 5 + 2 * d
     reservoirs = {"esn": 1, "esn2": 2}.get(method, 0)
     expected_flops += reservoirs * (2 * a["w_r_t"].size + 5 * a["w_in"].size + 1)
     expected_flops += 5 if method == "prc" else 0
     assert cost.step_flops(config) == expected_flops
     # cfg, fst, w, P, hp, work, xh, x2, yh, uh, then w_r_t, w_in, pre; cnt is int64.
-    doubles = (N_CFG + N_FST + d + d * d + (d + 1) + 3 * d + (delta + 1) * r
+    doubles = (N_CFG + N_FST + dp + dp * dp + (dp + 1) + 3 * dp + (delta + 1) * r
                + (r if method == "esn2" else 0) + delta + (delta + 1)
                + (n * n + 2 * n if method in ("esn", "esn2") else 0))
     assert cost.state_bytes(a) == 8 * doubles + 8 * N_CNT
@@ -53,7 +56,7 @@ def test_the_timed_loop_takes_the_steps_controller_step_takes(method, n):
         u = ctrl.step(ref[k:k + 51], plant2[1] + 0.2 * noise[k], plant2[3] + 0.3 * noise[k + 1])
         cost.plant_advance(plant2, u, ctrl.reservoir_command_kpa)
     np.testing.assert_array_equal(plant, plant2)
-    np.testing.assert_array_equal(a["w"], ctrl.weights)
+    np.testing.assert_array_equal(a["w"][:ctrl.regressor_size], ctrl.weights)
     assert a["cnt"][0] == (0 if method == "pd" else steps - 50)
 
 

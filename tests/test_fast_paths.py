@@ -25,6 +25,7 @@ from edge.control.rls import (
     TRACE_RESET,
     matvec_columns,
     matvec_upper,
+    padded_size,
     rls_flush,
     rls_reset,
     rls_trace,
@@ -74,9 +75,9 @@ def test_rls_on_the_large_path_is_the_closed_form_ridge_and_exactly_symmetric():
     y = X @ true_w + 0.05 * rng.normal(size=n)
     w, P, g, hp = np.zeros(d), np.zeros((d, d)), np.zeros(d), np.zeros(d + 1)
     cnt = np.zeros(N_COUNTERS, dtype=np.int64)
-    rls_reset(w, P, hp, alpha)
+    rls_reset(w, P, hp, alpha, len(w))
     for x, t in zip(X, y, strict=True):
-        rls_update(w, P, hp, x, t, lam, alpha, 1e-12, math.inf, TRACE_RESCALE, g, cnt)
+        rls_update(w, P, hp, x, t, lam, alpha, 1e-12, math.inf, TRACE_RESCALE, g, cnt, len(w))
     assert cnt[0] == n
     rls_flush(P, hp)
     assert np.array_equal(P, P.T)
@@ -170,15 +171,16 @@ def test_large_path_rejects_non_finite_data_and_keeps_the_last_good_state(bad):
     rng = np.random.default_rng(9)
     w, P, g, hp = np.zeros(d), np.zeros((d, d)), np.zeros(d), np.zeros(d + 1)
     cnt = np.zeros(N_COUNTERS, dtype=np.int64)
-    rls_reset(w, P, hp, 1.0)
+    rls_reset(w, P, hp, 1.0, len(w))
     for _ in range(5):
-        rls_update(w, P, hp, rng.normal(size=d), 1.0, 0.999, 1.0, 1e-12, math.inf, 0, g, cnt)
+        rls_update(w, P, hp, rng.normal(size=d), 1.0, 0.999, 1.0, 1e-12,
+                   math.inf, 0, g, cnt, len(w))
     w0, P0, hp0 = w.copy(), P.copy(), hp.copy()
     rls_flush(P0, hp0)
     phi = rng.normal(size=d)
     phi[d // 2] = bad
     phi[-1] = bad
-    assert not rls_update(w, P, hp, phi, 1.0, 0.999, 1.0, 1e-12, math.inf, 0, g, cnt)
+    assert not rls_update(w, P, hp, phi, 1.0, 0.999, 1.0, 1e-12, math.inf, 0, g, cnt, len(w))
     np.testing.assert_array_equal(w, w0)
     rls_flush(P, hp)
     np.testing.assert_array_equal(P, P0)
@@ -187,7 +189,7 @@ def test_large_path_rejects_non_finite_data_and_keeps_the_last_good_state(bad):
 
 def _large(d: int, alpha: float = 1.0):
     w, P, g, hp = np.zeros(d), np.zeros((d, d)), np.zeros(d), np.zeros(d + 1)
-    rls_reset(w, P, hp, alpha)
+    rls_reset(w, P, hp, alpha, len(w))
     return w, P, g, hp, np.zeros(N_COUNTERS, dtype=np.int64)
 
 
@@ -201,7 +203,7 @@ def test_deferred_update_never_reads_the_lower_triangle_and_flush_makes_p_whole(
         if poison:
             P[np.tril_indices(d, -1)] = np.nan
         for x, y in zip(X, t, strict=True):
-            rls_update(w, P, hp, x, y, 0.99, 1.0, 1e-12, math.inf, TRACE_RESCALE, g, cnt)
+            rls_update(w, P, hp, x, y, 0.99, 1.0, 1e-12, math.inf, TRACE_RESCALE, g, cnt, len(w))
         assert cnt[0] == 40 and hp[d] != 0.0  # the last update is pending
         trace = rls_trace(P, hp)
         rls_flush(P, hp)
@@ -218,10 +220,35 @@ def test_trace_bound_holds_on_the_deferred_path(policy):
     w, P, g, hp, cnt = _large(d, alpha)
     bound = d / alpha * 1.5  # zero regressors: P grows by 1/lam per step (windup)
     for _ in range(30):
-        rls_update(w, P, hp, np.zeros(d), 0.0, 0.9, alpha, 1e-12, bound, policy, g, cnt)
+        rls_update(w, P, hp, np.zeros(d), 0.0, 0.9, alpha, 1e-12, bound, policy, g, cnt, len(w))
         assert rls_trace(P, hp) <= bound * (1 + 1e-12)
     assert cnt[3 + policy] > 0 and cnt[0] == 30
     rls_flush(P, hp)
     if policy == TRACE_RESCALE:
         assert np.trace(P) == pytest.approx(bound, rel=1e-12)
     assert np.array_equal(P, np.diag(np.diag(P))) and np.ptp(np.diag(P)) == 0.0
+
+
+@pytest.mark.parametrize("policy", [TRACE_RESCALE, TRACE_RESET])
+def test_padded_rls_arrays_give_bitwise_the_unpadded_result(policy):
+    d, dp, alpha = 55, padded_size(55), 2.0  # PRC's regressor, arrays padded to 56
+    assert dp == 56
+    rng = np.random.default_rng(12)
+    X, t = rng.normal(size=(300, d)), rng.normal(size=300)
+    X[100:140] = 0.0  # no excitation: windup reaches the trace bound, the policy acts
+    runs = []
+    for size in (d, dp):
+        w, P, g, hp = np.zeros(size), np.zeros((size, size)), np.zeros(size), np.zeros(size + 1)
+        cnt = np.zeros(N_COUNTERS, dtype=np.int64)
+        rls_reset(w, P, hp, alpha, d)
+        phi = np.zeros(size)
+        for x, y in zip(X, t, strict=True):
+            phi[:d] = x
+            rls_update(w, P, hp, phi, y, 0.95, alpha, 1e-12, 60.0, policy, g, cnt, d)
+        rls_flush(P, hp)
+        assert np.all(w[d:] == 0.0) and np.all(P[d:] == 0.0) and np.all(P[:, d:] == 0.0)
+        runs.append((w[:d], P[:d, :d], cnt))
+    assert runs[0][2][3 + policy] > 0
+    np.testing.assert_array_equal(runs[0][2], runs[1][2])
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])

@@ -153,10 +153,12 @@ def test_experiment_command_against_a_running_edge(edge, tmp_path):
     _, _, port, _ = edge
     out = tmp_path / "net.json"
     proc = run_cli("prc-host", "experiment", "--connect", f"tcp/127.0.0.1:{port}", "--device",
-                   "t1", "--references", "sine_0.5hz", "--methods", "linear,prc",
+                   "t1", "--references", "sine_0.2hz", "--methods", "linear,prc",
                    "--duration", "15", "--json", str(out))
     doc = json.loads(out.read_text())
-    r = doc["references"]["sine_0.5hz"]
+    # sine_0.2hz, 15 s: prc 1.18-1.30 against linear 2.62-3.00 over 40 seeds in simulation
+    # (sine_0.5hz's margin at 15 s is 1.8 standard deviations: that test failed 1 in ~20).
+    r = doc["references"]["sine_0.2hz"]
     assert r["prc"]["rmse_mean"] < r["linear"]["rmse_mean"]
     assert doc["telemetry_lost"] == 0 and "prc_vs_linear_reduction" in doc
     assert "paper Table I" in proc.stdout

@@ -24,7 +24,7 @@ from edge.control.rls import (
 
 def _fresh(d: int, alpha: float = 1.0):
     w, P, hp = np.zeros(d), np.zeros((d, d)), np.zeros(d + 1)
-    rls_reset(w, P, hp, alpha)
+    rls_reset(w, P, hp, alpha, len(w))
     return w, P, hp, np.zeros(d), np.zeros(N_COUNTERS, dtype=np.int64)
 
 
@@ -39,7 +39,7 @@ def _data(n: int, d: int, seed: int = 0):
 def _run(X, y, lam, alpha, trace_max=math.inf, policy=TRACE_RESCALE):
     w, P, hp, g, cnt = _fresh(X.shape[1], alpha)
     for x, t in zip(X, y, strict=True):
-        rls_update(w, P, hp, x, t, lam, alpha, 1e-12, trace_max, policy, g, cnt)
+        rls_update(w, P, hp, x, t, lam, alpha, 1e-12, trace_max, policy, g, cnt, len(w))
     return w, P, cnt
 
 
@@ -79,11 +79,13 @@ def test_weights_equal_reservoirpy_rls_node():
 
 def test_non_positive_denominator_keeps_last_good_weights():
     w, P, hp, g, cnt = _fresh(3)
-    rls_update(w, P, hp, np.array([1.0, 0.0, 0.0]), 2.0, 1.0, 1.0, 1e-12, math.inf, 0, g, cnt)
+    rls_update(w, P, hp, np.array([1.0, 0.0, 0.0]), 2.0, 1.0, 1.0, 1e-12,
+               math.inf, 0, g, cnt, len(w))
     w_good, P_good = w.copy(), P.copy()
     P[:] = -np.eye(3)  # an indefinite P makes lam + phi'P phi negative
     P_bad = P.copy()
-    ok = rls_update(w, P, hp, np.array([2.0, 0.0, 0.0]), 1.0, 1.0, 1.0, 1e-12, math.inf, 0, g, cnt)
+    ok = rls_update(w, P, hp, np.array([2.0, 0.0, 0.0]), 1.0, 1.0, 1.0, 1e-12,
+                    math.inf, 0, g, cnt, len(w))
     assert not ok
     assert cnt[CNT_REJECT_DEN] == 1
     np.testing.assert_array_equal(w, w_good)
@@ -95,9 +97,9 @@ def test_non_positive_denominator_keeps_last_good_weights():
                                          ([1e300, 1e300], 1e300)])
 def test_non_finite_values_are_rejected_and_counted(phi, target):
     w, P, hp, g, cnt = _fresh(2)
-    rls_update(w, P, hp, np.array([1.0, 0.5]), 1.0, 1.0, 1.0, 1e-12, math.inf, 0, g, cnt)
+    rls_update(w, P, hp, np.array([1.0, 0.5]), 1.0, 1.0, 1.0, 1e-12, math.inf, 0, g, cnt, len(w))
     w0, P0 = w.copy(), P.copy()
-    ok = rls_update(w, P, hp, np.array(phi), target, 1.0, 1.0, 1e-12, math.inf, 0, g, cnt)
+    ok = rls_update(w, P, hp, np.array(phi), target, 1.0, 1.0, 1e-12, math.inf, 0, g, cnt, len(w))
     assert not ok
     assert cnt[CNT_REJECT_DEN] + cnt[CNT_REJECT_NONFINITE] == 1
     np.testing.assert_array_equal(w, w0)
@@ -108,7 +110,8 @@ def test_trace_bound_rescales_p_to_the_bound():
     # Zero regressors excite nothing: P only grows by 1/lam each step (covariance windup).
     w, P, hp, g, cnt = _fresh(4)
     for _ in range(200):
-        rls_update(w, P, hp, np.zeros(4), 0.0, 0.9, 1.0, 1e-12, 100.0, TRACE_RESCALE, g, cnt)
+        rls_update(w, P, hp, np.zeros(4), 0.0, 0.9, 1.0, 1e-12,
+                   100.0, TRACE_RESCALE, g, cnt, len(w))
     assert cnt[CNT_TRACE_RESCALE] > 0
     assert rls_trace(P, hp) == pytest.approx(100.0, rel=1e-12)
     assert np.array_equal(P, P.T)
@@ -118,7 +121,7 @@ def test_trace_bound_reset_policy_restores_initial_covariance():
     w, P, hp, g, cnt = _fresh(4, alpha=2.0)
     resets = 0
     for _ in range(200):
-        rls_update(w, P, hp, np.zeros(4), 0.0, 0.9, 2.0, 1e-12, 100.0, TRACE_RESET, g, cnt)
+        rls_update(w, P, hp, np.zeros(4), 0.0, 0.9, 2.0, 1e-12, 100.0, TRACE_RESET, g, cnt, len(w))
         if cnt[CNT_TRACE_RESET] > resets:
             resets = cnt[CNT_TRACE_RESET]
             np.testing.assert_array_equal(P, np.eye(4) / 2.0)
@@ -129,5 +132,6 @@ def test_trace_bound_reset_policy_restores_initial_covariance():
 def test_without_bound_windup_grows_as_one_over_lambda():
     w, P, hp, g, cnt = _fresh(2)
     for _ in range(50):
-        rls_update(w, P, hp, np.zeros(2), 0.0, 0.9, 1.0, 1e-12, math.inf, TRACE_RESCALE, g, cnt)
+        rls_update(w, P, hp, np.zeros(2), 0.0, 0.9, 1.0, 1e-12,
+                   math.inf, TRACE_RESCALE, g, cnt, len(w))
     assert rls_trace(P, hp) == pytest.approx(2.0 / 0.9 ** 50, rel=1e-12)

@@ -20,6 +20,7 @@ from edge.control.rls import (
     COUNTER_NAMES,
     TRACE_RESCALE,
     TRACE_RESET,
+    padded_size,
     rls_flush,
     rls_reset,
     rls_trace,
@@ -162,6 +163,7 @@ def allocate(config: ControllerConfig, w_r_t: np.ndarray | None = None,
     r = config.state_size
     delta = config.lookahead
     d = r + delta
+    dp = padded_size(d)  # RLS arrays padded (zeros) so that P's rows start 32-byte aligned
     n = config.esn_size if config.method in ("esn", "esn2") else 0
     if n and w_r_t is None:
         rng = np.random.RandomState(1234567 * (config.esn_seed + 1))
@@ -175,10 +177,10 @@ def allocate(config: ControllerConfig, w_r_t: np.ndarray | None = None,
         "cfg": aligned_copy(pack_cfg(config)),
         "fst": z(K.N_FST),
         "cnt": z(K.N_CNT, dtype=np.int64),
-        "w": z(d),
-        "P": z((d, d)),
-        "hp": z(d + 1),
-        "work": z((3, d)),
+        "w": z(dp),
+        "P": z((dp, dp)),
+        "hp": z(dp + 1),
+        "work": z((3, dp)),
         "xh": z((delta + 1, r)),
         "x2": z(r if config.method == "esn2" else 0),
         "yh": z(delta),
@@ -187,7 +189,7 @@ def allocate(config: ControllerConfig, w_r_t: np.ndarray | None = None,
         "w_in": aligned_copy(w_in),
         "pre": z(n),
     }
-    rls_reset(arrays["w"], arrays["P"], arrays["hp"], config.alpha)
+    rls_reset(arrays["w"], arrays["P"], arrays["hp"], config.alpha, d)
     return arrays
 
 
@@ -239,8 +241,14 @@ class Controller:
         return float(self._fst[K.S_PIN])
 
     @property
+    def regressor_size(self) -> int:
+        """``d = r + delta``: values in the regressor (the RLS arrays may be padded beyond)."""
+        return self.config.state_size + self.config.lookahead
+
+    @property
     def weights(self) -> np.ndarray:
-        return self.arrays["w"]
+        """Readout weights ``w`` (a view, length ``regressor_size``)."""
+        return self.arrays["w"][:self.regressor_size]
 
     @property
     def trace_p(self) -> float:
@@ -250,11 +258,13 @@ class Controller:
         """The RLS matrix P, whole and exactly symmetric (applies a pending update in place;
         call it between steps, from the thread that steps the controller)."""
         rls_flush(self.arrays["P"], self.arrays["hp"])
-        return self.arrays["P"]
+        d = self.regressor_size
+        return self.arrays["P"][:d, :d]
 
     def reset_readout(self) -> None:
         """``w = 0``, ``P = I / alpha``: the readout starts learning again from scratch."""
-        rls_reset(self.arrays["w"], self.arrays["P"], self.arrays["hp"], self.config.alpha)
+        rls_reset(self.arrays["w"], self.arrays["P"], self.arrays["hp"], self.config.alpha,
+                  self.regressor_size)
 
     def counters(self) -> dict[str, int]:
         """RLS and input counters by name."""

@@ -83,7 +83,7 @@ def _learn(cfg, cnt, w, P, hp, work, xh, x2, yh, uh, k, delta, r, method):
         phi[off + j] = yh[j]
     target = uh[(k - delta) % h]
     rls_update(w, P, hp, phi, target, cfg[C_LAM], cfg[C_ALPHA], cfg[C_DENMIN], cfg[C_TRMAX],
-               int(cfg[C_TRPOL]), work[0], cnt)
+               int(cfg[C_TRPOL]), work[0], cnt, r + delta)
 
 
 @njit(cache=True, nogil=True, inline="always")

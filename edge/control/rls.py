@@ -41,6 +41,12 @@ gain ``g = P phi`` and the rank-1 update. Both are memory-bound for large regres
 
 ``hp`` (length ``d + 1``): ``hp[:d]`` the pending ``h``, ``hp[d]`` its factor (0: nothing
 pending). All kernels work in place on preallocated arrays and allocate nothing.
+
+Padding: the arrays may be longer than the regressor (``padded_size``: rows of P a whole
+number of 32-byte vectors, so that every row of an aligned P starts aligned). Entries
+``n .. d-1`` of ``w``, ``phi`` and ``hp`` and rows and columns ``n .. d-1`` of P are zero and
+stay zero: they add exact zeros to every sum, so the first ``n`` entries are bitwise those
+of unpadded arrays. ``rls_reset`` and the reset policy take the regressor size ``n``.
 """
 
 from __future__ import annotations
@@ -69,14 +75,25 @@ TRACE_RESET = 1
 #: ``docs/cost.md``; below it the column form is faster).
 SYMV_MIN_SIZE = 450
 
+#: Arrays of the RLS are padded to a multiple of this many doubles (32 bytes).
+PAD_DOUBLES = 4
+
+
+def padded_size(n: int) -> int:
+    """Length of the RLS arrays for a regressor of ``n`` values (``n`` rounded up to a
+    multiple of ``PAD_DOUBLES``): a 55-value regressor's P rows of 440 bytes start off a
+    32-byte boundary and made the step ~15 % slower (``docs/cost.md``)."""
+    return -(-n // PAD_DOUBLES) * PAD_DOUBLES
+
 # Fast-math subset for sums only: re-association (vector reductions) and fused multiply-add.
 # No ``nnan``/``ninf``: the finiteness checks below must keep working.
 _REDUCE = {"reassoc", "contract"}
 
 
 @njit(cache=True, nogil=True)
-def rls_reset(w: np.ndarray, P: np.ndarray, hp: np.ndarray, alpha: float) -> None:
-    """Set ``w = 0`` and ``P = I / alpha`` in place, with nothing pending in ``hp``."""
+def rls_reset(w: np.ndarray, P: np.ndarray, hp: np.ndarray, alpha: float, n: int) -> None:
+    """Set ``w = 0`` and ``P = I / alpha`` on the first ``n`` rows and columns (zero in any
+    padding beyond), in place, with nothing pending in ``hp``."""
     d = w.shape[0]
     inv_alpha = 1.0 / alpha
     for i in range(d):
@@ -84,6 +101,7 @@ def rls_reset(w: np.ndarray, P: np.ndarray, hp: np.ndarray, alpha: float) -> Non
         hp[i] = 0.0
         for j in range(d):
             P[i, j] = 0.0
+    for i in range(min(n, d)):
         P[i, i] = inv_alpha
     hp[d] = 0.0
 
@@ -199,7 +217,7 @@ def rls_gain(P: np.ndarray, hp: np.ndarray, phi: np.ndarray, g: np.ndarray) -> N
 @njit(cache=True, nogil=True, inline="always")
 def rls_update(w: np.ndarray, P: np.ndarray, hp: np.ndarray, phi: np.ndarray, target: float,
                lam: float, alpha: float, den_min: float, trace_max: float,
-               trace_policy: int, g: np.ndarray, counters: np.ndarray) -> bool:
+               trace_policy: int, g: np.ndarray, counters: np.ndarray, n: int) -> bool:
     """One RLS step in place; return True when the update was accepted.
 
     Parameters
@@ -229,6 +247,9 @@ def rls_update(w: np.ndarray, P: np.ndarray, hp: np.ndarray, phi: np.ndarray, ta
         Scratch vector.
     counters : (N_COUNTERS,) int64
         Incremented in place (see the ``CNT_*`` indices).
+    n : int
+        Regressor size: the arrays' entries from ``n`` on are padding (zero in ``phi``; the
+        reset policy leaves them zero in P).
     """
     d = w.shape[0]
     rls_gain(P, hp, phi, g)
@@ -276,6 +297,7 @@ def rls_update(w: np.ndarray, P: np.ndarray, hp: np.ndarray, phi: np.ndarray, ta
             for i in range(d):
                 for j in range(d):
                     P[i, j] = 0.0
+            for i in range(min(n, d)):
                 P[i, i] = inv_alpha
             hp[d] = 0.0
             counters[CNT_TRACE_RESET] += 1
