@@ -19,6 +19,7 @@ from edge.control.controller import Controller, ControllerConfig
 from edge.control.esn import esn_update, esn_update2, esn_weights, tanh_vec
 from edge.control.reference import ReferenceController
 from edge.control.rls import (
+    DEFER_MIN_SIZE,
     N_COUNTERS,
     SYMV_MIN_SIZE,
     TRACE_RESCALE,
@@ -68,8 +69,13 @@ def _ridge_matrix(X: np.ndarray, lam: float, alpha: float) -> np.ndarray:
     return (X * weights[:, None]).T @ X + lam ** n * alpha * np.eye(d)
 
 
-def test_rls_on_the_large_path_is_the_closed_form_ridge_and_exactly_symmetric():
-    d, n, lam, alpha = SYMV_MIN_SIZE + 10, 700, 0.999, 2.0
+# The deferred paths: over the whole of P (mid sizes) and over one triangle (large sizes).
+DEFERRED_SIZES = [DEFER_MIN_SIZE, DEFER_MIN_SIZE + 21, SYMV_MIN_SIZE + 10]
+
+
+@pytest.mark.parametrize("d", DEFERRED_SIZES)
+def test_rls_on_the_deferred_paths_is_the_closed_form_ridge_and_exactly_symmetric(d):
+    n, lam, alpha = d + 250, 0.999, 2.0
     rng = np.random.default_rng(3)
     X, true_w = rng.normal(size=(n, d)), rng.normal(size=d)
     y = X @ true_w + 0.05 * rng.normal(size=n)
@@ -165,9 +171,9 @@ def test_large_reservoir_controller_equals_the_numpy_reference(method):
     assert np.array_equal(P, P.T)
 
 
+@pytest.mark.parametrize("d", DEFERRED_SIZES)
 @pytest.mark.parametrize("bad", [np.nan, np.inf, 1e300])
-def test_large_path_rejects_non_finite_data_and_keeps_the_last_good_state(bad):
-    d = SYMV_MIN_SIZE + 3
+def test_deferred_paths_reject_non_finite_data_and_keep_the_last_good_state(bad, d):
     rng = np.random.default_rng(9)
     w, P, g, hp = np.zeros(d), np.zeros((d, d)), np.zeros(d), np.zeros(d + 1)
     cnt = np.zeros(N_COUNTERS, dtype=np.int64)
@@ -214,9 +220,10 @@ def test_deferred_update_never_reads_the_lower_triangle_and_flush_makes_p_whole(
     np.testing.assert_array_equal(runs[0][1], runs[1][1])
 
 
+@pytest.mark.parametrize("d", DEFERRED_SIZES)
 @pytest.mark.parametrize("policy", [TRACE_RESCALE, TRACE_RESET])
-def test_trace_bound_holds_on_the_deferred_path(policy):
-    d, alpha = SYMV_MIN_SIZE + 1, 2.0
+def test_trace_bound_holds_on_the_deferred_paths(policy, d):
+    alpha = 2.0
     w, P, g, hp, cnt = _large(d, alpha)
     bound = d / alpha * 1.5  # zero regressors: P grows by 1/lam per step (windup)
     for _ in range(30):
@@ -250,5 +257,27 @@ def test_padded_rls_arrays_give_bitwise_the_unpadded_result(policy):
         runs.append((w[:d], P[:d, :d], cnt))
     assert runs[0][2][3 + policy] > 0
     np.testing.assert_array_equal(runs[0][2], runs[1][2])
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+
+
+def test_deferred_whole_matrix_pass_is_bitwise_the_immediate_update():
+    # A regressor of DEFER_MIN_SIZE - 1 values takes the immediate update; the same data in
+    # arrays one longer (a zero pad, see the test above) takes the deferred pass.
+    d = DEFER_MIN_SIZE - 1
+    rng = np.random.default_rng(13)
+    X, t = rng.normal(size=(200, d)), rng.normal(size=200)
+    runs = []
+    for size in (d, d + 1):
+        w, P, g, hp = np.zeros(size), np.zeros((size, size)), np.zeros(size), np.zeros(size + 1)
+        cnt = np.zeros(N_COUNTERS, dtype=np.int64)
+        rls_reset(w, P, hp, 1.0, d)
+        phi = np.zeros(size)
+        for x, y in zip(X, t, strict=True):
+            phi[:d] = x
+            rls_update(w, P, hp, phi, y, 0.99, 1.0, 1e-12, math.inf, TRACE_RESCALE, g, cnt, d)
+        assert (hp[size] != 0.0) == (size >= DEFER_MIN_SIZE)  # pending only when deferred
+        rls_flush(P, hp)
+        runs.append((w[:d].copy(), P[:d, :d].copy()))
     np.testing.assert_array_equal(runs[0][0], runs[1][0])
     np.testing.assert_array_equal(runs[0][1], runs[1][1])

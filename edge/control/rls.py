@@ -27,17 +27,20 @@ gain ``g = P phi`` and the rank-1 update. Both are memory-bound for large regres
 - ``g`` for ``d >= SYMV_MIN_SIZE``: symmetric product from the upper triangle only (half the
   memory traffic; exact because P is exactly symmetric); the row sums use re-associated
   (vectorised) additions, so ``g`` differs from the column form in the last bits.
-- the update for ``d < SYMV_MIN_SIZE`` rewrites the whole of P (both triangles, the same
-  products) at once.
-- the update for ``d >= SYMV_MIN_SIZE`` is *deferred* to the next step's gain: the step
+- the update for ``d < DEFER_MIN_SIZE`` (P in L1) rewrites the whole of P (both
+  triangles, the same products) at once.
+- the update for ``d >= DEFER_MIN_SIZE`` is *deferred* to the next step's gain: the step
   keeps ``h`` and the factor ``1 / lambda`` in ``hp`` ("pending"), and the next gain pass
-  applies ``P[i, j] = (P[i, j] - h_i h_j) / lambda`` to each upper-triangle value just before
-  it multiplies it (``gain_deferred``). One read and one write of one triangle per step
-  instead of a read for the gain plus a read and a write of both triangles for the update:
-  about a third of the memory traffic (``docs/cost.md``). P's strict lower triangle is then
-  stale; ``rls_flush`` applies what is pending and mirrors the triangle, so a reader gets
-  the whole, exactly symmetric P (``Controller.covariance``); ``rls_trace`` and the trace
-  bound account for the pending term in O(d).
+  applies ``P[i, j] = (P[i, j] - h_i h_j) / lambda`` to each value just before it
+  multiplies it: one pass over P per step instead of two. Below ``SYMV_MIN_SIZE`` the pass
+  is the column form over the whole of P (``gain_deferred_full``; P's values and ``g``
+  bitwise those of the immediate update); from ``SYMV_MIN_SIZE`` it covers the upper
+  triangle only (``gain_deferred``): one read and one write of one triangle per step
+  instead of a read for the gain plus a read and a write of both triangles, about a third
+  of the memory traffic (``docs/cost.md``), and P's strict lower triangle is stale.
+  ``rls_flush`` applies what is pending and makes P whole, so a reader gets the exactly
+  symmetric P (``Controller.covariance``); ``rls_trace`` and the trace bound account for
+  the pending term in O(d).
 
 ``hp`` (length ``d + 1``): ``hp[:d]`` the pending ``h``, ``hp[d]`` its factor (0: nothing
 pending). All kernels work in place on preallocated arrays and allocate nothing.
@@ -74,6 +77,10 @@ TRACE_RESET = 1
 #: Regressor size from which ``g = P phi`` reads one triangle of P (chosen by measurement:
 #: ``docs/cost.md``; below it the column form is faster).
 SYMV_MIN_SIZE = 450
+
+#: Regressor size from which the rank-1 update is deferred into the next gain pass (chosen
+#: by measurement, ``docs/cost.md``: below it P fits in L1 and two passes are as fast).
+DEFER_MIN_SIZE = 80
 
 #: Arrays of the RLS are padded to a multiple of this many doubles (32 bytes).
 PAD_DOUBLES = 4
@@ -125,13 +132,17 @@ def rls_flush(P: np.ndarray, hp: np.ndarray) -> None:
     """
     d = P.shape[0]
     f = hp[d]
+    mirror = False
     if f != 0.0:
         for i in range(d):
             hi = hp[i]
             for j in range(i, d):
                 P[i, j] = (P[i, j] - hi * hp[j]) * f
         hp[d] = 0.0
-    if d >= SYMV_MIN_SIZE:
+        mirror = True
+    else:
+        mirror = d >= SYMV_MIN_SIZE
+    if mirror:
         for i in range(d):
             for j in range(i):
                 P[i, j] = P[j, i]
@@ -203,15 +214,44 @@ def gain_deferred(P: np.ndarray, hp: np.ndarray, phi: np.ndarray, g: np.ndarray)
 
 
 @njit(cache=True, nogil=True, inline="always")
+def gain_deferred_full(P: np.ndarray, hp: np.ndarray, phi: np.ndarray, g: np.ndarray) -> None:
+    """Apply the pending ``P = (P - h h^T) f`` to the whole of P and, in the same pass,
+    ``g = P phi`` from the new values in the column form (row ``j`` of P weighted by
+    ``phi_j``, added in ``j`` order).
+
+    The values written are bitwise those of the immediate update (no fused multiply-add),
+    and ``g`` is bitwise that of ``matvec_columns`` on them. One row per pass: several rows
+    at once stop the inner loop from vectorising (measured, ``docs/cost.md``).
+    """
+    d = phi.shape[0]
+    f = hp[d]
+    for i in range(d):
+        g[i] = 0.0
+    for j in range(d):
+        row = P[j]
+        hj = hp[j]
+        pj = phi[j]
+        for i in range(d):
+            q = (row[i] - hj * hp[i]) * f
+            row[i] = q
+            g[i] += q * pj
+    hp[d] = 0.0
+
+
+@njit(cache=True, nogil=True, inline="always")
 def rls_gain(P: np.ndarray, hp: np.ndarray, phi: np.ndarray, g: np.ndarray) -> None:
     """``g = P phi`` by the faster scheme for the size (see ``SYMV_MIN_SIZE``), applying
     any pending update first."""
-    if phi.shape[0] < SYMV_MIN_SIZE:
-        matvec_columns(P, phi, g)
-    elif hp[phi.shape[0]] != 0.0:
-        gain_deferred(P, hp, phi, g)
+    d = phi.shape[0]
+    if hp[d] == 0.0:
+        if d < SYMV_MIN_SIZE:
+            matvec_columns(P, phi, g)
+        else:
+            matvec_upper(P, phi, g)
+    elif d < SYMV_MIN_SIZE:
+        gain_deferred_full(P, hp, phi, g)
     else:
-        matvec_upper(P, phi, g)
+        gain_deferred(P, hp, phi, g)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -226,7 +266,8 @@ def rls_update(w: np.ndarray, P: np.ndarray, hp: np.ndarray, phi: np.ndarray, ta
         Readout weights, updated in place.
     P : (d, d) float64
         Symmetric inverse-correlation estimate, updated in place (for
-        ``d >= SYMV_MIN_SIZE`` its upper triangle, with the last update pending in ``hp``).
+        ``d >= DEFER_MIN_SIZE`` with the last update pending in ``hp``; from
+        ``SYMV_MIN_SIZE`` only its upper triangle is kept).
     hp : (d + 1,) float64
         Pending update ``h`` and its factor (see the module docstring).
     phi : (d,) float64
@@ -279,7 +320,7 @@ def rls_update(w: np.ndarray, P: np.ndarray, hp: np.ndarray, phi: np.ndarray, ta
         g[i] *= root
     inv_lam = 1.0 / lam
     tr = 0.0
-    if d >= SYMV_MIN_SIZE:  # deferred to the next gain pass
+    if d >= DEFER_MIN_SIZE:  # deferred to the next gain pass
         for i in range(d):
             hp[i] = g[i]
             tr += (P[i, i] - g[i] * g[i]) * inv_lam
