@@ -36,8 +36,9 @@ class EdgeClient:
     def __init__(self, session, device: str, prefix: str = P.DEFAULT_PREFIX) -> None:
         self.session = session
         self.keys = P.Keys(prefix, device)
+        # express: each chunk leaves at once instead of waiting for zenoh's batching
         self.ref_pub = session.declare_publisher(self.keys.reference,
-                                                 encoding="application/msgpack")
+                                                 encoding="application/msgpack", express=True)
 
     def command(self, cmd: str, timeout_s: float = 5.0, **args) -> dict:
         """Send a command; return its ``result`` or raise ``CommandFailed``."""

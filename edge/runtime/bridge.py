@@ -77,11 +77,13 @@ class ZenohBridge:
                              f"connect {self.z['connect']}): {exc}") from None
         s = self.session
         drop = zenoh.CongestionControl.DROP
+        # express: sent at once, not held for zenoh's batching (the bridge batches rows
+        # itself); measured lower latency, p50 and p99 (README, "Over the network").
         self.pub_tel = s.declare_publisher(self.keys.telemetry, encoding="application/msgpack",
-                                           congestion_control=drop)
+                                           congestion_control=drop, express=True)
         self.pub_status = s.declare_publisher(self.keys.status,
                                               encoding="application/msgpack",
-                                              congestion_control=drop)
+                                              congestion_control=drop, express=True)
         self._bell_r, self._bell_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
         self.sub_ref = s.declare_subscriber(self.keys.reference, self._on_reference_sample)
         self.queryable = s.declare_queryable(self.keys.command, zenoh.handlers.RingChannel(64))
