@@ -4,10 +4,11 @@
 soak: N simulated edge processes at real time (200 Hz), each streamed a continuous sine
 by this host, telemetry of all of them received here (one subscriber per device, FIFO
 channels), for ``--minutes``. The edges run as in service (SCHED_FIFO, memory locked
-when permitted) but without the spin tail and the shadow prewarm: N busy-waiting FIFO
-loops on a few cores would delay each other (equal FIFO priorities never preempt).
-Edge i's deadlines lie at phase i/N of the period (``loop.phase_us``), as loops sharing a
-board's cores would be configured, so that they take turns instead of colliding.
+when permitted) but with a short spin tail (``--spin-us``) and without the shadow
+prewarm: N loops busy-waiting for long on a few cores would delay each other (equal FIFO
+priorities never preempt). Edge i's deadlines lie at phase i/N of the period
+(``loop.phase_us``), as loops sharing a board's cores would be configured, so that they
+take turns instead of colliding.
 Prints per edge: telemetry batches lost (sequence gaps), lateness p99 and overruns since
 start (status) and in the steady state after ``--warm-s`` (from the telemetry rows), faults,
 and RSS sampled every 30 s: at start (idle, before arming), once warm (after the first
