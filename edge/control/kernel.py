@@ -74,7 +74,7 @@ def _learn(cfg, cnt, w, P, hp, work, xh, x2, yh, uh, k, delta, r, method):
         for i in range(r):
             phi[i] = xs[i]
     # y~_{k-delta+1} .. y~_k from the ring yh (slot m % delta): two contiguous runs, not a
-    # modulo per sample (an integer division each, ~10 % of the prc step).
+    # modulo per sample (an integer division each).
     start = (k + 1) % delta
     for j in range(delta - start):
         phi[r + j] = yh[start + j]

@@ -88,8 +88,8 @@ PAD_DOUBLES = 4
 
 def padded_size(n: int) -> int:
     """Length of the RLS arrays for a regressor of ``n`` values (``n`` rounded up to a
-    multiple of ``PAD_DOUBLES``): a 55-value regressor's P rows of 440 bytes start off a
-    32-byte boundary and made the step ~15 % slower (``docs/cost.md``)."""
+    multiple of ``PAD_DOUBLES``): a 55-value regressor's P rows of 440 bytes would start
+    off a 32-byte boundary, which made the step slower (``docs/cost.md``)."""
     return -(-n // PAD_DOUBLES) * PAD_DOUBLES
 
 # Fast-math subset for sums only: re-association (vector reductions) and fused multiply-add.
@@ -97,20 +97,28 @@ def padded_size(n: int) -> int:
 _REDUCE = {"reassoc", "contract"}
 
 
-@njit(cache=True, nogil=True)
-def rls_reset(w: np.ndarray, P: np.ndarray, hp: np.ndarray, alpha: float, n: int) -> None:
-    """Set ``w = 0`` and ``P = I / alpha`` on the first ``n`` rows and columns (zero in any
-    padding beyond), in place, with nothing pending in ``hp``."""
-    d = w.shape[0]
+@njit(cache=True, nogil=True, inline="always")
+def _reset_p(P: np.ndarray, hp: np.ndarray, alpha: float, n: int) -> None:
+    """``P = I / alpha`` on the first ``n`` rows and columns, zero in any padding beyond;
+    nothing pending."""
+    d = P.shape[0]
     inv_alpha = 1.0 / alpha
     for i in range(d):
-        w[i] = 0.0
-        hp[i] = 0.0
         for j in range(d):
             P[i, j] = 0.0
     for i in range(min(n, d)):
         P[i, i] = inv_alpha
     hp[d] = 0.0
+
+
+@njit(cache=True, nogil=True)
+def rls_reset(w: np.ndarray, P: np.ndarray, hp: np.ndarray, alpha: float, n: int) -> None:
+    """Set ``w = 0`` and ``P = I / alpha`` on the first ``n`` rows and columns (zero in any
+    padding beyond), in place, with nothing pending in ``hp``."""
+    for i in range(w.shape[0]):
+        w[i] = 0.0
+        hp[i] = 0.0
+    _reset_p(P, hp, alpha, n)
 
 
 @njit(cache=True, nogil=True)
@@ -132,16 +140,13 @@ def rls_flush(P: np.ndarray, hp: np.ndarray) -> None:
     """
     d = P.shape[0]
     f = hp[d]
-    mirror = False
+    mirror = f != 0.0 or d >= SYMV_MIN_SIZE  # only the upper triangle is current
     if f != 0.0:
         for i in range(d):
             hi = hp[i]
             for j in range(i, d):
                 P[i, j] = (P[i, j] - hi * hp[j]) * f
         hp[d] = 0.0
-        mirror = True
-    else:
-        mirror = d >= SYMV_MIN_SIZE
     if mirror:
         for i in range(d):
             for j in range(i):
@@ -334,13 +339,7 @@ def rls_update(w: np.ndarray, P: np.ndarray, hp: np.ndarray, phi: np.ndarray, ta
     counters[CNT_UPDATES] += 1
     if tr > trace_max or not math.isfinite(tr):
         if trace_policy == TRACE_RESET or not math.isfinite(tr):
-            inv_alpha = 1.0 / alpha
-            for i in range(d):
-                for j in range(d):
-                    P[i, j] = 0.0
-            for i in range(min(n, d)):
-                P[i, i] = inv_alpha
-            hp[d] = 0.0
+            _reset_p(P, hp, alpha, n)
             counters[CNT_TRACE_RESET] += 1
         else:
             scale = trace_max / tr
