@@ -36,9 +36,8 @@ class EdgeClient:
     def __init__(self, session, device: str, prefix: str = P.DEFAULT_PREFIX) -> None:
         self.session = session
         self.keys = P.Keys(prefix, device)
-        # express: each chunk leaves at once instead of waiting for zenoh's batching
         self.ref_pub = session.declare_publisher(self.keys.reference,
-                                                 encoding="application/msgpack", express=True)
+                                                 encoding="application/msgpack")
 
     def command(self, cmd: str, timeout_s: float = 5.0, **args) -> dict:
         """Send a command; return its ``result`` or raise ``CommandFailed``."""

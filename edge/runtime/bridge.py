@@ -77,13 +77,14 @@ class ZenohBridge:
                              f"connect {self.z['connect']}): {exc}") from None
         s = self.session
         drop = zenoh.CongestionControl.DROP
-        # express: sent at once, not held for zenoh's batching (the bridge batches rows
-        # itself); measured lower latency, p50 and p99 (README, "Over the network").
+        # Not express: with DROP, an express message takes a whole batch of zenoh's small
+        # transmit queue, and a demo at 20x real time lost a telemetry batch that way
+        # (README, "Over the network").
         self.pub_tel = s.declare_publisher(self.keys.telemetry, encoding="application/msgpack",
-                                           congestion_control=drop, express=True)
+                                           congestion_control=drop)
         self.pub_status = s.declare_publisher(self.keys.status,
                                               encoding="application/msgpack",
-                                              congestion_control=drop, express=True)
+                                              congestion_control=drop)
         self._bell_r, self._bell_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
         self.sub_ref = s.declare_subscriber(self.keys.reference, self._on_reference_sample)
         self.queryable = s.declare_queryable(self.keys.command, zenoh.handlers.RingChannel(64))
