@@ -65,13 +65,14 @@ def bench_loop(seconds: float, rate_hz: float | None = None, config: str | None 
                   log=lambda _m: None)
     app.run()
     loop = app.loop
-    lat, comp = loop.lateness.summary(), loop.compute.summary()
+    lat, comp, plant = loop.lateness.summary(), loop.compute.summary(), loop.plant.summary()
     result = {"rate_hz": cfg["loop"]["rate_hz"], "cycles": loop.cycles,
             "overruns": loop.overruns,
             "overrun_fraction": loop.overruns / max(1, loop.cycles),
             "lateness_us": {"p50": lat["p50"], "p99": lat["p99"], "p999": lat["p999"],
                             "max": lat["max"]},
             "compute_us": {"p50": comp["p50"], "p99": comp["p99"]},
+            "plant_us": {"p50": plant["p50"], "p99": plant["p99"]},
             "rss_mb": rss_mb(), "ready_s": app.ready_s,
             "method": cfg["controller"]["method"], "faults": loop.sup.faults_total,
             "zenoh": bool(zenoh),

@@ -15,7 +15,7 @@ import numpy as np
 
 from edge.control import kernel as K
 from edge.control.esn import esn_weights
-from edge.control.linalg import aligned_copy, aligned_zeros
+from edge.control.linalg import ALIGN_BYTES, aligned_zeros
 from edge.control.rls import (
     COUNTER_NAMES,
     TRACE_RESCALE,
@@ -159,6 +159,20 @@ def allocate(config: ControllerConfig, w_r_t: np.ndarray | None = None,
     """Allocate and initialise every state array of one controller.
 
     ESN weights are drawn from ``RandomState(1234567 * (esn_seed + 1))`` unless given.
+    The float64 arrays are views into one arena (``allocate_arena``).
+    """
+    return allocate_arena(config, w_r_t, w_in)[2]
+
+
+def allocate_arena(config: ControllerConfig, w_r_t: np.ndarray | None = None,
+                   w_in: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """``(arena, layout, arrays)``: every float64 state array is a view into ``arena``.
+
+    Each view starts on an ``ALIGN_BYTES`` boundary of the one aligned arena. ``layout``
+    (int64, 3 per array in ``kernel.ARENA_ORDER``: offset, rows, columns) lets compiled
+    code carve the same views (``kernel.arena_views``), so a loop hands the whole state
+    over as three arrays (arena, layout, ``cnt``) instead of fourteen.
     """
     r = config.state_size
     delta = config.lookahead
@@ -172,25 +186,30 @@ def allocate(config: ControllerConfig, w_r_t: np.ndarray | None = None,
         w_r_t, w_in = np.zeros((0, 0)), np.zeros(0)
     if w_r_t.shape != (n, n) or w_in.shape != (n,):
         raise ValueError(f"ESN weights of shape {w_r_t.shape}/{w_in.shape}, expected ({n}, {n})")
-    z = aligned_zeros
-    arrays = {
-        "cfg": aligned_copy(pack_cfg(config)),
-        "fst": z(K.N_FST),
-        "cnt": z(K.N_CNT, dtype=np.int64),
-        "w": z(dp),
-        "P": z((dp, dp)),
-        "hp": z(dp + 1),
-        "work": z((3, dp)),
-        "xh": z((delta + 1, r)),
-        "x2": z(r if config.method == "esn2" else 0),
-        "yh": z(delta),
-        "uh": z(delta + 1),
-        "w_r_t": aligned_copy(w_r_t),
-        "w_in": aligned_copy(w_in),
-        "pre": z(n),
-    }
+    shapes = {"cfg": (1, K.N_CFG), "fst": (1, K.N_FST), "w": (1, dp), "P": (dp, dp),
+              "hp": (1, dp + 1), "work": (3, dp), "xh": (delta + 1, r),
+              "x2": (1, r if config.method == "esn2" else 0), "yh": (1, delta),
+              "uh": (1, delta + 1), "w_r_t": (n, n), "w_in": (1, n), "pre": (1, n)}
+    per_line = ALIGN_BYTES // 8
+    layout = np.zeros(3 * len(K.ARENA_ORDER), dtype=np.int64)
+    offset = 0
+    for i, name in enumerate(K.ARENA_ORDER):
+        rows, cols = shapes[name]
+        layout[3 * i:3 * i + 3] = offset, rows, cols
+        offset += -(-rows * cols // per_line) * per_line
+    arena = aligned_zeros(max(offset, 1))
+    arrays: dict[str, np.ndarray] = {}
+    for i, name in enumerate(K.ARENA_ORDER):
+        o, rows, cols = (int(v) for v in layout[3 * i:3 * i + 3])
+        view = arena[o:o + rows * cols]
+        arrays[name] = view.reshape(rows, cols) if name in K.ARENA_2D else view
+    arrays["cfg"][:] = pack_cfg(config)
+    arrays["w_r_t"][...] = w_r_t
+    arrays["w_in"][:] = w_in
+    arrays["cnt"] = aligned_zeros(K.N_CNT, dtype=np.int64)
+    arrays = {name: arrays[name] for name in K.STATE_ORDER}
     rls_reset(arrays["w"], arrays["P"], arrays["hp"], config.alpha, d)
-    return arrays
+    return arena, layout, arrays
 
 
 class Controller:
@@ -206,7 +225,7 @@ class Controller:
     def __init__(self, config: ControllerConfig, w_r_t: np.ndarray | None = None,
                  w_in: np.ndarray | None = None) -> None:
         self.config = config
-        self.arrays = allocate(config, w_r_t, w_in)
+        self.arena, self.layout, self.arrays = allocate_arena(config, w_r_t, w_in)
         self._args = K.tuple_args(self.arrays)
         self._fst = self.arrays["fst"]
         self._cnt = self.arrays["cnt"]

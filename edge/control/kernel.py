@@ -190,3 +190,34 @@ def tuple_args(arrays: dict[str, np.ndarray]) -> tuple:
 
 STATE_ORDER = ("cfg", "fst", "cnt", "w", "P", "hp", "work", "xh", "x2", "yh", "uh", "w_r_t",
                "w_in", "pre")
+
+# The float64 state arrays in arena order (``controller.allocate_arena``); the 2-D ones.
+ARENA_ORDER = ("cfg", "fst", "w", "P", "hp", "work", "xh", "x2", "yh", "uh", "w_r_t",
+               "w_in", "pre")
+ARENA_2D = ("P", "work", "xh", "w_r_t")
+A_CFG, A_FST, A_W, A_P, A_HP, A_WORK, A_XH, A_X2, A_YH, A_UH, A_WRT, A_WIN, A_PRE = range(13)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _view1(arena, layout, i):
+    o = layout[3 * i]
+    return arena[o:o + layout[3 * i + 1] * layout[3 * i + 2]]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _view2(arena, layout, i):
+    o, rows, cols = layout[3 * i], layout[3 * i + 1], layout[3 * i + 2]
+    return arena[o:o + rows * cols].reshape((rows, cols))
+
+
+@njit(cache=True, nogil=True)
+def arena_step(arena, layout, cnt, ref_win, y_meas, p_out_kpa):
+    """``controller_step`` on the state of ``controller.allocate_arena`` (views carved
+    here, in ``ARENA_ORDER``: nothing is copied)."""
+    return controller_step(_view1(arena, layout, A_CFG), _view1(arena, layout, A_FST), cnt,
+                           _view1(arena, layout, A_W), _view2(arena, layout, A_P),
+                           _view1(arena, layout, A_HP), _view2(arena, layout, A_WORK),
+                           _view2(arena, layout, A_XH), _view1(arena, layout, A_X2),
+                           _view1(arena, layout, A_YH), _view1(arena, layout, A_UH),
+                           _view2(arena, layout, A_WRT), _view1(arena, layout, A_WIN),
+                           _view1(arena, layout, A_PRE), ref_win, y_meas, p_out_kpa)

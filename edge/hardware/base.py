@@ -110,6 +110,11 @@ class Hardware(ABC):
         self._write(self.safe_kpa, self.safe_kpa)
         self.last_command_kpa[:] = self.safe_kpa
 
+    def advance(self) -> None:
+        """Called by the loop after each cycle, off the sensor-to-valve path: a simulated
+        backend integrates its plant's coming period here; hardware has nothing to do."""
+        return None
+
     def prewarm(self) -> None:
         """Exercise the read path on scratch state (no device access); default: nothing."""
         return None

@@ -1,9 +1,16 @@
 """Simulated hardware: the compiled bending actuator and dual-PAM reservoir.
 
-Each ``read()`` advances both plants by one control period with the commands last written
-(zero-order hold, like a DAC), then returns the sensor values of the end of the period.
+Each ``read()`` returns the sensor values at the end of one more control period, during
+which both plants ran with the commands last written (zero-order hold, like a DAC).
 Simulated time advances ``period_s`` per read whatever the wall clock does; the loop paces
 itself by ``time_scale`` (simulated seconds per wall second).
+
+Where the physics runs: on hardware the plant moves between two samples and ``read()`` is
+an ADC read. Here the loop calls ``advance()`` after each cycle (once the valves are
+written and the cycle's compute time taken), which integrates the coming period then, in
+the idle part of the period; ``read()`` integrates it itself when nobody did. The numbers
+are the same either way (``tests/test_runtime_faults.py``); only where the ~3-6 us of
+integration falls differs, and ``bench loop`` reports it apart (``plant_us``).
 
 Faults for tests are injected through the configuration
 (``hardware.sim.faults = ["KIND@START_S[+DURATION_S][:VALUE]", ...]``, simulated time):
@@ -27,7 +34,15 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from edge.hardware.base import R_ANGLE, R_P_ACT, R_P_IN, R_P_OUT, Hardware, HardwareError
+from edge.hardware.base import (
+    R_ANGLE,
+    R_P_ACT,
+    R_P_IN,
+    R_P_OUT,
+    Hardware,
+    HardwareError,
+    Lifecycle,
+)
 from edge.plants import BendingActuator, DualPamReservoir, ProfileError, load_profile
 from edge.plants.actuator import PN_PATM, SP_PABS, actuator_step
 from edge.plants.reservoir import reservoir_step
@@ -110,6 +125,12 @@ class SimHardware(Hardware):
         self.reservoir = DualPamReservoir(profile, seed=2000 + self.seed)
         self._a = self.actuator.kernel_args()
         self._r = self.reservoir.kernel_args()
+        # Two reading buffers, swapped by read(): advance() fills the one read() hands out
+        # next, so the readings of the current cycle stay untouched until then.
+        self._next = np.full(4, math.nan)
+        self._args = {id(a): (*self._a, *self._r, self._cmd, a)
+                      for a in (self.readings, self._next)}
+        self._ahead = False
         self._last_angle = 0.0
         # Compile (or load from the cache) the plant kernels now, not in the first cycle.
         self._scratch = (*BendingActuator(profile, seed=0).kernel_args(),
@@ -125,13 +146,26 @@ class SimHardware(Hardware):
         self._cmd[0] = actuator_kpa
         self._cmd[1] = reservoir_kpa
 
+    def advance(self) -> None:
+        """Integrate the coming period now, with the commands just written (idempotent
+        until the next ``read()``, which returns its readings)."""
+        if not self._ahead and self.state in (Lifecycle.INACTIVE, Lifecycle.ACTIVE):
+            sim_read(*self._args[id(self._next)])
+            self._ahead = True
+
     def _read(self, out: np.ndarray) -> None:
-        sim_read(*self._a, *self._r, self._cmd, out)
+        # ``out`` is ``readings``: it becomes the spare, and the buffer advance() (or this
+        # call) integrated into becomes ``readings``, which the base class returns.
+        if not self._ahead:
+            sim_read(*self._args[id(self._next)])
+        self._ahead = False
+        self.readings, self._next = self._next, out
+        new = self.readings
         self.t_s += self.period_s
         self.cycles += 1
         if self.faults:
-            out[R_ANGLE], out[R_P_OUT] = self._inject(out[R_ANGLE], out[R_P_OUT])
-        self._last_angle = out[R_ANGLE]
+            new[R_ANGLE], new[R_P_OUT] = self._inject(new[R_ANGLE], new[R_P_OUT])
+            self._last_angle = new[R_ANGLE]
 
     def _inject(self, angle: float, p_out: float) -> tuple[float, float]:
         for i, f in enumerate(self.faults):

@@ -122,10 +122,12 @@ class EdgeApp:
         buf.put(0, window)
         buf.window(0, window)
         from edge.runtime.clock import spin_until
-        from edge.runtime.loop import max_abs
+        from edge.runtime.control_cycle import max_abs
 
         max_abs(window)
         spin_until(0)
+        # The loop's compiled cycle, on a scratch loop (simulated plant, never the device).
+        self._scratch_loop(TelemetryRing(256)).cycle()
 
     def run(self) -> int:
         self.stop_signal = ""
@@ -172,8 +174,8 @@ class EdgeApp:
             self.shutdown()
         return 0
 
-    def _shadow_loop(self) -> ControlLoop:
-        """An independent loop on scratch simulated hardware, for cache warming."""
+    def _scratch_loop(self, ring: TelemetryRing) -> ControlLoop:
+        """A running loop on its own simulated hardware, for compiling and cache warming."""
         import copy
 
         from edge.hardware.sim import SimHardware
@@ -188,10 +190,15 @@ class EdgeApp:
         shadow = ControlLoop(cfg, hw, lambda: Controller(self.ctrl_config),
                              Supervisor(cfg["supervisor"], self.period_s, 0),
                              ReferenceBuffer(cfg["reference"]["buffer_samples"]),
-                             TelemetryRing(256), 1.0)
+                             ring, 1.0)
         shadow.source = SineSource(0.1, 20.0, 30.0, self.period_s, -1)
         shadow.arm()
         shadow.start()
+        return shadow
+
+    def _shadow_loop(self) -> ControlLoop:
+        """An independent loop on scratch simulated hardware, for cache warming."""
+        shadow = self._scratch_loop(TelemetryRing(256))
         for _ in range(self.ctrl_config.lookahead + 10):
             shadow.cycle()
         return shadow

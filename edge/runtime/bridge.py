@@ -340,7 +340,7 @@ class ZenohBridge:
         sup.fault_cycle, sup.faults_total = old.fault_cycle, old.faults_total
         self.loop.sup = sup
         self.loop.rls_policy = trial["supervisor"]["rls_policy"]
-        self.loop.weight_limit = trial["supervisor"]["rls_weight_limit"]
+        self.loop.weight_limit = float(trial["supervisor"]["rls_weight_limit"])
         self.loop.ctrl = Controller(ctrl_config)
         return {"config": _jsonable(self.app.cfg)}
 

@@ -14,59 +14,31 @@ import math
 import time
 
 import numpy as np
-from numba import njit
 
 from edge.control.controller import Controller
-from edge.control.kernel import S_UFB, S_UFF
-from edge.control.rls import CNT_REJECT_DEN, CNT_REJECT_NONFINITE
 from edge.hardware.base import R_ANGLE, R_P_OUT, Hardware, HardwareError
 from edge.runtime.clock import spin_until
+from edge.runtime.control_cycle import (
+    DIVERGED,
+    FINISHED,
+    HOLD,
+    LS_RLS_BAD,
+    N_LOOP_STATE,
+    SENSOR_BASE,
+    STEPPED,
+    UNDERRUN,
+    control_cycle,
+    max_abs,
+)
 from edge.runtime.reference_buffer import ReferenceBuffer
 from edge.runtime.supervisor import Fault, State, Supervisor
-from edge.runtime.telemetry import FIELDS, TelemetryRing
+from edge.runtime.telemetry import FIELDS, F, TelemetryRing
 from edge.runtime.timing import Histogram
 
+F_STATE, F_FAULT, F_CMD = F["state"], F["fault"], F["command_kpa"]
+F_P_IN, F_COMPUTE = F["p_in_cmd_kpa"], F["compute_us"]
+
 MIN_SLEEP_S = 1e-4
-
-
-@njit(cache=True, nogil=True)
-def fill_row(row, cycle, t_s, k_ref, ref_deg, angle_deg, u_ff, u_fb, cmd, p_in, p_out, state,
-             fault, cnt, lateness_us, compute_us, overruns, level, t_wall_s, rx_index,
-             rx_wall_s) -> None:
-    """One telemetry row (field order of ``edge.runtime.telemetry.FIELDS``)."""
-    row[0] = cycle
-    row[1] = t_s
-    row[2] = k_ref
-    row[3] = ref_deg
-    row[4] = angle_deg
-    row[5] = u_ff
-    row[6] = u_fb
-    row[7] = cmd
-    row[8] = p_in
-    row[9] = p_out
-    row[10] = state
-    row[11] = fault
-    row[12] = cnt[0]
-    row[13] = cnt[1] + cnt[2]
-    row[14] = cnt[3] + cnt[4]
-    row[15] = cnt[5]
-    row[16] = lateness_us
-    row[17] = compute_us
-    row[18] = overruns
-    row[19] = level
-    row[20] = t_wall_s
-    row[21] = rx_index
-    row[22] = rx_wall_s
-
-
-@njit(cache=True, nogil=True)
-def max_abs(w: np.ndarray) -> float:
-    m = 0.0
-    for i in range(w.shape[0]):
-        a = abs(w[i])
-        if not a <= m:  # also catches NaN
-            m = a
-    return m
 
 
 def first_deadline(now_s: float, period_s: float, phase_s: float) -> float:
@@ -88,7 +60,7 @@ class ControlLoop:
         self.cfg = cfg
         self.hw = hardware
         self.make_controller = make_controller
-        self.ctrl: Controller = make_controller()
+        self.ctrl = make_controller()
         self.sup = supervisor
         self.ref = reference
         self.tel = telemetry
@@ -99,10 +71,13 @@ class ControlLoop:
         self.phase_s = cfg["loop"]["phase_us"] * 1e-6  # < 0: free-running
         self.safe_kpa = cfg["supervisor"]["safe_pressure_kpa"]
         self.rls_policy = cfg["supervisor"]["rls_policy"]
-        self.weight_limit = cfg["supervisor"]["rls_weight_limit"]
+        self.weight_limit = float(cfg["supervisor"]["rls_weight_limit"])
         self.window = np.zeros(cfg["controller"]["lookahead"] + 1)
+        self._out = np.zeros(2)  # [actuator_kpa, reservoir_kpa] to write this cycle
+        self._loop_state = np.zeros(N_LOOP_STATE)
         self.lateness = Histogram()
         self.compute = Histogram()
+        self.plant = Histogram()  # hw.advance(): a simulated plant's period, after compute
         self.events: collections.deque = collections.deque(maxlen=256)
         self.cycles = 0
         self.k_ref = 0
@@ -120,12 +95,23 @@ class ControlLoop:
         self.waiter = None
         self._warm_ewma = 0.0
         self.prewarm_lead_s = 0.0
-        self._rls_bad = 0
         assert len(FIELDS) == 23, "fill_row writes 23 fields"
         self.ref_rx_index = -1.0     # start index of the last reference chunk received
         self.ref_rx_wall_s = math.nan  # CLOCK_MONOTONIC time it was received (bridge)
-        self._t_wall_s = 0.0
         self.t_start = time.perf_counter()
+
+    @property
+    def ctrl(self) -> Controller:
+        """The controller the loop steps (replace it only between cycles)."""
+        return self._ctrl
+
+    @ctrl.setter
+    def ctrl(self, controller: Controller) -> None:
+        self._ctrl = controller
+        self._ctrl_args = (controller.arena, controller.layout, controller.arrays["cnt"])
+        self._fst = controller.arrays["fst"]
+        self._cnt = controller.arrays["cnt"]
+        self._uses_pressure = controller.config.method == "prc"
 
     # ---- run control (called between cycles, on the loop's thread) -------------------
     def arm(self) -> str | None:
@@ -134,7 +120,7 @@ class ControlLoop:
             self.ctrl = self.make_controller()
             self.ref.clear()
             self.k_ref = 0
-            self._rls_bad = 0
+            self._loop_state[LS_RLS_BAD] = 0.0
             if self.source is not None:
                 self.source.next = 0
         return err
@@ -148,8 +134,8 @@ class ControlLoop:
     # ---- one period -----------------------------------------------------------------
     def cycle(self, lateness_us: float = 0.0) -> None:
         t0 = time.perf_counter()
-        self._t_wall_s = time.monotonic()
-        sup = self.sup
+        t_wall_s = time.monotonic()
+        sup, ref, out, tel = self.sup, self.ref, self._out, self.tel
         sup.cycle = self.cycles
         was = sup.state
         try:
@@ -157,72 +143,69 @@ class ControlLoop:
         except HardwareError as exc:
             sup.trip(Fault.HARDWARE, str(exc))
             r = self.hw.readings
-        if sup.watching:
-            sup.check_sensors(r, self.ctrl.config.method == "prc")
         if self.source is not None:
-            self.source.fill(self.ref, self.k_ref)
-        self.ref.consumed = self.k_ref
-        cmd = p_in = self.safe_kpa
-        if sup.state == State.RUNNING:
-            cmd, p_in = self._control(r)
+            self.source.fill(ref, self.k_ref)
+        ref.consumed = self.k_ref
+        row = tel.next_row()
+        code = control_cycle(sup.limits, sup.track, self._loop_state, int(sup.state),
+                             int(sup.fault), self._uses_pressure, r, ref.values, ref.index,
+                             ref.end, ref.highest, self.k_ref, self.window, self.weight_limit,
+                             *self._ctrl_args, out, row, self.cycles,
+                             self.cycles * self.period_s, lateness_us, self.overruns,
+                             t_wall_s, self.ref_rx_index, self.ref_rx_wall_s)
+        if code == STEPPED:
+            self.k_ref += 1
+        elif code > HOLD:
+            self._exception(code, r)
         if sup.state != State.RUNNING:
-            cmd = p_in = self.safe_kpa
+            out[0] = out[1] = self.safe_kpa
         try:
-            self.hw.write(cmd, p_in)
+            self.hw.write(out[0], out[1])
         except HardwareError as exc:
             sup.trip(Fault.HARDWARE, str(exc))
             try:
                 self.hw.safe_state()
             except HardwareError:
                 pass
-        if sup.state != was and sup.state == State.FAULT:
-            self._event(f"FAULT {sup.fault.name}: {sup.fault_detail}; outputs vented")
-        self._record(r, cmd, p_in, lateness_us, (time.perf_counter() - t0) * 1e6)
+        if sup.state != was or code > HOLD:  # the row has what the kernel saw: update it
+            row[F_STATE], row[F_FAULT] = sup.state, sup.fault
+            row[F_CMD], row[F_P_IN] = out[0], out[1]
+            if sup.state == State.FAULT and was != State.FAULT:
+                self._event(f"FAULT {sup.fault.name}: {sup.fault_detail}; outputs vented")
+        t1 = time.perf_counter()
+        compute_us = (t1 - t0) * 1e6
+        row[F_COMPUTE] = compute_us
+        tel.commit()
+        self.compute.add(compute_us)
         self.cycles += 1
+        self.hw.advance()  # a simulated plant integrates the coming period now
+        self.plant.add((time.perf_counter() - t1) * 1e6)
         if self.on_tick is not None:
             self.on_tick(self)
 
-    def _control(self, r: np.ndarray) -> tuple[float, float]:
-        ctrl, sup = self.ctrl, self.sup
-        if self.ref.finished(self.k_ref):
+    def _exception(self, code: int, r: np.ndarray) -> None:
+        """The rare outcomes of ``control_cycle``: latch, stop or reset, with a message."""
+        sup, ctrl = self.sup, self.ctrl
+        if code >= SENSOR_BASE:
+            sup.trip_sensor(code - SENSOR_BASE, r[R_ANGLE], r[R_P_OUT])
+        elif code == FINISHED:
             sup.stop()
             self.completed_runs += 1
             self._event(f"reference finished after {self.k_ref} samples; outputs vented")
             if self.exit_when_done:
                 self.stop_requested = True
-            return self.safe_kpa, self.safe_kpa
-        if not self.ref.window(self.k_ref, self.window):
-            if not sup.note_reference(False):
-                return self.safe_kpa, self.safe_kpa
-            return ctrl.command_kpa, ctrl.reservoir_command_kpa  # hold
-        sup.note_reference(True)
-        u = ctrl.step(self.window, r[R_ANGLE], r[R_P_OUT])
-        self.k_ref += 1
-        cnt = ctrl.arrays["cnt"]
-        bad = int(cnt[CNT_REJECT_DEN] + cnt[CNT_REJECT_NONFINITE])
-        if bad != self._rls_bad or not max_abs(ctrl.arrays["w"]) <= self.weight_limit:
-            self._rls_bad = bad
+        elif code == UNDERRUN:
+            sup.trip_underrun()
+        elif code == DIVERGED:
+            self.k_ref += 1
             if self.rls_policy == "reset":
                 ctrl.reset_readout()
                 self.rls_resets += 1
                 self._event("RLS diverged: readout reset (policy reset)")
             else:
+                bad = int(self._loop_state[LS_RLS_BAD])
                 sup.trip(Fault.RLS_DIVERGED, f"RLS diverged: {bad} rejected updates, "
                                              f"max |w| {max_abs(ctrl.arrays['w']):.3g}")
-                return self.safe_kpa, self.safe_kpa
-        p_in = ctrl.reservoir_command_kpa if ctrl.config.method == "prc" else self.safe_kpa
-        return u, p_in
-
-    def _record(self, r, cmd, p_in, lateness_us, compute_us) -> None:
-        ctrl = self.ctrl
-        fst = ctrl.arrays["fst"]
-        fill_row(self.tel.next_row(), self.cycles, self.cycles * self.period_s, self.k_ref,
-                 self.window[0], r[R_ANGLE], fst[S_UFF], fst[S_UFB], cmd, p_in, r[R_P_OUT],
-                 int(self.sup.state), int(self.sup.fault), ctrl.arrays["cnt"], lateness_us,
-                 compute_us, self.overruns, self.ref.level(self.k_ref), self._t_wall_s,
-                 self.ref_rx_index, self.ref_rx_wall_s)
-        self.tel.commit()
-        self.compute.add(compute_us)
 
     # ---- cache warming ---------------------------------------------------------------
     def enable_prewarm(self, shadow: ControlLoop) -> None:

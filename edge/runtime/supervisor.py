@@ -15,7 +15,49 @@ from __future__ import annotations
 import math
 from enum import IntEnum
 
+import numpy as np
+from numba import njit
+
 from edge.hardware.base import R_ANGLE, R_P_OUT
+
+# limits: read-only float64 parameters of the compiled checks.
+L_ANGLE_MIN, L_ANGLE_MAX, L_P_MIN, L_P_MAX, L_STUCK, L_UNDERRUN, L_SAFE_KPA = range(7)
+N_LIM = 7
+# track: what the checks carry from cycle to cycle.
+T_STUCK, T_STUCK_P, T_LAST_ANGLE, T_LAST_P, T_UNDERRUN = range(5)
+N_TRACK = 5
+# sensor_check results.
+SENSOR_OK, BAD_ANGLE_NONFINITE, BAD_P_NONFINITE, BAD_ANGLE_RANGE, BAD_P_RANGE = range(5)
+BAD_ANGLE_STUCK, BAD_P_STUCK = 5, 6
+
+
+@njit(cache=True, nogil=True)
+def sensor_check(limits, track, angle, p_out, uses_pressure) -> int:
+    """Plausibility of one reading: ``SENSOR_OK`` or the first ``BAD_*`` found.
+
+    Non-finite, then out of range, then unchanged for ``limits[L_STUCK]`` cycles (0: not
+    checked); the reservoir pressure only when ``uses_pressure``. The last values are
+    remembered only from plausible readings.
+    """
+    if not math.isfinite(angle):
+        return BAD_ANGLE_NONFINITE
+    if uses_pressure and not math.isfinite(p_out):
+        return BAD_P_NONFINITE
+    if not limits[L_ANGLE_MIN] <= angle <= limits[L_ANGLE_MAX]:
+        return BAD_ANGLE_RANGE
+    if uses_pressure and not limits[L_P_MIN] <= p_out <= limits[L_P_MAX]:
+        return BAD_P_RANGE
+    if limits[L_STUCK] > 0.0:
+        track[T_STUCK] = track[T_STUCK] + 1.0 if angle == track[T_LAST_ANGLE] else 0.0
+        same_p = uses_pressure and p_out == track[T_LAST_P]
+        track[T_STUCK_P] = track[T_STUCK_P] + 1.0 if same_p else 0.0
+        if track[T_STUCK] >= limits[L_STUCK]:
+            return BAD_ANGLE_STUCK
+        if track[T_STUCK_P] >= limits[L_STUCK]:
+            return BAD_P_STUCK
+    track[T_LAST_ANGLE] = angle
+    track[T_LAST_P] = p_out
+    return SENSOR_OK
 
 
 class State(IntEnum):
@@ -62,11 +104,24 @@ class Supervisor:
         self.fault_cycle = -1
         self.faults_total = 0
         self.cycle = 0
-        self.underrun_cycles = 0
-        self._stuck = 0
-        self._stuck_p = 0
-        self._last_angle = math.nan
-        self._last_p = math.nan
+        # The per-cycle checks run compiled (``sensor_check``, and the loop's
+        # ``control_cycle``) on these two arrays.
+        self.limits = np.zeros(N_LIM)
+        self.limits[L_ANGLE_MIN], self.limits[L_ANGLE_MAX] = self.angle_min, self.angle_max
+        self.limits[L_P_MIN], self.limits[L_P_MAX] = self.p_min, self.p_max
+        self.limits[L_STUCK], self.limits[L_UNDERRUN] = self.stuck_limit, self.underrun_limit
+        self.limits[L_SAFE_KPA] = cfg["safe_pressure_kpa"]
+        self.track = np.zeros(N_TRACK)
+        self.track[T_LAST_ANGLE] = self.track[T_LAST_P] = math.nan
+
+    @property
+    def underrun_cycles(self) -> int:
+        """Cycles in a row without a reference sample (while RUNNING)."""
+        return int(self.track[T_UNDERRUN])
+
+    @underrun_cycles.setter
+    def underrun_cycles(self, n: int) -> None:
+        self.track[T_UNDERRUN] = n
 
     # ---- transitions -----------------------------------------------------------------
     def arm(self) -> str | None:
@@ -98,9 +153,7 @@ class Supervisor:
         self.state = State.VENTED
         self.fault = Fault.NONE
         self.fault_detail = ""
-        self._stuck = 0
-        self._stuck_p = 0
-        self.underrun_cycles = 0
+        self.track[T_STUCK] = self.track[T_STUCK_P] = self.track[T_UNDERRUN] = 0.0
         return None
 
     def trip(self, fault: Fault, detail: str) -> None:
@@ -131,49 +184,48 @@ class Supervisor:
     # ---- per-cycle checks ------------------------------------------------------------
     def check_sensors(self, readings, uses_pressure: bool) -> bool:
         """Plausibility of the sensors; False (and a latched fault) when implausible."""
-        angle = readings[R_ANGLE]
-        p_out = readings[R_P_OUT]
-        if not math.isfinite(angle):
+        code = sensor_check(self.limits, self.track, readings[R_ANGLE], readings[R_P_OUT],
+                            uses_pressure)
+        if code == SENSOR_OK:
+            return True
+        self.trip_sensor(code, readings[R_ANGLE], readings[R_P_OUT])
+        return False
+
+    def trip_sensor(self, code: int, angle: float, p_out: float) -> None:
+        """Latch the fault ``sensor_check`` returned ``code`` for, with its reading."""
+        if code == BAD_ANGLE_NONFINITE:
             self.trip(Fault.SENSOR_NONFINITE, f"bend angle reads {angle}")
-            return False
-        if uses_pressure and not math.isfinite(p_out):
+        elif code == BAD_P_NONFINITE:
             self.trip(Fault.SENSOR_NONFINITE, f"reservoir pressure reads {p_out}")
-            return False
-        if not self.angle_min <= angle <= self.angle_max:
+        elif code == BAD_ANGLE_RANGE:
             self.trip(Fault.SENSOR_RANGE, f"bend angle {angle:.6g} deg outside "
                                           f"[{self.angle_min:g}, {self.angle_max:g}]")
-            return False
-        if uses_pressure and not self.p_min <= p_out <= self.p_max:
+        elif code == BAD_P_RANGE:
             self.trip(Fault.SENSOR_RANGE, f"reservoir pressure {p_out:.6g} kPa outside "
                                           f"[{self.p_min:g}, {self.p_max:g}]")
-            return False
-        if self.stuck_limit:
-            self._stuck = self._stuck + 1 if angle == self._last_angle else 0
-            self._stuck_p = self._stuck_p + 1 if uses_pressure and p_out == self._last_p else 0
-            if self._stuck >= self.stuck_limit:
-                self.trip(Fault.SENSOR_STUCK, f"bend angle unchanged for {self._stuck} "
-                                              f"cycles ({angle:.6g} deg)")
-                return False
-            if self._stuck_p >= self.stuck_limit:
-                self.trip(Fault.SENSOR_STUCK, f"reservoir pressure unchanged for "
-                                              f"{self._stuck_p} cycles ({p_out:.6g} kPa)")
-                return False
-        self._last_angle = angle
-        self._last_p = p_out
-        return True
+        elif code == BAD_ANGLE_STUCK:
+            self.trip(Fault.SENSOR_STUCK, f"bend angle unchanged for "
+                                          f"{int(self.track[T_STUCK])} cycles ({angle:.6g} deg)")
+        else:
+            self.trip(Fault.SENSOR_STUCK, f"reservoir pressure unchanged for "
+                                          f"{int(self.track[T_STUCK_P])} cycles "
+                                          f"({p_out:.6g} kPa)")
 
     def note_reference(self, available: bool) -> bool:
         """Count underrun cycles while RUNNING; False (fault) once past the timeout."""
         if available:
-            self.underrun_cycles = 0
+            self.track[T_UNDERRUN] = 0.0
             return True
-        self.underrun_cycles += 1
+        self.track[T_UNDERRUN] += 1.0
         if self.underrun_cycles > self.underrun_limit:
-            self.trip(Fault.REFERENCE_UNDERRUN,
-                      f"no reference samples for {self.underrun_cycles} cycles "
-                      f"(timeout {self.cfg['reference_timeout_s']:g} s)")
+            self.trip_underrun()
             return False
         return True
+
+    def trip_underrun(self) -> None:
+        self.trip(Fault.REFERENCE_UNDERRUN,
+                  f"no reference samples for {self.underrun_cycles} cycles "
+                  f"(timeout {self.cfg['reference_timeout_s']:g} s)")
 
     def note_overruns(self, consecutive: int) -> None:
         if self.max_overruns and consecutive >= self.max_overruns:

@@ -1,0 +1,122 @@
+"""The compiled middle of a cycle: supervise the reading, fetch the reference, step.
+
+``ControlLoop.cycle()`` is read -> ``control_cycle`` -> write -> record. Everything between
+the sensor read and the valve write that runs every period is one compiled call here, so
+that the common cycle costs one dispatch instead of some hundred interpreted operations
+(which also find cold caches after each sleep: a 5 ms sleep made the interpreted cycle
+take 3-4x its back-to-back time on this VM). The rare outcomes (a fault, the end of the
+reference, a diverged readout) come back as a code for the loop to handle in Python, where
+the messages are written; the numbers they need are already in the state arrays.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from edge.control.kernel import A_FST, A_W, S_PIN, S_UBAR, S_UFB, S_UFF, _view1, arena_step
+from edge.control.rls import CNT_REJECT_DEN, CNT_REJECT_NONFINITE
+from edge.hardware.base import R_ANGLE, R_P_OUT
+from edge.runtime.reference_buffer import _window
+from edge.runtime.supervisor import (
+    L_SAFE_KPA,
+    L_UNDERRUN,
+    SENSOR_OK,
+    T_UNDERRUN,
+    State,
+    sensor_check,
+)
+from edge.runtime.telemetry import fill_row
+
+# control_cycle results (a sensor_check BAD_* code is returned as SENSOR_BASE + code).
+IDLE = 0        # not RUNNING: outputs safe
+STEPPED = 1     # the controller stepped: out = [u_kpa, p_in_kpa]
+HOLD = 2        # reference sample missing, within the timeout: last commands held
+FINISHED = 3    # past the end of a finite reference
+UNDERRUN = 4    # reference missing for longer than the timeout
+DIVERGED = 5    # stepped (out set), but the readout is non-finite, too large or an update rejected
+SENSOR_BASE = 16
+
+# loop_state: what the loop carries between cycles for the checks.
+LS_RLS_BAD = 0
+N_LOOP_STATE = 1
+
+RUNNING, ARMED = int(State.RUNNING), int(State.ARMED)
+
+
+@njit(cache=True, nogil=True)
+def max_abs(w: np.ndarray) -> float:
+    """Largest ``|w_i|``; NaN if any is NaN."""
+    m = 0.0
+    for i in range(w.shape[0]):
+        a = abs(w[i])
+        if not a <= m:  # also catches NaN
+            m = a
+    return m
+
+
+@njit(cache=True)
+def control_cycle(limits, track, loop_state, state, fault, uses_pressure, readings,
+                  ref_values, ref_index, ref_end, ref_highest, k_ref, window, weight_limit,
+                  arena, layout, cnt, out, row, cycle, t_s, lateness_us, overruns, t_wall_s,
+                  rx_index, rx_wall_s) -> int:
+    """Sensor checks (ARMED, RUNNING), then, RUNNING, one controller step on the window
+    ``[k_ref, k_ref + delta]`` of the reference ring (controller state as
+    ``controller.allocate_arena`` lays it out); ``out`` = ``[actuator_kpa,
+    reservoir_kpa]`` to write; the cycle's telemetry ``row`` filled (its compute time
+    is left for the loop). Returns one of the codes above.
+
+    Runs with the GIL held: the bridge thread puts reference chunks into the same ring.
+    """
+    angle, p_out = readings[R_ANGLE], readings[R_P_OUT]
+    code = _decide(limits, track, loop_state, state, uses_pressure, angle, p_out, ref_values,
+                   ref_index, ref_end, k_ref, window, weight_limit, arena, layout, cnt, out)
+    if code == STEPPED or code == DIVERGED:
+        k_ref += 1
+    level = ref_highest - k_ref + 1 if ref_highest >= k_ref else 0
+    fst = _view1(arena, layout, A_FST)
+    fill_row(row, cycle, t_s, k_ref, window[0], angle, fst[S_UFF], fst[S_UFB], out[0], out[1],
+             p_out, state, fault, cnt, lateness_us, math.nan, overruns, level, t_wall_s,
+             rx_index, rx_wall_s)
+    return code
+
+
+@njit(cache=True, inline="always")
+def _decide(limits, track, loop_state, state, uses_pressure, angle_deg, p_out_kpa,
+            ref_values, ref_index, ref_end, k_ref, window, weight_limit, arena, layout, cnt,
+            out) -> int:
+    safe = limits[L_SAFE_KPA]
+    out[0] = safe
+    out[1] = safe
+    if state != RUNNING and state != ARMED:
+        return IDLE
+    code = sensor_check(limits, track, angle_deg, p_out_kpa, uses_pressure)
+    if code != SENSOR_OK:
+        return SENSOR_BASE + code
+    if state != RUNNING:
+        return IDLE
+    if ref_end >= 0 and k_ref >= ref_end:
+        return FINISHED
+    if not _window(ref_values, ref_index, k_ref, window.shape[0], ref_end, window):
+        track[T_UNDERRUN] += 1.0
+        if track[T_UNDERRUN] > limits[L_UNDERRUN]:
+            return UNDERRUN
+        fst = _view1(arena, layout, A_FST)
+        out[0] = fst[S_UBAR]
+        if uses_pressure:
+            out[1] = fst[S_PIN]
+        return HOLD
+    track[T_UNDERRUN] = 0.0
+    u = arena_step(arena, layout, cnt, window, angle_deg, p_out_kpa)
+    fst = _view1(arena, layout, A_FST)
+    w = _view1(arena, layout, A_W)
+    out[0] = u
+    if uses_pressure:
+        out[1] = fst[S_PIN]
+    bad = cnt[CNT_REJECT_DEN] + cnt[CNT_REJECT_NONFINITE]
+    if bad != loop_state[LS_RLS_BAD] or not max_abs(w) <= weight_limit:
+        loop_state[LS_RLS_BAD] = bad
+        return DIVERGED
+    return STEPPED
