@@ -30,12 +30,12 @@ def test_arena_step_is_bitwise_the_step_on_separate_arrays(method):
     for k in range(300):
         window = 30.0 + 10.0 * np.sin(0.01 * (k + np.arange(21)))
         y, p = 28.0 + rng.normal(), 150.0 + 5.0 * rng.normal()
-        u_arena = K.arena_step(c.arena, c.layout, c.arrays["cnt"], window, y, p)
+        u_arena = K.arena_step(c.arena, c.ints, window, y, p)
         u_sep = K.controller_step(*args, window, y, p)
         assert u_arena == u_sep, f"step {k}"
     for name, a in c.arrays.items():
         assert np.array_equal(a, separate[name]), name
-        assert np.shares_memory(a, c.arena) or name == "cnt" or a.size == 0, name
+        assert np.shares_memory(a, c.ints if name == "cnt" else c.arena) or a.size == 0, name
 
 
 def make_sim(seed=4):

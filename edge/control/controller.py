@@ -167,12 +167,13 @@ def allocate(config: ControllerConfig, w_r_t: np.ndarray | None = None,
 def allocate_arena(config: ControllerConfig, w_r_t: np.ndarray | None = None,
                    w_in: np.ndarray | None = None
                    ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
-    """``(arena, layout, arrays)``: every float64 state array is a view into ``arena``.
+    """``(arena, ints, arrays)``: every state array is a view into one of two arenas.
 
-    Each view starts on an ``ALIGN_BYTES`` boundary of the one aligned arena. ``layout``
-    (int64, 3 per array in ``kernel.ARENA_ORDER``: offset, rows, columns) lets compiled
-    code carve the same views (``kernel.arena_views``), so a loop hands the whole state
-    over as three arrays (arena, layout, ``cnt``) instead of fourteen.
+    The float64 arrays are views into ``arena``, each starting on an ``ALIGN_BYTES``
+    boundary of it. ``ints`` (int64) holds ``cnt`` at ``[0, N_CNT)`` and, from
+    ``kernel.I_LAYOUT``, the layout of ``arena`` (3 per array in ``kernel.ARENA_ORDER``:
+    offset, rows, columns), from which compiled code carves the same views
+    (``kernel.arena_step``): a loop hands the whole state over as two arrays, not fourteen.
     """
     r = config.state_size
     delta = config.lookahead
@@ -191,7 +192,8 @@ def allocate_arena(config: ControllerConfig, w_r_t: np.ndarray | None = None,
               "x2": (1, r if config.method == "esn2" else 0), "yh": (1, delta),
               "uh": (1, delta + 1), "w_r_t": (n, n), "w_in": (1, n), "pre": (1, n)}
     per_line = ALIGN_BYTES // 8
-    layout = np.zeros(3 * len(K.ARENA_ORDER), dtype=np.int64)
+    ints = aligned_zeros(K.I_LAYOUT + 3 * len(K.ARENA_ORDER), dtype=np.int64)
+    layout = ints[K.I_LAYOUT:]
     offset = 0
     for i, name in enumerate(K.ARENA_ORDER):
         rows, cols = shapes[name]
@@ -206,10 +208,10 @@ def allocate_arena(config: ControllerConfig, w_r_t: np.ndarray | None = None,
     arrays["cfg"][:] = pack_cfg(config)
     arrays["w_r_t"][...] = w_r_t
     arrays["w_in"][:] = w_in
-    arrays["cnt"] = aligned_zeros(K.N_CNT, dtype=np.int64)
+    arrays["cnt"] = ints[:K.N_CNT]
     arrays = {name: arrays[name] for name in K.STATE_ORDER}
     rls_reset(arrays["w"], arrays["P"], arrays["hp"], config.alpha, d)
-    return arena, layout, arrays
+    return arena, ints, arrays
 
 
 class Controller:
@@ -225,7 +227,7 @@ class Controller:
     def __init__(self, config: ControllerConfig, w_r_t: np.ndarray | None = None,
                  w_in: np.ndarray | None = None) -> None:
         self.config = config
-        self.arena, self.layout, self.arrays = allocate_arena(config, w_r_t, w_in)
+        self.arena, self.ints, self.arrays = allocate_arena(config, w_r_t, w_in)
         self._args = K.tuple_args(self.arrays)
         self._fst = self.arrays["fst"]
         self._cnt = self.arrays["cnt"]

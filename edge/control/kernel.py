@@ -196,24 +196,28 @@ ARENA_ORDER = ("cfg", "fst", "w", "P", "hp", "work", "xh", "x2", "yh", "uh", "w_
                "w_in", "pre")
 ARENA_2D = ("P", "work", "xh", "w_r_t")
 A_CFG, A_FST, A_W, A_P, A_HP, A_WORK, A_XH, A_X2, A_YH, A_UH, A_WRT, A_WIN, A_PRE = range(13)
+I_LAYOUT = 8  # the arena's layout in ``ints``, after ``cnt`` (N_CNT <= 8)
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _view1(arena, layout, i):
-    o = layout[3 * i]
-    return arena[o:o + layout[3 * i + 1] * layout[3 * i + 2]]
+def _view1(arena, ints, i):
+    o = ints[I_LAYOUT + 3 * i]
+    return arena[o:o + ints[I_LAYOUT + 3 * i + 1] * ints[I_LAYOUT + 3 * i + 2]]
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _view2(arena, layout, i):
-    o, rows, cols = layout[3 * i], layout[3 * i + 1], layout[3 * i + 2]
+def _view2(arena, ints, i):
+    j = I_LAYOUT + 3 * i
+    o, rows, cols = ints[j], ints[j + 1], ints[j + 2]
     return arena[o:o + rows * cols].reshape((rows, cols))
 
 
 @njit(cache=True, nogil=True)
-def arena_step(arena, layout, cnt, ref_win, y_meas, p_out_kpa):
+def arena_step(arena, ints, ref_win, y_meas, p_out_kpa):
     """``controller_step`` on the state of ``controller.allocate_arena`` (views carved
     here, in ``ARENA_ORDER``: nothing is copied)."""
+    cnt = ints[:N_CNT]
+    layout = ints
     return controller_step(_view1(arena, layout, A_CFG), _view1(arena, layout, A_FST), cnt,
                            _view1(arena, layout, A_W), _view2(arena, layout, A_P),
                            _view1(arena, layout, A_HP), _view2(arena, layout, A_WORK),

@@ -16,7 +16,17 @@ import math
 import numpy as np
 from numba import njit
 
-from edge.control.kernel import A_FST, A_W, S_PIN, S_UBAR, S_UFB, S_UFF, _view1, arena_step
+from edge.control.kernel import (
+    A_FST,
+    A_W,
+    N_CNT,
+    S_PIN,
+    S_UBAR,
+    S_UFB,
+    S_UFF,
+    _view1,
+    arena_step,
+)
 from edge.control.rls import CNT_REJECT_DEN, CNT_REJECT_NONFINITE
 from edge.hardware.base import R_ANGLE, R_P_OUT
 from edge.runtime.reference_buffer import _window
@@ -39,9 +49,9 @@ UNDERRUN = 4    # reference missing for longer than the timeout
 DIVERGED = 5    # stepped (out set), but the readout is non-finite, too large or an update rejected
 SENSOR_BASE = 16
 
-# loop_state: what the loop carries between cycles for the checks.
-LS_RLS_BAD = 0
-N_LOOP_STATE = 1
+# lv (float64), the loop's own values: the outputs to write, what the divergence check
+# carries between cycles, then the reference window [y^d_k .. y^d_{k+delta}].
+LV_OUT_ACT, LV_OUT_RES, LV_RLS_BAD, LV_WINDOW = 0, 1, 2, 3
 
 RUNNING, ARMED = int(State.RUNNING), int(State.ARMED)
 
@@ -58,41 +68,40 @@ def max_abs(w: np.ndarray) -> float:
 
 
 @njit(cache=True)
-def control_cycle(limits, track, loop_state, state, fault, uses_pressure, readings,
-                  ref_values, ref_index, ref_end, ref_highest, k_ref, window, weight_limit,
-                  arena, layout, cnt, out, row, cycle, t_s, lateness_us, overruns, t_wall_s,
-                  rx_index, rx_wall_s) -> int:
+def control_cycle(checks, state, fault, uses_pressure, readings, ref_values, ref_index,
+                  ref_end, ref_highest, k_ref, lv, weight_limit, arena, ints, row, cycle,
+                  t_s, lateness_us, overruns, t_wall_s, rx_index, rx_wall_s) -> int:
     """Sensor checks (ARMED, RUNNING), then, RUNNING, one controller step on the window
     ``[k_ref, k_ref + delta]`` of the reference ring (controller state as
-    ``controller.allocate_arena`` lays it out); ``out`` = ``[actuator_kpa,
-    reservoir_kpa]`` to write; the cycle's telemetry ``row`` filled (its compute time
-    is left for the loop). Returns one of the codes above.
+    ``controller.allocate_arena`` lays it out); ``lv[:2]`` = the actuator and reservoir
+    commands to write (kPa); the cycle's telemetry ``row`` filled (its compute time is
+    left for the loop). Returns one of the codes above.
 
     Runs with the GIL held: the bridge thread puts reference chunks into the same ring.
     """
     angle, p_out = readings[R_ANGLE], readings[R_P_OUT]
-    code = _decide(limits, track, loop_state, state, uses_pressure, angle, p_out, ref_values,
-                   ref_index, ref_end, k_ref, window, weight_limit, arena, layout, cnt, out)
+    window = lv[LV_WINDOW:]
+    code = _decide(checks, state, uses_pressure, angle, p_out, ref_values, ref_index, ref_end,
+                   k_ref, lv, window, weight_limit, arena, ints)
     if code == STEPPED or code == DIVERGED:
         k_ref += 1
     level = ref_highest - k_ref + 1 if ref_highest >= k_ref else 0
-    fst = _view1(arena, layout, A_FST)
-    fill_row(row, cycle, t_s, k_ref, window[0], angle, fst[S_UFF], fst[S_UFB], out[0], out[1],
-             p_out, state, fault, cnt, lateness_us, math.nan, overruns, level, t_wall_s,
-             rx_index, rx_wall_s)
+    fst = _view1(arena, ints, A_FST)
+    fill_row(row, cycle, t_s, k_ref, window[0], angle, fst[S_UFF], fst[S_UFB],
+             lv[LV_OUT_ACT], lv[LV_OUT_RES], p_out, state, fault, ints[:N_CNT], lateness_us,
+             math.nan, overruns, level, t_wall_s, rx_index, rx_wall_s)
     return code
 
 
 @njit(cache=True, inline="always")
-def _decide(limits, track, loop_state, state, uses_pressure, angle_deg, p_out_kpa,
-            ref_values, ref_index, ref_end, k_ref, window, weight_limit, arena, layout, cnt,
-            out) -> int:
-    safe = limits[L_SAFE_KPA]
-    out[0] = safe
-    out[1] = safe
+def _decide(checks, state, uses_pressure, angle_deg, p_out_kpa, ref_values, ref_index,
+            ref_end, k_ref, lv, window, weight_limit, arena, ints) -> int:
+    safe = checks[L_SAFE_KPA]
+    lv[LV_OUT_ACT] = safe
+    lv[LV_OUT_RES] = safe
     if state != RUNNING and state != ARMED:
         return IDLE
-    code = sensor_check(limits, track, angle_deg, p_out_kpa, uses_pressure)
+    code = sensor_check(checks, angle_deg, p_out_kpa, uses_pressure)
     if code != SENSOR_OK:
         return SENSOR_BASE + code
     if state != RUNNING:
@@ -100,23 +109,23 @@ def _decide(limits, track, loop_state, state, uses_pressure, angle_deg, p_out_kp
     if ref_end >= 0 and k_ref >= ref_end:
         return FINISHED
     if not _window(ref_values, ref_index, k_ref, window.shape[0], ref_end, window):
-        track[T_UNDERRUN] += 1.0
-        if track[T_UNDERRUN] > limits[L_UNDERRUN]:
+        checks[T_UNDERRUN] += 1.0
+        if checks[T_UNDERRUN] > checks[L_UNDERRUN]:
             return UNDERRUN
-        fst = _view1(arena, layout, A_FST)
-        out[0] = fst[S_UBAR]
+        fst = _view1(arena, ints, A_FST)
+        lv[LV_OUT_ACT] = fst[S_UBAR]
         if uses_pressure:
-            out[1] = fst[S_PIN]
+            lv[LV_OUT_RES] = fst[S_PIN]
         return HOLD
-    track[T_UNDERRUN] = 0.0
-    u = arena_step(arena, layout, cnt, window, angle_deg, p_out_kpa)
-    fst = _view1(arena, layout, A_FST)
-    w = _view1(arena, layout, A_W)
-    out[0] = u
+    checks[T_UNDERRUN] = 0.0
+    u = arena_step(arena, ints, window, angle_deg, p_out_kpa)
+    fst = _view1(arena, ints, A_FST)
+    lv[LV_OUT_ACT] = u
     if uses_pressure:
-        out[1] = fst[S_PIN]
+        lv[LV_OUT_RES] = fst[S_PIN]
+    cnt = ints[:N_CNT]
     bad = cnt[CNT_REJECT_DEN] + cnt[CNT_REJECT_NONFINITE]
-    if bad != loop_state[LS_RLS_BAD] or not max_abs(w) <= weight_limit:
-        loop_state[LS_RLS_BAD] = bad
+    if bad != lv[LV_RLS_BAD] or not max_abs(_view1(arena, ints, A_W)) <= weight_limit:
+        lv[LV_RLS_BAD] = bad
         return DIVERGED
     return STEPPED

@@ -22,8 +22,10 @@ from edge.runtime.control_cycle import (
     DIVERGED,
     FINISHED,
     HOLD,
-    LS_RLS_BAD,
-    N_LOOP_STATE,
+    LV_OUT_ACT,
+    LV_OUT_RES,
+    LV_RLS_BAD,
+    LV_WINDOW,
     SENSOR_BASE,
     STEPPED,
     UNDERRUN,
@@ -72,9 +74,10 @@ class ControlLoop:
         self.safe_kpa = cfg["supervisor"]["safe_pressure_kpa"]
         self.rls_policy = cfg["supervisor"]["rls_policy"]
         self.weight_limit = float(cfg["supervisor"]["rls_weight_limit"])
-        self.window = np.zeros(cfg["controller"]["lookahead"] + 1)
-        self._out = np.zeros(2)  # [actuator_kpa, reservoir_kpa] to write this cycle
-        self._loop_state = np.zeros(N_LOOP_STATE)
+        # The compiled cycle's values (control_cycle.LV_*): views for Python.
+        self._lv = np.zeros(LV_WINDOW + cfg["controller"]["lookahead"] + 1)
+        self._out = self._lv[LV_OUT_ACT:LV_OUT_RES + 1]  # [actuator, reservoir] kPa
+        self.window = self._lv[LV_WINDOW:]
         self.lateness = Histogram()
         self.compute = Histogram()
         self.plant = Histogram()  # hw.advance(): a simulated plant's period, after compute
@@ -108,9 +111,6 @@ class ControlLoop:
     @ctrl.setter
     def ctrl(self, controller: Controller) -> None:
         self._ctrl = controller
-        self._ctrl_args = (controller.arena, controller.layout, controller.arrays["cnt"])
-        self._fst = controller.arrays["fst"]
-        self._cnt = controller.arrays["cnt"]
         self._uses_pressure = controller.config.method == "prc"
 
     # ---- run control (called between cycles, on the loop's thread) -------------------
@@ -120,7 +120,7 @@ class ControlLoop:
             self.ctrl = self.make_controller()
             self.ref.clear()
             self.k_ref = 0
-            self._loop_state[LS_RLS_BAD] = 0.0
+            self._lv[LV_RLS_BAD] = 0.0
             if self.source is not None:
                 self.source.next = 0
         return err
@@ -147,12 +147,12 @@ class ControlLoop:
             self.source.fill(ref, self.k_ref)
         ref.consumed = self.k_ref
         row = tel.next_row()
-        code = control_cycle(sup.limits, sup.track, self._loop_state, int(sup.state),
-                             int(sup.fault), self._uses_pressure, r, ref.values, ref.index,
-                             ref.end, ref.highest, self.k_ref, self.window, self.weight_limit,
-                             *self._ctrl_args, out, row, self.cycles,
-                             self.cycles * self.period_s, lateness_us, self.overruns,
-                             t_wall_s, self.ref_rx_index, self.ref_rx_wall_s)
+        ctrl = self._ctrl
+        code = control_cycle(sup.checks, int(sup.state), int(sup.fault), self._uses_pressure,
+                             r, ref.values, ref.index, ref.end, ref.highest, self.k_ref,
+                             self._lv, self.weight_limit, ctrl.arena, ctrl.ints, row,
+                             self.cycles, self.cycles * self.period_s, lateness_us,
+                             self.overruns, t_wall_s, self.ref_rx_index, self.ref_rx_wall_s)
         if code == STEPPED:
             self.k_ref += 1
         elif code > HOLD:
@@ -203,7 +203,7 @@ class ControlLoop:
                 self.rls_resets += 1
                 self._event("RLS diverged: readout reset (policy reset)")
             else:
-                bad = int(self._loop_state[LS_RLS_BAD])
+                bad = int(self._lv[LV_RLS_BAD])
                 sup.trip(Fault.RLS_DIVERGED, f"RLS diverged: {bad} rejected updates, "
                                              f"max |w| {max_abs(ctrl.arrays['w']):.3g}")
 

@@ -20,22 +20,21 @@ from numba import njit
 
 from edge.hardware.base import R_ANGLE, R_P_OUT
 
-# limits: read-only float64 parameters of the compiled checks.
+# checks (float64): the limits of the compiled checks (L_*), then what they carry from
+# cycle to cycle (T_*).
 L_ANGLE_MIN, L_ANGLE_MAX, L_P_MIN, L_P_MAX, L_STUCK, L_UNDERRUN, L_SAFE_KPA = range(7)
-N_LIM = 7
-# track: what the checks carry from cycle to cycle.
-T_STUCK, T_STUCK_P, T_LAST_ANGLE, T_LAST_P, T_UNDERRUN = range(5)
-N_TRACK = 5
+T_STUCK, T_STUCK_P, T_LAST_ANGLE, T_LAST_P, T_UNDERRUN = range(7, 12)
+N_CHECKS = 12
 # sensor_check results.
 SENSOR_OK, BAD_ANGLE_NONFINITE, BAD_P_NONFINITE, BAD_ANGLE_RANGE, BAD_P_RANGE = range(5)
 BAD_ANGLE_STUCK, BAD_P_STUCK = 5, 6
 
 
 @njit(cache=True, nogil=True)
-def sensor_check(limits, track, angle, p_out, uses_pressure) -> int:
+def sensor_check(checks, angle, p_out, uses_pressure) -> int:
     """Plausibility of one reading: ``SENSOR_OK`` or the first ``BAD_*`` found.
 
-    Non-finite, then out of range, then unchanged for ``limits[L_STUCK]`` cycles (0: not
+    Non-finite, then out of range, then unchanged for ``checks[L_STUCK]`` cycles (0: not
     checked); the reservoir pressure only when ``uses_pressure``. The last values are
     remembered only from plausible readings.
     """
@@ -43,20 +42,20 @@ def sensor_check(limits, track, angle, p_out, uses_pressure) -> int:
         return BAD_ANGLE_NONFINITE
     if uses_pressure and not math.isfinite(p_out):
         return BAD_P_NONFINITE
-    if not limits[L_ANGLE_MIN] <= angle <= limits[L_ANGLE_MAX]:
+    if not checks[L_ANGLE_MIN] <= angle <= checks[L_ANGLE_MAX]:
         return BAD_ANGLE_RANGE
-    if uses_pressure and not limits[L_P_MIN] <= p_out <= limits[L_P_MAX]:
+    if uses_pressure and not checks[L_P_MIN] <= p_out <= checks[L_P_MAX]:
         return BAD_P_RANGE
-    if limits[L_STUCK] > 0.0:
-        track[T_STUCK] = track[T_STUCK] + 1.0 if angle == track[T_LAST_ANGLE] else 0.0
-        same_p = uses_pressure and p_out == track[T_LAST_P]
-        track[T_STUCK_P] = track[T_STUCK_P] + 1.0 if same_p else 0.0
-        if track[T_STUCK] >= limits[L_STUCK]:
+    if checks[L_STUCK] > 0.0:
+        checks[T_STUCK] = checks[T_STUCK] + 1.0 if angle == checks[T_LAST_ANGLE] else 0.0
+        same_p = uses_pressure and p_out == checks[T_LAST_P]
+        checks[T_STUCK_P] = checks[T_STUCK_P] + 1.0 if same_p else 0.0
+        if checks[T_STUCK] >= checks[L_STUCK]:
             return BAD_ANGLE_STUCK
-        if track[T_STUCK_P] >= limits[L_STUCK]:
+        if checks[T_STUCK_P] >= checks[L_STUCK]:
             return BAD_P_STUCK
-    track[T_LAST_ANGLE] = angle
-    track[T_LAST_P] = p_out
+    checks[T_LAST_ANGLE] = angle
+    checks[T_LAST_P] = p_out
     return SENSOR_OK
 
 
@@ -105,23 +104,22 @@ class Supervisor:
         self.faults_total = 0
         self.cycle = 0
         # The per-cycle checks run compiled (``sensor_check``, and the loop's
-        # ``control_cycle``) on these two arrays.
-        self.limits = np.zeros(N_LIM)
-        self.limits[L_ANGLE_MIN], self.limits[L_ANGLE_MAX] = self.angle_min, self.angle_max
-        self.limits[L_P_MIN], self.limits[L_P_MAX] = self.p_min, self.p_max
-        self.limits[L_STUCK], self.limits[L_UNDERRUN] = self.stuck_limit, self.underrun_limit
-        self.limits[L_SAFE_KPA] = cfg["safe_pressure_kpa"]
-        self.track = np.zeros(N_TRACK)
-        self.track[T_LAST_ANGLE] = self.track[T_LAST_P] = math.nan
+        # ``control_cycle``) on this one array.
+        self.checks = np.zeros(N_CHECKS)
+        self.checks[L_ANGLE_MIN], self.checks[L_ANGLE_MAX] = self.angle_min, self.angle_max
+        self.checks[L_P_MIN], self.checks[L_P_MAX] = self.p_min, self.p_max
+        self.checks[L_STUCK], self.checks[L_UNDERRUN] = self.stuck_limit, self.underrun_limit
+        self.checks[L_SAFE_KPA] = cfg["safe_pressure_kpa"]
+        self.checks[T_LAST_ANGLE] = self.checks[T_LAST_P] = math.nan
 
     @property
     def underrun_cycles(self) -> int:
         """Cycles in a row without a reference sample (while RUNNING)."""
-        return int(self.track[T_UNDERRUN])
+        return int(self.checks[T_UNDERRUN])
 
     @underrun_cycles.setter
     def underrun_cycles(self, n: int) -> None:
-        self.track[T_UNDERRUN] = n
+        self.checks[T_UNDERRUN] = n
 
     # ---- transitions -----------------------------------------------------------------
     def arm(self) -> str | None:
@@ -153,7 +151,7 @@ class Supervisor:
         self.state = State.VENTED
         self.fault = Fault.NONE
         self.fault_detail = ""
-        self.track[T_STUCK] = self.track[T_STUCK_P] = self.track[T_UNDERRUN] = 0.0
+        self.checks[T_STUCK] = self.checks[T_STUCK_P] = self.checks[T_UNDERRUN] = 0.0
         return None
 
     def trip(self, fault: Fault, detail: str) -> None:
@@ -184,7 +182,7 @@ class Supervisor:
     # ---- per-cycle checks ------------------------------------------------------------
     def check_sensors(self, readings, uses_pressure: bool) -> bool:
         """Plausibility of the sensors; False (and a latched fault) when implausible."""
-        code = sensor_check(self.limits, self.track, readings[R_ANGLE], readings[R_P_OUT],
+        code = sensor_check(self.checks, readings[R_ANGLE], readings[R_P_OUT],
                             uses_pressure)
         if code == SENSOR_OK:
             return True
@@ -205,18 +203,18 @@ class Supervisor:
                                           f"[{self.p_min:g}, {self.p_max:g}]")
         elif code == BAD_ANGLE_STUCK:
             self.trip(Fault.SENSOR_STUCK, f"bend angle unchanged for "
-                                          f"{int(self.track[T_STUCK])} cycles ({angle:.6g} deg)")
+                                          f"{int(self.checks[T_STUCK])} cycles ({angle:.6g} deg)")
         else:
             self.trip(Fault.SENSOR_STUCK, f"reservoir pressure unchanged for "
-                                          f"{int(self.track[T_STUCK_P])} cycles "
+                                          f"{int(self.checks[T_STUCK_P])} cycles "
                                           f"({p_out:.6g} kPa)")
 
     def note_reference(self, available: bool) -> bool:
         """Count underrun cycles while RUNNING; False (fault) once past the timeout."""
         if available:
-            self.track[T_UNDERRUN] = 0.0
+            self.checks[T_UNDERRUN] = 0.0
             return True
-        self.track[T_UNDERRUN] += 1.0
+        self.checks[T_UNDERRUN] += 1.0
         if self.underrun_cycles > self.underrun_limit:
             self.trip_underrun()
             return False
