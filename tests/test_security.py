@@ -377,8 +377,13 @@ def test_host_runs_the_edge_and_the_logger_records_it(pki, edge):
     assert status["references_accepted"] == before["references_accepted"] + 1
     run = rows[rows[:, F["state"]] == State.RUNNING]
     assert run.shape[0] > 0.9 * n
-    # The reference arrived (the first RUNNING row may still show the pre-start value).
-    assert np.count_nonzero(run[:, F["ref_deg"]] == 20.0) >= run.shape[0] - 1
+    # The reference arrived: every row that had samples in the buffer tracked 20 deg. The
+    # start command can overtake the chunk (a query and a put take different paths to the
+    # loop): the loop then holds its vented command for those first few cycles (and the
+    # last step, having used the last sample, leaves none).
+    fed = run[:, F["ref_level"]] > 0
+    assert np.all(run[fed, F["ref_deg"]] == 20.0)
+    assert np.count_nonzero(~fed) <= 10
     assert np.all(np.diff(rows[:, F["cycle"]]) == 1), "telemetry batches were lost"
     assert any(s["references_accepted"] == before["references_accepted"] + 1 for s in statuses)
     assert edge.command("disarm")["state"] == "VENTED"

@@ -105,6 +105,7 @@ class EdgeApp:
             self.bridge = ZenohBridge(self)
         self.ready_s = math.nan
         self.warnings: list[str] = []
+        self._scratch: ControlLoop | None = None  # warm_up's scratch loop, then the shadow
 
     def _on_signal(self, signum, _frame) -> None:
         self.loop.stop_requested = True
@@ -126,8 +127,11 @@ class EdgeApp:
 
         max_abs(window)
         spin_until(0)
-        # The loop's compiled cycle, on a scratch loop (simulated plant, never the device).
-        self._scratch_loop(TelemetryRing(256)).cycle()
+        # The loop's compiled cycle, on a scratch loop (simulated plant, never the device),
+        # which then serves as the shadow loop when prewarm is on.
+        self._scratch = self._scratch_loop(TelemetryRing(256))
+        for _ in range(self.ctrl_config.lookahead + 10):
+            self._scratch.cycle()
 
     def run(self) -> int:
         self.stop_signal = ""
@@ -198,9 +202,11 @@ class EdgeApp:
 
     def _shadow_loop(self) -> ControlLoop:
         """An independent loop on scratch simulated hardware, for cache warming."""
-        shadow = self._scratch_loop(TelemetryRing(256))
-        for _ in range(self.ctrl_config.lookahead + 10):
-            shadow.cycle()
+        shadow = self._scratch
+        if shadow is None:
+            shadow = self._scratch_loop(TelemetryRing(256))
+            for _ in range(self.ctrl_config.lookahead + 10):
+                shadow.cycle()
         return shadow
 
     def _install_watchdog(self) -> None:
