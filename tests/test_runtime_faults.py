@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from edge.control.controller import Controller
 from edge.runtime.app import EdgeApp
 from edge.runtime.supervisor import Fault, State
 from edge.runtime.telemetry import F
@@ -128,6 +129,17 @@ def test_rls_divergence_follows_the_configured_policy(policy):
         assert loop.sup.state == State.RUNNING and loop.rls_resets >= 1
         assert np.all(np.isfinite(loop.ctrl.arrays["P"]))
         assert "readout reset" in " ".join(loop.events)
+
+
+def test_a_controller_switched_in_after_a_readout_reset_does_not_count_as_diverged():
+    app = make_app(supervisor={"rls_policy": "reset"})
+    loop = run_cycles(app, 200)
+    loop.ctrl.arrays["w"][:] = math.nan  # diverge once: the readout is reset
+    run_cycles(app, 5)
+    assert loop.rls_resets == 1
+    loop.ctrl = Controller(loop.ctrl.config)  # as the bridge's set_controller does
+    run_cycles(app, 100)
+    assert loop.sup.state == State.RUNNING and loop.rls_resets == 1
 
 
 def test_a_burst_of_overruns_faults_after_the_threshold():

@@ -62,7 +62,6 @@ class ControlLoop:
         self.cfg = cfg
         self.hw = hardware
         self.make_controller = make_controller
-        self.ctrl = make_controller()
         self.sup = supervisor
         self.ref = reference
         self.tel = telemetry
@@ -78,6 +77,7 @@ class ControlLoop:
         self._lv = np.zeros(LV_WINDOW + cfg["controller"]["lookahead"] + 1)
         self._out = self._lv[LV_OUT_ACT:LV_OUT_RES + 1]  # [actuator, reservoir] kPa
         self.window = self._lv[LV_WINDOW:]
+        self.ctrl = make_controller()
         self.lateness = Histogram()
         self.compute = Histogram()
         self.plant = Histogram()  # hw.advance(): a simulated plant's period, after compute
@@ -112,6 +112,7 @@ class ControlLoop:
     def ctrl(self, controller: Controller) -> None:
         self._ctrl = controller
         self._uses_pressure = controller.config.method == "prc"
+        self._lv[LV_RLS_BAD] = 0.0  # the divergence check counts this readout's rejections
 
     # ---- run control (called between cycles, on the loop's thread) -------------------
     def arm(self) -> str | None:
@@ -120,7 +121,6 @@ class ControlLoop:
             self.ctrl = self.make_controller()
             self.ref.clear()
             self.k_ref = 0
-            self._lv[LV_RLS_BAD] = 0.0
             if self.source is not None:
                 self.source.next = 0
         return err
