@@ -217,11 +217,10 @@ def arena_step(arena, ints, ref_win, y_meas, p_out_kpa):
     """``controller_step`` on the state of ``controller.allocate_arena`` (views carved
     here, in ``ARENA_ORDER``: nothing is copied)."""
     cnt = ints[:N_CNT]
-    layout = ints
-    return controller_step(_view1(arena, layout, A_CFG), _view1(arena, layout, A_FST), cnt,
-                           _view1(arena, layout, A_W), _view2(arena, layout, A_P),
-                           _view1(arena, layout, A_HP), _view2(arena, layout, A_WORK),
-                           _view2(arena, layout, A_XH), _view1(arena, layout, A_X2),
-                           _view1(arena, layout, A_YH), _view1(arena, layout, A_UH),
-                           _view2(arena, layout, A_WRT), _view1(arena, layout, A_WIN),
-                           _view1(arena, layout, A_PRE), ref_win, y_meas, p_out_kpa)
+    return controller_step(_view1(arena, ints, A_CFG), _view1(arena, ints, A_FST), cnt,
+                           _view1(arena, ints, A_W), _view2(arena, ints, A_P),
+                           _view1(arena, ints, A_HP), _view2(arena, ints, A_WORK),
+                           _view2(arena, ints, A_XH), _view1(arena, ints, A_X2),
+                           _view1(arena, ints, A_YH), _view1(arena, ints, A_UH),
+                           _view2(arena, ints, A_WRT), _view1(arena, ints, A_WIN),
+                           _view1(arena, ints, A_PRE), ref_win, y_meas, p_out_kpa)

@@ -9,7 +9,7 @@ Where the physics runs: on hardware the plant moves between two samples and ``re
 an ADC read. Here the loop calls ``advance()`` after each cycle (once the valves are
 written and the cycle's compute time taken), which integrates the coming period then, in
 the idle part of the period; ``read()`` integrates it itself when nobody did. The numbers
-are the same either way (``tests/test_runtime_faults.py``); only where the ~3-6 us of
+are the same either way (``tests/test_cycle_paths.py``); only where the ~3-6 us of
 integration falls differs, and ``bench loop`` reports it apart (``plant_us``).
 
 Faults for tests are injected through the configuration
@@ -128,8 +128,8 @@ class SimHardware(Hardware):
         # Two reading buffers, swapped by read(): advance() fills the one read() hands out
         # next, so the readings of the current cycle stay untouched until then.
         self._next = np.full(4, math.nan)
-        self._args = {id(a): (*self._a, *self._r, self._cmd, a)
-                      for a in (self.readings, self._next)}
+        self._next_args = (*self._a, *self._r, self._cmd, self._next)  # sim_read into it
+        self._spare_args = (*self._a, *self._r, self._cmd, self.readings)
         self._ahead = False
         self._last_angle = 0.0
         # Compile (or load from the cache) the plant kernels now, not in the first cycle.
@@ -150,16 +150,17 @@ class SimHardware(Hardware):
         """Integrate the coming period now, with the commands just written (idempotent
         until the next ``read()``, which returns its readings)."""
         if not self._ahead and self.state in (Lifecycle.INACTIVE, Lifecycle.ACTIVE):
-            sim_read(*self._args[id(self._next)])
+            sim_read(*self._next_args)
             self._ahead = True
 
     def _read(self, out: np.ndarray) -> None:
         # ``out`` is ``readings``: it becomes the spare, and the buffer advance() (or this
         # call) integrated into becomes ``readings``, which the base class returns.
         if not self._ahead:
-            sim_read(*self._args[id(self._next)])
+            sim_read(*self._next_args)
         self._ahead = False
         self.readings, self._next = self._next, out
+        self._next_args, self._spare_args = self._spare_args, self._next_args
         new = self.readings
         self.t_s += self.period_s
         self.cycles += 1

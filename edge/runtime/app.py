@@ -112,23 +112,14 @@ class EdgeApp:
         self.stop_signal = signal.Signals(signum).name
 
     def warm_up(self) -> None:
-        """Compile or load every kernel before READY, off the real hardware."""
-        import numpy as np
-
-        c = Controller(self.ctrl_config)
-        window = np.full(self.ctrl_config.lookahead + 1, 20.0)
-        for _ in range(self.ctrl_config.lookahead + 2):
-            c.step(window, 20.0, 150.0)
-        buf = ReferenceBuffer(self.cfg["reference"]["buffer_samples"])
-        buf.put(0, window)
-        buf.window(0, window)
+        """Compile or load every kernel before READY, off the real hardware: the loop's
+        cycle on a scratch loop (simulated plant, never the device), which then serves as
+        the shadow loop when prewarm is on."""
         from edge.runtime.clock import spin_until
         from edge.runtime.control_cycle import max_abs
 
-        max_abs(window)
+        max_abs(self.loop.window)  # for the divergence message
         spin_until(0)
-        # The loop's compiled cycle, on a scratch loop (simulated plant, never the device),
-        # which then serves as the shadow loop when prewarm is on.
         self._scratch = self._scratch_loop(TelemetryRing(256))
         for _ in range(self.ctrl_config.lookahead + 10):
             self._scratch.cycle()
@@ -157,7 +148,7 @@ class EdgeApp:
                     self.log(f"warning: {w}")
             self.hw.activate()
             if loop_cfg["prewarm"]:
-                self.loop.enable_prewarm(self._shadow_loop())
+                self.loop.enable_prewarm(self._scratch)
                 self.loop.prewarm_lead_s = loop_cfg["prewarm_lead_us"] * 1e-6
             if self.loop.source is not None:
                 self.loop.arm()
@@ -198,15 +189,6 @@ class EdgeApp:
         shadow.source = SineSource(0.1, 20.0, 30.0, self.period_s, -1)
         shadow.arm()
         shadow.start()
-        return shadow
-
-    def _shadow_loop(self) -> ControlLoop:
-        """An independent loop on scratch simulated hardware, for cache warming."""
-        shadow = self._scratch
-        if shadow is None:
-            shadow = self._scratch_loop(TelemetryRing(256))
-            for _ in range(self.ctrl_config.lookahead + 10):
-                shadow.cycle()
         return shadow
 
     def _install_watchdog(self) -> None:

@@ -1,7 +1,8 @@
 """The compiled middle of a cycle: supervise the reading, fetch the reference, step.
 
-``ControlLoop.cycle()`` is read -> ``control_cycle`` -> write -> record. Everything between
-the sensor read and the valve write that runs every period is one compiled call here, so
+``ControlLoop.cycle()`` is read -> ``control_cycle`` -> write. Everything between the
+sensor read and the valve write that runs every period, and the telemetry row, is one
+compiled call here, so
 that the common cycle costs one dispatch instead of some hundred interpreted operations
 (which also find cold caches after each sleep: a 5 ms sleep made the interpreted cycle
 take 3-4x its back-to-back time on this VM). The rare outcomes (a fault, the end of the
@@ -29,7 +30,7 @@ from edge.control.kernel import (
 )
 from edge.control.rls import CNT_REJECT_DEN, CNT_REJECT_NONFINITE
 from edge.hardware.base import R_ANGLE, R_P_OUT
-from edge.runtime.reference_buffer import _window
+from edge.runtime.reference_buffer import _window, available, finished
 from edge.runtime.supervisor import (
     L_SAFE_KPA,
     L_UNDERRUN,
@@ -85,7 +86,7 @@ def control_cycle(checks, state, fault, uses_pressure, readings, ref_values, ref
                    k_ref, lv, window, weight_limit, arena, ints)
     if code == STEPPED or code == DIVERGED:
         k_ref += 1
-    level = ref_highest - k_ref + 1 if ref_highest >= k_ref else 0
+    level = available(ref_highest, k_ref)
     fst = _view1(arena, ints, A_FST)
     fill_row(row, cycle, t_s, k_ref, window[0], angle, fst[S_UFF], fst[S_UFB],
              lv[LV_OUT_ACT], lv[LV_OUT_RES], p_out, state, fault, ints[:N_CNT], lateness_us,
@@ -99,14 +100,14 @@ def _decide(checks, state, uses_pressure, angle_deg, p_out_kpa, ref_values, ref_
     safe = checks[L_SAFE_KPA]
     lv[LV_OUT_ACT] = safe
     lv[LV_OUT_RES] = safe
-    if state != RUNNING and state != ARMED:
-        return IDLE
+    if state != RUNNING and state != ARMED:  # sensors are checked whenever the actuator
+        return IDLE                          # may be pressurised
     code = sensor_check(checks, angle_deg, p_out_kpa, uses_pressure)
     if code != SENSOR_OK:
         return SENSOR_BASE + code
     if state != RUNNING:
         return IDLE
-    if ref_end >= 0 and k_ref >= ref_end:
+    if finished(ref_end, k_ref):
         return FINISHED
     if not _window(ref_values, ref_index, k_ref, window.shape[0], ref_end, window):
         checks[T_UNDERRUN] += 1.0

@@ -47,6 +47,18 @@ def _put(values, index, start, samples, lowest) -> int:
     return written
 
 
+@njit(cache=True, nogil=True)
+def available(highest: int, k: int) -> int:
+    """Samples available from index ``k`` on, given the highest index received."""
+    return highest - k + 1 if highest >= k else 0
+
+
+@njit(cache=True, nogil=True)
+def finished(end: int, k: int) -> bool:
+    """Step ``k`` is past the end of a finite reference (``end`` >= 0)."""
+    return end >= 0 and k >= end
+
+
 class ReferenceBuffer:
     """Reference samples by index, bounded to ``capacity`` samples.
 
@@ -100,13 +112,11 @@ class ReferenceBuffer:
 
     def level(self, k: int) -> int:
         """Samples available from index k on (contiguous), capped at the ring size."""
-        if self.highest < k:
-            return 0
-        return int(self.highest - k + 1)
+        return available(self.highest, k)
 
     def finished(self, k: int) -> bool:
         """True once step k is past the end of a finite reference."""
-        return self.end >= 0 and k >= self.end
+        return finished(self.end, k)
 
 
 def parse_local_source(spec: str, period_s: float):

@@ -18,8 +18,6 @@ from enum import IntEnum
 import numpy as np
 from numba import njit
 
-from edge.hardware.base import R_ANGLE, R_P_OUT
-
 # checks (float64): the limits of the compiled checks (L_*), then what they carry from
 # cycle to cycle (T_*).
 L_ANGLE_MIN, L_ANGLE_MAX, L_P_MIN, L_P_MAX, L_STUCK, L_UNDERRUN, L_SAFE_KPA = range(7)
@@ -174,21 +172,7 @@ class Supervisor:
     def driving(self) -> bool:
         return self.state == State.RUNNING
 
-    @property
-    def watching(self) -> bool:
-        """Sensor checks run while ARMED or RUNNING (the actuator may be pressurised)."""
-        return self.state in (State.ARMED, State.RUNNING)
-
     # ---- per-cycle checks ------------------------------------------------------------
-    def check_sensors(self, readings, uses_pressure: bool) -> bool:
-        """Plausibility of the sensors; False (and a latched fault) when implausible."""
-        code = sensor_check(self.checks, readings[R_ANGLE], readings[R_P_OUT],
-                            uses_pressure)
-        if code == SENSOR_OK:
-            return True
-        self.trip_sensor(code, readings[R_ANGLE], readings[R_P_OUT])
-        return False
-
     def trip_sensor(self, code: int, angle: float, p_out: float) -> None:
         """Latch the fault ``sensor_check`` returned ``code`` for, with its reading."""
         if code == BAD_ANGLE_NONFINITE:
@@ -208,17 +192,6 @@ class Supervisor:
             self.trip(Fault.SENSOR_STUCK, f"reservoir pressure unchanged for "
                                           f"{int(self.checks[T_STUCK_P])} cycles "
                                           f"({p_out:.6g} kPa)")
-
-    def note_reference(self, available: bool) -> bool:
-        """Count underrun cycles while RUNNING; False (fault) once past the timeout."""
-        if available:
-            self.checks[T_UNDERRUN] = 0.0
-            return True
-        self.checks[T_UNDERRUN] += 1.0
-        if self.underrun_cycles > self.underrun_limit:
-            self.trip_underrun()
-            return False
-        return True
 
     def trip_underrun(self) -> None:
         self.trip(Fault.REFERENCE_UNDERRUN,
