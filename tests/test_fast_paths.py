@@ -1,7 +1,8 @@
 """Every fast path of the kernels equals a plain reference (issue 6: cost comparison).
 
 Paths: the column-form ``g = P phi`` (bitwise the one-row-at-a-time sum), the
-upper-triangle form for ``d >= SYMV_MIN_SIZE``, the eight-row ESN recurrence, the fused
+upper-triangle pass for ``d >= DEFER_MIN_SIZE`` (deferred update and gain in one sweep of
+one triangle, four rows at a time), the eight-row ESN recurrence, the fused
 two-reservoir update, the vectorisable tanh, and the whole controller at a size that takes
 the large-regressor path.
 """
@@ -21,11 +22,10 @@ from edge.control.reference import ReferenceController
 from edge.control.rls import (
     DEFER_MIN_SIZE,
     N_COUNTERS,
-    SYMV_MIN_SIZE,
     TRACE_RESCALE,
     TRACE_RESET,
+    gain_upper,
     matvec_columns,
-    matvec_upper,
     padded_size,
     rls_flush,
     rls_reset,
@@ -54,12 +54,35 @@ def test_column_form_is_bitwise_the_sequential_sum(d):
     np.testing.assert_array_equal(g, _sequential_columns(P, phi))
 
 
-@pytest.mark.parametrize("d", [1, 2, 7, SYMV_MIN_SIZE, 600])
-def test_upper_triangle_form_equals_the_product_and_reads_one_triangle(d):
+# Sizes around the four-row tiles: whole tiles, one to three rows left over, one tile.
+UPPER_SIZES = [1, 2, 3, 4, 5, 7, 8, 13, 100, 103, 600]
+
+
+@pytest.mark.parametrize("d", UPPER_SIZES)
+def test_upper_pass_with_nothing_pending_is_the_product_and_reads_one_triangle(d):
     P, phi, g = _spd(d, d), np.random.default_rng(2).normal(size=d), np.empty(d)
     expected = P @ phi
     P[np.tril_indices(d, -1)] = np.nan  # the strict lower triangle must never be read
-    matvec_upper(P, phi, g)
+    before = P.copy()
+    hp = np.zeros(d + 1)
+    gain_upper(P, hp, phi, g)
+    np.testing.assert_allclose(g, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+    np.testing.assert_array_equal(P, before)  # nothing pending: P bitwise unchanged
+
+
+@pytest.mark.parametrize("d", UPPER_SIZES)
+def test_upper_pass_applies_the_pending_update_then_multiplies(d):
+    rng = np.random.default_rng(3)
+    P, phi, h = _spd(d, d), rng.normal(size=d), 0.1 * rng.normal(size=d)
+    new_p = (P - np.outer(h, h)) / 0.99
+    P[np.tril_indices(d, -1)] = np.nan
+    hp, g = np.append(h, 1 / 0.99), np.empty(d)
+    gain_upper(P, hp, phi, g)
+    assert hp[d] == 0.0  # applied: nothing pending any more
+    upper = np.triu_indices(d)
+    np.testing.assert_allclose(P[upper], new_p[upper], rtol=1e-14, atol=1e-15)
+    assert np.all(np.isnan(P[np.tril_indices(d, -1)]))  # written only in the upper triangle
+    expected = new_p @ phi
     np.testing.assert_allclose(g, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
 
 
@@ -69,8 +92,8 @@ def _ridge_matrix(X: np.ndarray, lam: float, alpha: float) -> np.ndarray:
     return (X * weights[:, None]).T @ X + lam ** n * alpha * np.eye(d)
 
 
-# The deferred paths: over the whole of P (mid sizes) and over one triangle (large sizes).
-DEFERRED_SIZES = [DEFER_MIN_SIZE, DEFER_MIN_SIZE + 21, SYMV_MIN_SIZE + 10]
+# The deferred path: whole tiles (80), one row left over (101), two rows left over (462).
+DEFERRED_SIZES = [DEFER_MIN_SIZE, DEFER_MIN_SIZE + 21, 462]
 
 
 @pytest.mark.parametrize("d", DEFERRED_SIZES)
@@ -156,8 +179,7 @@ def _closed_loop(ctrl, n_steps: int, seed: int) -> np.ndarray:
 
 @pytest.mark.parametrize("method", ["esn", "esn2"])
 def test_large_reservoir_controller_equals_the_numpy_reference(method):
-    n = 600  # d = 650 >= SYMV_MIN_SIZE: the upper-triangle gain
-    assert n + 50 >= SYMV_MIN_SIZE
+    n = 600  # d = 650: a large regressor on the upper-triangle pass
     config = ControllerConfig(method=method, esn_size=n, esn_seed=2)
     w_r_t, w_in = esn_weights(n, 0.8, 1.0, np.random.RandomState(1234567 * 3))
     kernel = Controller(config, w_r_t, w_in)
@@ -200,7 +222,7 @@ def _large(d: int, alpha: float = 1.0):
 
 
 def test_deferred_update_never_reads_the_lower_triangle_and_flush_makes_p_whole():
-    d = SYMV_MIN_SIZE + 5
+    d = DEFER_MIN_SIZE + 7  # three rows beyond the last whole tile
     rng = np.random.default_rng(10)
     X, t = rng.normal(size=(40, d)), rng.normal(size=40)
     runs = []
@@ -261,9 +283,9 @@ def test_padded_rls_arrays_give_bitwise_the_unpadded_result(policy):
     np.testing.assert_array_equal(runs[0][1], runs[1][1])
 
 
-def test_deferred_whole_matrix_pass_is_bitwise_the_immediate_update():
+def test_deferred_pass_equals_the_immediate_update():
     # A regressor of DEFER_MIN_SIZE - 1 values takes the immediate update; the same data in
-    # arrays one longer (a zero pad, see the test above) takes the deferred pass.
+    # arrays one longer (a zero pad) takes the deferred upper-triangle pass.
     d = DEFER_MIN_SIZE - 1
     rng = np.random.default_rng(13)
     X, t = rng.normal(size=(200, d)), rng.normal(size=200)
@@ -278,6 +300,26 @@ def test_deferred_whole_matrix_pass_is_bitwise_the_immediate_update():
             rls_update(w, P, hp, phi, y, 0.99, 1.0, 1e-12, math.inf, TRACE_RESCALE, g, cnt, d)
         assert (hp[size] != 0.0) == (size >= DEFER_MIN_SIZE)  # pending only when deferred
         rls_flush(P, hp)
+        assert np.all(P[d:] == 0.0) and np.all(P[:, d:] == 0.0)  # the pad stays zero
         runs.append((w[:d].copy(), P[:d, :d].copy()))
+    np.testing.assert_allclose(runs[1][0], runs[0][0], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(runs[1][1], runs[0][1], rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("d", DEFERRED_SIZES)
+def test_reading_p_mid_run_changes_nothing_that_follows(d):
+    # rls_flush applies the pending update with the pass itself: a run whose P is read
+    # (flushed) after every step is bitwise the run that never reads it.
+    rng = np.random.default_rng(14)
+    X, t = rng.normal(size=(30, d)), rng.normal(size=30)
+    runs = []
+    for read_every_step in (False, True):
+        w, P, g, hp, cnt = _large(d)
+        for x, y in zip(X, t, strict=True):
+            rls_update(w, P, hp, x, y, 0.99, 1.0, 1e-12, math.inf, TRACE_RESCALE, g, cnt, len(w))
+            if read_every_step:
+                rls_flush(P, hp)
+        rls_flush(P, hp)
+        runs.append((w, P))
     np.testing.assert_array_equal(runs[0][0], runs[1][0])
     np.testing.assert_array_equal(runs[0][1], runs[1][1])

@@ -19,28 +19,23 @@ Safeguards (``../shared/notes/rls-and-kernels.md``):
 - trace(P) is bounded: above ``trace_max`` it is rescaled to ``trace_max`` (policy
   ``TRACE_RESCALE``) or P is reset to ``I / alpha`` (policy ``TRACE_RESET``).
 
-Speed (``prc-edge bench cost``; ``docs/cost.md``). One step is two passes over P: the
-gain ``g = P phi`` and the rank-1 update. Both are memory-bound for large regressors.
+Speed (``prc-edge bench cost``; ``docs/cost.md``). One step needs the gain ``g = P phi``
+and the rank-1 update of P.
 
-- ``g`` for ``d < SYMV_MIN_SIZE``: column form ``g += P[j] * phi[j]``, eight rows per pass
-  over ``g`` (the summation order of every ``g_i`` is still ``j = 0, 1, ...``).
-- ``g`` for ``d >= SYMV_MIN_SIZE``: symmetric product from the upper triangle only (half the
-  memory traffic; exact because P is exactly symmetric); the row sums use re-associated
-  (vectorised) additions, so ``g`` differs from the column form in the last bits.
-- the update for ``d < DEFER_MIN_SIZE`` (P in L1) rewrites the whole of P (both
-  triangles, the same products) at once.
-- the update for ``d >= DEFER_MIN_SIZE`` is *deferred* to the next step's gain: the step
-  keeps ``h`` and the factor ``1 / lambda`` in ``hp`` ("pending"), and the next gain pass
-  applies ``P[i, j] = (P[i, j] - h_i h_j) / lambda`` to each value just before it
-  multiplies it: one pass over P per step instead of two. Below ``SYMV_MIN_SIZE`` the pass
-  is the column form over the whole of P (``gain_deferred_full``; P's values and ``g``
-  bitwise those of the immediate update); from ``SYMV_MIN_SIZE`` it covers the upper
-  triangle only (``gain_deferred``): one read and one write of one triangle per step
-  instead of a read for the gain plus a read and a write of both triangles, about a third
-  of the memory traffic (``docs/cost.md``), and P's strict lower triangle is stale.
-  ``rls_flush`` applies what is pending and makes P whole, so a reader gets the exactly
-  symmetric P (``Controller.covariance``); ``rls_trace`` and the trace bound account for
-  the pending term in O(d).
+- ``d < DEFER_MIN_SIZE`` (P in L1): ``g`` in the column form ``g += P[j] * phi[j]``, eight
+  rows per pass over ``g`` (the summation order of every ``g_i`` is ``j = 0, 1, ...``),
+  then the update rewrites the whole of P (both triangles, the same products) at once.
+- ``d >= DEFER_MIN_SIZE``: the update is *deferred* to the next step's gain pass. The step
+  keeps ``h`` and the factor ``1 / lambda`` in ``hp`` ("pending"), and the next pass
+  (``gain_upper``) applies ``P[i, j] = (P[i, j] - h_i h_j) / lambda`` to each value of the
+  upper triangle just before it multiplies it, four rows at a time: one read and one write
+  of one triangle per step, instead of a read of P for the gain plus a read and a write of
+  P for the update. The row sums are re-associated (vectorised) and fused multiply-adds
+  are allowed, so ``g`` and P differ from the immediate update in the last bits (tests
+  bound the difference). P's strict lower triangle is stale: ``rls_flush`` applies what
+  is pending (with the pass itself, so bitwise what the next step would have used) and
+  makes P whole, so a reader gets the exactly symmetric P (``Controller.covariance``);
+  ``rls_trace`` and the trace bound account for the pending term in O(d).
 
 ``hp`` (length ``d + 1``): ``hp[:d]`` the pending ``h``, ``hp[d]`` its factor (0: nothing
 pending). All kernels work in place on preallocated arrays and allocate nothing.
@@ -74,12 +69,8 @@ COUNTER_NAMES = ("updates", "rejected_denominator", "rejected_nonfinite",
 TRACE_RESCALE = 0
 TRACE_RESET = 1
 
-#: Regressor size from which ``g = P phi`` reads one triangle of P (chosen by measurement:
-#: ``docs/cost.md``; below it the column form is faster).
-SYMV_MIN_SIZE = 450
-
-#: Regressor size from which the rank-1 update is deferred into the next gain pass (chosen
-#: by measurement, ``docs/cost.md``: below it P fits in L1 and two passes are as fast).
+#: Regressor size from which the rank-1 update is deferred into the next gain pass over the
+#: upper triangle (chosen by measurement, ``docs/cost.md``).
 DEFER_MIN_SIZE = 80
 
 #: Arrays of the RLS are padded to a multiple of this many doubles (32 bytes).
@@ -136,21 +127,18 @@ def rls_trace(P: np.ndarray, hp: np.ndarray) -> float:
 def rls_flush(P: np.ndarray, hp: np.ndarray) -> None:
     """Apply the pending update to P and make P whole (both triangles, exactly symmetric).
 
-    Idempotent; the values are those the next step's gain pass would have used.
+    Idempotent. The pending update is applied by ``gain_upper`` itself (with a zero
+    regressor), so the values are bitwise those the next step's pass would have used.
+    Allocates two scratch vectors: call it between steps, not in a real-time loop.
     """
     d = P.shape[0]
-    f = hp[d]
-    mirror = f != 0.0 or d >= SYMV_MIN_SIZE  # only the upper triangle is current
-    if f != 0.0:
-        for i in range(d):
-            hi = hp[i]
-            for j in range(i, d):
-                P[i, j] = (P[i, j] - hi * hp[j]) * f
-        hp[d] = 0.0
-    if mirror:
-        for i in range(d):
-            for j in range(i):
-                P[i, j] = P[j, i]
+    if d < DEFER_MIN_SIZE:
+        return  # the immediate update keeps P whole and nothing pending
+    if hp[d] != 0.0:
+        gain_upper(P, hp, np.zeros(d), np.zeros(d))
+    for i in range(d):
+        for j in range(i):
+            P[i, j] = P[j, i]
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -162,101 +150,111 @@ def matvec_columns(P: np.ndarray, phi: np.ndarray, g: np.ndarray) -> None:
     accumulate_rows(g, P, phi)
 
 
-@njit(cache=True, nogil=True, fastmath=_REDUCE)
-def matvec_upper(P: np.ndarray, phi: np.ndarray, g: np.ndarray) -> None:
-    """``g = P phi`` for exactly symmetric P, reading only its upper triangle.
-
-    Row ``i`` of the triangle gives ``P[i, i:] . phi[i:]`` to ``g_i`` and ``P[i, j] phi_i``
-    to every ``g_j``, ``j > i`` (the symmetric BLAS ``dsymv`` scheme): d^2/2 loads of P
-    instead of d^2. Compiled with re-associated sums (``_REDUCE``): it only adds products.
-    """
-    d = phi.shape[0]
-    for i in range(d):
-        g[i] = 0.0
-    for i in range(d):
-        row = P[i, i + 1:]
-        ph = phi[i + 1:]
-        gg = g[i + 1:]
-        pi = phi[i]
-        acc = 0.0
-        for j in range(row.shape[0]):
-            p = row[j]
-            acc += p * ph[j]
-            gg[j] += p * pi
-        g[i] += P[i, i] * pi + acc
-
-
-@njit(cache=True, nogil=True, fastmath={"reassoc"})
-def gain_deferred(P: np.ndarray, hp: np.ndarray, phi: np.ndarray, g: np.ndarray) -> None:
-    """Apply the pending ``P = (P - h h^T) f`` to the upper triangle and, in the same pass,
-    ``g = P phi`` from the new values (the ``matvec_upper`` scheme).
-
-    Each value of the triangle is read once and written once; the values written are those
-    the immediate update would have stored in that triangle (no fused multiply-add here, so
-    ``rls_flush`` computes them bit for bit alike). Re-associated sums only.
-    """
-    d = phi.shape[0]
-    f = hp[d]
-    for i in range(d):
-        g[i] = 0.0
-    for i in range(d):
-        row = P[i, i + 1:]
-        hh = hp[i + 1:]
-        ph = phi[i + 1:]
-        gg = g[i + 1:]
-        pi = phi[i]
-        hi = hp[i]
-        acc = 0.0
-        for j in range(row.shape[0]):
-            p = (row[j] - hi * hh[j]) * f
-            row[j] = p
-            acc += p * ph[j]
-            gg[j] += p * pi
-        p_ii = (P[i, i] - hi * hi) * f
-        P[i, i] = p_ii
-        g[i] += p_ii * pi + acc
-    hp[d] = 0.0
+@njit(cache=True, nogil=True, inline="always")
+def _diagonal_block(P, hp, phi, i0, f, pending):
+    """Apply the pending update to the upper part of P's 4x4 diagonal block at ``i0``;
+    return its contributions to ``g[i0:i0 + 4]``."""
+    i1, i2, i3 = i0 + 1, i0 + 2, i0 + 3
+    h0, h1, h2, h3 = (hp[i0], hp[i1], hp[i2], hp[i3]) if pending else (0.0, 0.0, 0.0, 0.0)
+    p0, p1, p2, p3 = phi[i0], phi[i1], phi[i2], phi[i3]
+    q00 = (P[i0, i0] - h0 * h0) * f
+    q01 = (P[i0, i1] - h0 * h1) * f
+    q02 = (P[i0, i2] - h0 * h2) * f
+    q03 = (P[i0, i3] - h0 * h3) * f
+    q11 = (P[i1, i1] - h1 * h1) * f
+    q12 = (P[i1, i2] - h1 * h2) * f
+    q13 = (P[i1, i3] - h1 * h3) * f
+    q22 = (P[i2, i2] - h2 * h2) * f
+    q23 = (P[i2, i3] - h2 * h3) * f
+    q33 = (P[i3, i3] - h3 * h3) * f
+    P[i0, i0], P[i0, i1], P[i0, i2], P[i0, i3] = q00, q01, q02, q03
+    P[i1, i1], P[i1, i2], P[i1, i3] = q11, q12, q13
+    P[i2, i2], P[i2, i3] = q22, q23
+    P[i3, i3] = q33
+    return (q00 * p0 + q01 * p1 + q02 * p2 + q03 * p3,
+            q01 * p0 + q11 * p1 + q12 * p2 + q13 * p3,
+            q02 * p0 + q12 * p1 + q22 * p2 + q23 * p3,
+            q03 * p0 + q13 * p1 + q23 * p2 + q33 * p3)
 
 
 @njit(cache=True, nogil=True, inline="always")
-def gain_deferred_full(P: np.ndarray, hp: np.ndarray, phi: np.ndarray, g: np.ndarray) -> None:
-    """Apply the pending ``P = (P - h h^T) f`` to the whole of P and, in the same pass,
-    ``g = P phi`` from the new values in the column form (row ``j`` of P weighted by
-    ``phi_j``, added in ``j`` order).
+def _row_tile(P, hp, phi, g, i0, f, pending):
+    """Rows ``i0 .. i0 + 3`` of the upper triangle: pending update and gain, in one pass."""
+    d = phi.shape[0]
+    i1, i2, i3 = i0 + 1, i0 + 2, i0 + 3
+    a0, a1, a2, a3 = _diagonal_block(P, hp, phi, i0, f, pending)
+    h0, h1, h2, h3 = (hp[i0], hp[i1], hp[i2], hp[i3]) if pending else (0.0, 0.0, 0.0, 0.0)
+    p0, p1, p2, p3 = phi[i0], phi[i1], phi[i2], phi[i3]
+    j0 = i0 + 4
+    r0, r1, r2, r3 = P[i0, j0:], P[i1, j0:], P[i2, j0:], P[i3, j0:]
+    hh, ph, gg = hp[j0:d], phi[j0:], g[j0:]
+    for j in range(d - j0):
+        hj = hh[j]
+        pj = ph[j]
+        q0 = (r0[j] - h0 * hj) * f
+        q1 = (r1[j] - h1 * hj) * f
+        q2 = (r2[j] - h2 * hj) * f
+        q3 = (r3[j] - h3 * hj) * f
+        r0[j] = q0
+        r1[j] = q1
+        r2[j] = q2
+        r3[j] = q3
+        a0 += q0 * pj
+        a1 += q1 * pj
+        a2 += q2 * pj
+        a3 += q3 * pj
+        gg[j] += q0 * p0 + q1 * p1 + q2 * p2 + q3 * p3
+    g[i0] += a0
+    g[i1] += a1
+    g[i2] += a2
+    g[i3] += a3
 
-    The values written are bitwise those of the immediate update (no fused multiply-add),
-    and ``g`` is bitwise that of ``matvec_columns`` on them. One row per pass: several rows
-    at once stop the inner loop from vectorising (measured, ``docs/cost.md``).
+
+@njit(cache=True, nogil=True, fastmath=_REDUCE)
+def gain_upper(P: np.ndarray, hp: np.ndarray, phi: np.ndarray, g: np.ndarray) -> None:
+    """Apply the pending ``P = (P - h h^T) f`` (if any) to P's upper triangle and, in the
+    same pass, ``g = P phi`` from the new values; only the upper triangle is read or written.
+
+    Four rows of the triangle at a time: each value ``q = P[i, j]`` (``j > i``) gives
+    ``q phi_j`` to ``g_i`` (a dot product per row) and ``q phi_i`` to ``g_j``, so each value
+    of the triangle is read once and written once, and ``g[j]`` is loaded and stored once
+    per four rows. Compiled with re-associated sums and fused multiply-add (``_REDUCE``):
+    the values written differ from the two-pass update in the last bit; ``rls_flush``
+    applies a pending update with this same function, so P's values never depend on when it
+    is read. With nothing pending (``hp[d] == 0``) P is left bitwise unchanged.
     """
     d = phi.shape[0]
     f = hp[d]
+    pending = f != 0.0
+    if not pending:
+        f = 1.0
     for i in range(d):
         g[i] = 0.0
-    for j in range(d):
-        row = P[j]
-        hj = hp[j]
-        pj = phi[j]
-        for i in range(d):
-            q = (row[i] - hj * hp[i]) * f
-            row[i] = q
-            g[i] += q * pj
+    d4 = d - d % 4
+    for i0 in range(0, d4, 4):
+        _row_tile(P, hp, phi, g, i0, f, pending)
+    for i in range(d4, d):  # at most three rows left, each within the last block
+        hi = hp[i] if pending else 0.0
+        pi = phi[i]
+        acc = 0.0
+        for j in range(i, d):
+            q = (P[i, j] - hi * (hp[j] if pending else 0.0)) * f
+            P[i, j] = q
+            acc += q * phi[j]
+            if j > i:
+                g[j] += q * pi
+        g[i] += acc
     hp[d] = 0.0
 
 
 @njit(cache=True, nogil=True, inline="always")
 def rls_gain(P: np.ndarray, hp: np.ndarray, phi: np.ndarray, g: np.ndarray) -> None:
-    """``g = P phi`` by the faster scheme for the size (see ``SYMV_MIN_SIZE``), applying
-    any pending update first."""
-    d = phi.shape[0]
-    if hp[d] == 0.0:
-        if d < SYMV_MIN_SIZE:
-            matvec_columns(P, phi, g)
-        else:
-            matvec_upper(P, phi, g)
-    elif d < SYMV_MIN_SIZE:
-        gain_deferred_full(P, hp, phi, g)
+    """``g = P phi`` by the scheme for the size (see ``DEFER_MIN_SIZE``), applying any
+    pending update first."""
+    if phi.shape[0] < DEFER_MIN_SIZE:
+        matvec_columns(P, phi, g)
     else:
-        gain_deferred(P, hp, phi, g)
+        gain_upper(P, hp, phi, g)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -271,8 +269,8 @@ def rls_update(w: np.ndarray, P: np.ndarray, hp: np.ndarray, phi: np.ndarray, ta
         Readout weights, updated in place.
     P : (d, d) float64
         Symmetric inverse-correlation estimate, updated in place (for
-        ``d >= DEFER_MIN_SIZE`` with the last update pending in ``hp``; from
-        ``SYMV_MIN_SIZE`` only its upper triangle is kept).
+        ``d >= DEFER_MIN_SIZE`` only its upper triangle is kept and the last update is
+        pending in ``hp``).
     hp : (d + 1,) float64
         Pending update ``h`` and its factor (see the module docstring).
     phi : (d,) float64
