@@ -92,8 +92,9 @@ def _ridge_matrix(X: np.ndarray, lam: float, alpha: float) -> np.ndarray:
     return (X * weights[:, None]).T @ X + lam ** n * alpha * np.eye(d)
 
 
-# The deferred path: whole tiles (80), one row left over (101), two rows left over (462).
+# The deferred path: whole tiles, one row left over, two rows left over (a large size).
 DEFERRED_SIZES = [DEFER_MIN_SIZE, DEFER_MIN_SIZE + 21, 462]
+assert DEFER_MIN_SIZE % 4 == 0 and (DEFER_MIN_SIZE + 21) % 4 == 1 and 462 % 4 == 2
 
 
 @pytest.mark.parametrize("d", DEFERRED_SIZES)
@@ -260,8 +261,10 @@ def test_trace_bound_holds_on_the_deferred_paths(policy, d):
 
 @pytest.mark.parametrize("policy", [TRACE_RESCALE, TRACE_RESET])
 def test_padded_rls_arrays_give_bitwise_the_unpadded_result(policy):
-    d, dp, alpha = 55, padded_size(55), 2.0  # PRC's regressor, arrays padded to 56
-    assert dp == 56
+    # A regressor on the immediate path (below DEFER_MIN_SIZE), padded by three zeros; the
+    # deferred path's pad is checked in test_deferred_pass_equals_the_immediate_update.
+    d, dp, alpha = 41, padded_size(41), 2.0
+    assert dp == 44 and dp < DEFER_MIN_SIZE
     rng = np.random.default_rng(12)
     X, t = rng.normal(size=(300, d)), rng.normal(size=300)
     X[100:140] = 0.0  # no excitation: windup reaches the trace bound, the policy acts
@@ -273,7 +276,7 @@ def test_padded_rls_arrays_give_bitwise_the_unpadded_result(policy):
         phi = np.zeros(size)
         for x, y in zip(X, t, strict=True):
             phi[:d] = x
-            rls_update(w, P, hp, phi, y, 0.95, alpha, 1e-12, 60.0, policy, g, cnt, d)
+            rls_update(w, P, hp, phi, y, 0.95, alpha, 1e-12, 45.0, policy, g, cnt, d)
         rls_flush(P, hp)
         assert np.all(w[d:] == 0.0) and np.all(P[d:] == 0.0) and np.all(P[:, d:] == 0.0)
         runs.append((w[:d], P[:d, :d], cnt))

@@ -71,7 +71,7 @@ TRACE_RESET = 1
 
 #: Regressor size from which the rank-1 update is deferred into the next gain pass over the
 #: upper triangle (chosen by measurement, ``docs/cost.md``).
-DEFER_MIN_SIZE = 80
+DEFER_MIN_SIZE = 48
 
 #: Arrays of the RLS are padded to a multiple of this many doubles (32 bytes).
 PAD_DOUBLES = 4
