@@ -370,6 +370,11 @@ def cli_main(args) -> int:
                warmup=2 * DELTA + 10, rounds=2) if args.quick
           else dict(steps=args.steps, steps_large=args.steps_large))
 
+    if os.environ.get("PRC_BENCH_CHILD") == "1":
+        # Started by a running edge (the ``bench`` command): its loop thread runs
+        # SCHED_FIFO with reset-on-fork, so this process starts under normal scheduling;
+        # niceness also leaves the CPU to zenoh's threads whenever they have work.
+        os.nice(10)
     t0 = time.perf_counter()
     doc = run(sizes, progress=lambda msg: print(msg, file=sys.stderr, flush=True), **kw)
     doc["quick"] = bool(args.quick)

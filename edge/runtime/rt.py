@@ -1,7 +1,8 @@
 """Real-time set-up of the control thread, each step optional and reported.
 
 Order matters (``../shared/notes/edge-realtime.md``): start helper threads first (they
-inherit the policy of the thread that creates them), then raise only the control thread.
+inherit the policy of the thread that creates them), then raise only the control thread,
+with reset-on-fork, so that whatever it starts later begins under normal scheduling.
 Every step that the process is not permitted to do is reported as a warning and the loop
 runs with normal scheduling.
 """
@@ -37,6 +38,9 @@ def request_cpu_latency(max_us: int) -> str | None:
     return None
 
 
+_RESET_ON_FORK = getattr(os, "SCHED_RESET_ON_FORK", 0)
+
+
 def setup_realtime(priority: int, cpu: int, lock_memory: bool,
                    cpu_latency_us: int = -1) -> list[str]:
     """Apply SCHED_FIFO, affinity, mlockall, a CPU latency request and gc.freeze;
@@ -58,7 +62,11 @@ def setup_realtime(priority: int, cpu: int, lock_memory: bool,
             warnings.append(f"mlockall failed ({os.strerror(err)}): memory may be paged out;"
                             f" raise LimitMEMLOCK")
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        # Reset-on-fork: a process or thread started from the loop's thread from now on
+        # (the benchmark child, a thread zenoh starts on demand) begins under normal
+        # scheduling instead of inheriting SCHED_FIFO at the loop's priority, where it
+        # could keep the loop off its CPU for as long as it runs.
+        os.sched_setscheduler(0, os.SCHED_FIFO | _RESET_ON_FORK, os.sched_param(priority))
     except (OSError, AttributeError) as exc:
         warnings.append(f"SCHED_FIFO priority {priority} refused ({exc}): normal scheduling;"
                         f" give the service LimitRTPRIO={priority} or more")
@@ -73,6 +81,6 @@ def setup_realtime(priority: int, cpu: int, lock_memory: bool,
 def scheduling_policy() -> str:
     try:
         return {os.SCHED_FIFO: "SCHED_FIFO", os.SCHED_OTHER: "SCHED_OTHER"}.get(
-            os.sched_getscheduler(0), "other")
+            os.sched_getscheduler(0) & ~_RESET_ON_FORK, "other")
     except OSError:
         return "unknown"
