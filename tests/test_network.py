@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -224,3 +225,39 @@ def test_edge_runs_the_cost_benchmark_on_command_while_controlling(edge):
     methods = {ln[0] for ln in lines}
     assert {"prc", "esn", "linear", "pd"} <= methods
     assert all(float(ln[2]) > 0 and float(ln[3]) > 0 for ln in lines)
+
+
+def test_nothing_is_compiled_after_ready_even_on_a_cold_cache(tmp_path):
+    # A first start on a board compiles every kernel before READY. A kernel (or a new type
+    # signature of one) first compiled later, in the loop's thread, stalls the loop for
+    # ~100 ms at its first use: seen for the status's trace(P) and for the store of a
+    # reference chunk decoded from a message (a read-only array).
+    cache = tmp_path / "numba-cache"
+    port = free_port()
+    cfg = tmp_path / "edge.toml"
+    cfg.write_text(EDGE_CONFIG.format(name="c1", port=port, time_scale=10.0, timeout=0.5))
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
+    proc = subprocess.Popen([sys.executable, "-m", "edge.cli", "run", "--config", str(cfg)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            cwd=ROOT, env=env)
+    session = None
+    try:
+        session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
+        client = EdgeClient(session, "c1")
+        assert client.wait_alive(180), "edge did not come up"
+        compiled = sorted(p.name for p in cache.rglob("*.nbc"))
+        assert len(compiled) > 10  # the cold start did compile into this cache
+        run_cli("prc-host", "send", "--connect", f"tcp/127.0.0.1:{port}", "--device", "c1",
+                "--reference", "sine:freq=0.5,min=10,max=50", "--duration", "3")
+        time.sleep(1.0)  # status publications (every 0.2 s) after the run
+        st = client.command("status")
+        assert st["completed_runs"] == 1 and st["fault"] == "NONE"
+        assert sorted(p.name for p in cache.rglob("*.nbc")) == compiled
+    finally:
+        if session is not None:
+            session.close()
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()

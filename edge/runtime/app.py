@@ -115,10 +115,17 @@ class EdgeApp:
         """Compile or load every kernel before READY, off the real hardware: the loop's
         cycle on a scratch loop (simulated plant, never the device), which then serves as
         the shadow loop when prewarm is on."""
+        from edge.control.rls import rls_trace
         from edge.runtime.clock import spin_until
         from edge.runtime.control_cycle import max_abs
+        from shared import protocol as P
 
         max_abs(self.loop.window)  # for the divergence message
+        rls_trace(self.loop.ctrl.arrays["P"], self.loop.ctrl.arrays["hp"])  # for status
+        # A reference chunk as the bridge decodes it (a read-only view of the message):
+        # a type of its own for the compiled store, compiled here and not at the first put.
+        chunk = P.decode_reference(P.encode_reference(0, [0.0]))
+        ReferenceBuffer(8).put(chunk.start, chunk.samples)
         spin_until(0)
         self._scratch = self._scratch_loop(TelemetryRing(256))
         for _ in range(self.ctrl_config.lookahead + 10):
