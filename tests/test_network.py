@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -32,19 +33,22 @@ listen = ["tcp/127.0.0.1:{port}"]
 """
 
 
-@pytest.fixture
-def edge(tmp_path):
-    """A simulated edge process; yields (client, session, port, process)."""
+@contextlib.contextmanager
+def _running_edge(tmp_path, name: str = "t1", env: dict | None = None,
+                  wait_s: float = 60.0):
+    """A simulated edge process, stopped whatever happens; yields (client, session, port,
+    process)."""
     port = free_port()
     cfg = tmp_path / "edge.toml"
-    cfg.write_text(EDGE_CONFIG.format(name="t1", port=port, time_scale=10.0, timeout=0.5))
+    cfg.write_text(EDGE_CONFIG.format(name=name, port=port, time_scale=10.0, timeout=0.5))
     proc = subprocess.Popen([sys.executable, "-m", "edge.cli", "run", "--config", str(cfg)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                            env=env)
     session = None
     try:  # the edge is stopped whatever fails from here on
         session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
-        client = EdgeClient(session, "t1")
-        assert client.wait_alive(60), "edge did not come up"
+        client = EdgeClient(session, name)
+        assert client.wait_alive(wait_s), "edge did not come up"
         yield client, session, port, proc
     finally:
         if session is not None:
@@ -54,6 +58,13 @@ def edge(tmp_path):
             proc.communicate(timeout=20)
         except subprocess.TimeoutExpired:
             proc.kill()
+
+
+@pytest.fixture
+def edge(tmp_path):
+    """A simulated edge process; yields (client, session, port, process)."""
+    with _running_edge(tmp_path) as running:
+        yield running
 
 
 def test_state_machine_over_commands_with_specific_errors(edge):
@@ -233,18 +244,8 @@ def test_nothing_is_compiled_after_ready_even_on_a_cold_cache(tmp_path):
     # ~100 ms at its first use: seen for the status's trace(P) and for the store of a
     # reference chunk decoded from a message (a read-only array).
     cache = tmp_path / "numba-cache"
-    port = free_port()
-    cfg = tmp_path / "edge.toml"
-    cfg.write_text(EDGE_CONFIG.format(name="c1", port=port, time_scale=10.0, timeout=0.5))
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
-    proc = subprocess.Popen([sys.executable, "-m", "edge.cli", "run", "--config", str(cfg)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            cwd=ROOT, env=env)
-    session = None
-    try:
-        session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
-        client = EdgeClient(session, "c1")
-        assert client.wait_alive(180), "edge did not come up"
+    with _running_edge(tmp_path, "c1", env=env, wait_s=180.0) as (client, _, port, _):
         compiled = sorted(p.name for p in cache.rglob("*.nbc"))
         assert len(compiled) > 10  # the cold start did compile into this cache
         run_cli("prc-host", "send", "--connect", f"tcp/127.0.0.1:{port}", "--device", "c1",
@@ -253,11 +254,3 @@ def test_nothing_is_compiled_after_ready_even_on_a_cold_cache(tmp_path):
         st = client.command("status")
         assert st["completed_runs"] == 1 and st["fault"] == "NONE"
         assert sorted(p.name for p in cache.rglob("*.nbc")) == compiled
-    finally:
-        if session is not None:
-            session.close()
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
