@@ -43,8 +43,10 @@ pending). All kernels work in place on preallocated arrays and allocate nothing.
 Padding: the arrays may be longer than the regressor (``padded_size``: rows of P a whole
 number of 32-byte vectors, so that every row of an aligned P starts aligned). Entries
 ``n .. d-1`` of ``w``, ``phi`` and ``hp`` and rows and columns ``n .. d-1`` of P are zero and
-stay zero: they add exact zeros to every sum, so the first ``n`` entries are bitwise those
-of unpadded arrays. ``rls_reset`` and the reset policy take the regressor size ``n``.
+stay zero: they add exact zeros to every sum. On the immediate path the first ``n``
+entries are therefore bitwise those of unpadded arrays; on the upper-triangle pass the
+grouping of its sums depends on ``d``, so they agree to rounding. ``rls_reset`` and the
+reset policy take the regressor size ``n``.
 """
 
 from __future__ import annotations
@@ -80,7 +82,8 @@ PAD_DOUBLES = 4
 def padded_size(n: int) -> int:
     """Length of the RLS arrays for a regressor of ``n`` values (``n`` rounded up to a
     multiple of ``PAD_DOUBLES``): a 55-value regressor's P rows of 440 bytes would start
-    off a 32-byte boundary, which made the step slower (``docs/cost.md``)."""
+    off a 32-byte boundary, which made the step slower (``docs/cost.md``); padded, the
+    upper-triangle pass also takes whole four-row tiles."""
     return -(-n // PAD_DOUBLES) * PAD_DOUBLES
 
 # Fast-math subset for sums only: re-association (vector reductions) and fused multiply-add.
