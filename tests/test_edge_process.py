@@ -290,3 +290,13 @@ def test_compiled_spin_reads_the_clock_of_perf_counter_and_waits_without_the_gil
     th.join()
     # A compiled loop holding the GIL would keep the thread out for the whole 0.3 s.
     assert len(ticks) == 1000 and ticks[-1] < start + 0.3
+
+
+def test_the_embedded_defaults_are_the_shipped_configuration():
+    # `prc-edge run` without --config runs on the defaults; deploy/edge.toml documents them
+    # (and fills in an example board's IIO channel map, unused by the sim backend).
+    from shared.config import load_config
+
+    embedded, shipped = load_config(None), load_config(ROOT / "deploy" / "edge.toml")
+    del embedded["hardware"]["iio"], shipped["hardware"]["iio"]
+    assert embedded == shipped

@@ -9,7 +9,9 @@ from shared.config import ConfigError, load_config
 
 RUN_HELP = """\
 Run the control loop with the configuration FILE (TOML; see deploy/edge.toml, every key
-commented). Without a network bridge the reference comes from a local source:
+commented), or without --config on the embedded defaults: the values that file lists
+(simulated hardware, zenoh listening on tcp/127.0.0.1:7447) but for its example IIO
+channel map. Without a network bridge the reference comes from a local source:
 
   --reference sine:freq=0.1,min=10,max=50[,duration=60]   (deg, Hz, s)
   --reference csv:PATH    one sample per control period (deg), first column
@@ -77,7 +79,8 @@ def _vent(args: argparse.Namespace) -> int:
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run the control loop", description=RUN_HELP,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--config", required=True, metavar="FILE", help="edge configuration (TOML)")
+    p.add_argument("--config", metavar="FILE",
+                   help="edge configuration (TOML; default: the embedded defaults)")
     p.add_argument("--reference", metavar="SPEC", help="local reference source (see above)")
     p.add_argument("--record", metavar="FILE", help="store every telemetry record in FILE")
     p.add_argument("--seconds", type=float, metavar="S", help="stop after S seconds of control")
