@@ -99,3 +99,21 @@ def test_quick_cli_writes_the_documented_json_and_the_figure(cli, tmp_path):
 def test_bad_sizes_are_rejected_with_the_value(cli):
     proc = cli("prc-edge", "bench", "cost", "--quick", "--sizes", "50,x", check=False)
     assert proc.returncode != 0 and "--sizes '50,x'" in proc.stderr
+
+
+def test_ab_script_times_two_versions_side_by_side():
+    # scripts/ab_step.py: HEAD's edge and the working tree's, imported together, alternating.
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.run([sys.executable, str(root / "scripts" / "ab_step.py"), "HEAD", ".",
+                           "--cases", "pd:0", "--rounds", "2", "--steps", "200"],
+                          capture_output=True, text=True, cwd=root, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    header, row = proc.stdout.strip().splitlines()[-2:]
+    assert header.split()[1:] == ["HEAD", "."]
+    cells = row.split()
+    assert cells[0] == "pd0" and float(cells[1]) > 0 and float(cells[4]) > 0
+    assert cells[3] == "(1.000x)"  # the first version is the reference of the ratios
