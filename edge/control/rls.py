@@ -241,7 +241,7 @@ def gain_upper(P: np.ndarray, hp: np.ndarray, phi: np.ndarray, g: np.ndarray) ->
         pi = phi[i]
         acc = 0.0
         for j in range(i, d):
-            q = (P[i, j] - hi * (hp[j] if pending else 0.0)) * f
+            q = (P[i, j] - hi * hp[j]) * f  # hi = 0 with nothing pending, as in the tiles
             P[i, j] = q
             acc += q * phi[j]
             if j > i:
