@@ -14,6 +14,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from shared.text import MAX_SHOWN, brief
+
+MAX_PROBLEMS = 10  #: problems listed in one error; the rest are counted
+
 
 class ConfigError(ValueError):
     """One or more problems in a configuration; ``problems`` lists them."""
@@ -159,13 +163,15 @@ def _check_value(key: Key, value: Any, path: str) -> str | None:
     if key.kind is not float and key.kind is not bool and isinstance(value, bool):
         return f"{path}: expected {key.kind.__name__}, got bool {value!r}"
     if not isinstance(value, key.kind):
-        return f"{path}: expected {key.kind.__name__}, got {type(value).__name__} {value!r}"
+        return f"{path}: expected {key.kind.__name__}, got {type(value).__name__} {brief(value)}"
     if key.kind is float and math.isnan(value):
         return f"{path}: nan is not allowed"
     if key.choices is not None and value not in key.choices:
-        return f"{path}: {value!r} is not one of {', '.join(map(str, key.choices))}"
+        return f"{path}: {brief(value)} is not one of {', '.join(map(str, key.choices))}"
     if key.lo is not None and value < key.lo or key.hi is not None and value > key.hi:
-        return f"{path}: {value!r} is out of range [{key.lo:g}, {key.hi:g}]"
+        return f"{path}: {brief(value)} is out of range [{key.lo:g}, {key.hi:g}]"
+    if key.kind is list and not all(isinstance(v, str) for v in value):
+        return f"{path}: expected a list of strings"
     return None
 
 
@@ -181,7 +187,7 @@ def merge(base: dict, data: dict, schema: dict | None = None, prefix: str = "") 
 
     def walk(sch: dict, dat: dict, dst: dict, pre: str) -> None:
         for name, value in dat.items():
-            path = f"{pre}{name}"
+            path = f"{pre}{name[:MAX_SHOWN] if isinstance(name, str) else brief(name)}"
             if name not in sch:
                 known = ", ".join(sorted(sch))
                 problems.append(f"{path}: unknown key (known here: {known})")
@@ -200,6 +206,8 @@ def merge(base: dict, data: dict, schema: dict | None = None, prefix: str = "") 
                 staged.append((dst, name, float(value) if spec.kind is float else value))
 
     walk(schema, data, base, prefix)
+    if len(problems) > MAX_PROBLEMS:
+        problems[MAX_PROBLEMS:] = [f"(+{len(problems) - MAX_PROBLEMS} more problems)"]
     if not problems:
         for dst, name, value in staged:
             dst[name] = value

@@ -15,13 +15,33 @@ from dataclasses import dataclass
 import msgpack
 import numpy as np
 
+from shared import msgpack_guard as G
+from shared.text import brief, name_list
+
 SCHEMA_VERSION = 1
 DEFAULT_PREFIX = "prc"
 MAX_MESSAGE_BYTES = 256 * 1024
 MAX_REFERENCE_SAMPLES = 8192
 MAX_INDEX = 2 ** 53
+#: zenoh's receive limit for one (defragmented) message, in every configuration the
+#: project ships: larger messages are dropped by the transport before any copy.
+TRANSPORT_MAX_MESSAGE_BYTES = 512 * 1024
+# What one reference or command may contain (msgpack_guard.Limits): the largest valid
+# message, a set_config of every controller and supervisor key, needs about 70 values
+# and a nesting of 4. A bin is one copy, cheap at any size a payload can hold, so its
+# limit is the payload's and a reference's sample count is checked as `length`.
+MAX_DEPTH = 8
+MAX_OBJECTS = 1024
+MAX_CONTAINER_LEN = 256
+MAX_STR_BYTES = 4096
+MAX_BIN_BYTES = MAX_MESSAGE_BYTES
+EDGE_LIMITS = G.Limits(MAX_DEPTH, MAX_OBJECTS, MAX_CONTAINER_LEN, MAX_STR_BYTES, MAX_BIN_BYTES)
+#: What a host accepts from an edge (telemetry batches, configuration and bench replies).
+HOST_LIMITS = G.Limits(32, 1_000_000, 1_000_000, MAX_MESSAGE_BYTES, MAX_MESSAGE_BYTES)
+# "internal": the edge's own handling of a message failed (a bug, never the sender's
+# fault); counted, answered and logged, never raised.
 CAUSES = ("malformed", "too_large", "schema_version", "type", "unknown_field",
-          "missing_field", "range", "non_finite", "length", "unknown_command")
+          "missing_field", "range", "non_finite", "length", "unknown_command", "internal")
 COMMANDS = ("status", "arm", "start", "stop", "disarm", "reset", "set_method", "set_gains",
             "get_config", "set_config", "bench")
 
@@ -84,29 +104,47 @@ def wildcard(prefix: str, topic: str) -> str:
 
 
 # ---- generic decoding -----------------------------------------------------------------------
-def _unpack(payload: bytes, what: str) -> dict:
-    if len(payload) > MAX_MESSAGE_BYTES:
-        raise ProtocolError("too_large", f"{what}: {len(payload)} bytes > {MAX_MESSAGE_BYTES}")
+def check_size(n_bytes: int, what: str) -> None:
+    """``too_large`` for a payload over ``MAX_MESSAGE_BYTES`` (check before copying it)."""
+    if n_bytes > MAX_MESSAGE_BYTES:
+        raise ProtocolError("too_large", f"{what}: {n_bytes} bytes > {MAX_MESSAGE_BYTES}")
+
+
+def _no_ext(code: int, data: bytes) -> None:
+    raise ValueError(f"ext type {code} is not used by this protocol")
+
+
+def _unpack(payload: bytes, what: str, limits: G.Limits = EDGE_LIMITS) -> dict:
+    """One msgpack map, its structure and limits checked by ``msgpack_guard`` first."""
+    check_size(len(payload), what)
+    code, offset = G.scan(payload, limits)
+    if code != G.OK:
+        raise ProtocolError("malformed", f"{what}: not a valid message: {G.REASONS[code]} "
+                                         f"at byte {offset}")
     try:
-        msg = msgpack.unpackb(payload, raw=False, strict_map_key=True,
-                              max_bin_len=MAX_MESSAGE_BYTES)
+        msg = msgpack.unpackb(payload, raw=False, strict_map_key=True, ext_hook=_no_ext,
+                              max_bin_len=limits.max_bin_bytes,
+                              max_str_len=limits.max_str_bytes,
+                              max_array_len=limits.max_container,
+                              max_map_len=limits.max_container)
     except (ValueError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError,
             TypeError) as exc:
-        raise ProtocolError("malformed", f"{what}: not msgpack ({exc})") from None
+        raise ProtocolError("malformed", f"{what}: not msgpack "
+                                         f"({brief(str(exc))})") from None
     if not isinstance(msg, dict):
         raise ProtocolError("type", f"{what}: expected a map, got {type(msg).__name__}")
     v = msg.get("v")
     if type(v) is not int or v != SCHEMA_VERSION:
-        raise ProtocolError("schema_version", f"{what}: schema version {v!r}, this edge "
-                                              f"speaks {SCHEMA_VERSION}")
+        raise ProtocolError("schema_version", f"{what}: schema version {brief(v)}, this "
+                                              f"edge speaks {SCHEMA_VERSION}")
     return msg
 
 
-def _fields(msg: dict, what: str, required: set, optional: set) -> None:
-    unknown = set(msg) - required - optional - {"v"}
+def _fields(msg: dict, what: str, required: set, optional: set, top: bool = True) -> None:
+    """Unknown fields, then missing ones; ``v`` is a field of the top level only."""
+    unknown = set(msg) - required - optional - ({"v"} if top else set())
     if unknown:
-        raise ProtocolError("unknown_field", f"{what}: unknown field(s) "
-                                             f"{', '.join(sorted(map(str, unknown)))}")
+        raise ProtocolError("unknown_field", f"{what}: unknown field(s) {name_list(unknown)}")
     missing = required - set(msg)
     if missing:
         raise ProtocolError("missing_field", f"{what}: missing {', '.join(sorted(missing))}")
@@ -117,7 +155,7 @@ def _int(msg: dict, key: str, what: str, lo: int = 0, hi: int = MAX_INDEX) -> in
     if isinstance(v, bool) or not isinstance(v, int):
         raise ProtocolError("type", f"{what}.{key}: expected an integer, got {type(v).__name__}")
     if not lo <= v <= hi:
-        raise ProtocolError("range", f"{what}.{key}: {v} outside [{lo}, {hi}]")
+        raise ProtocolError("range", f"{what}.{key}: {brief(v)} outside [{lo}, {hi}]")
     return v
 
 
@@ -202,7 +240,7 @@ def decode_command(payload: bytes) -> tuple[str, dict]:
     if not isinstance(cmd, str):
         raise ProtocolError("type", f"{what}.cmd: expected a string")
     if cmd not in COMMANDS:
-        raise ProtocolError("unknown_command", f"{what}.cmd {cmd!r}: choose from "
+        raise ProtocolError("unknown_command", f"{what}.cmd {brief(cmd)}: choose from "
                                                f"{', '.join(COMMANDS)}")
     args = msg.get("args", {})
     if not isinstance(args, dict):
@@ -213,32 +251,42 @@ def decode_command(payload: bytes) -> tuple[str, dict]:
 def _check_args(cmd: str, args: dict) -> dict:
     what = f"command {cmd}"
     if cmd in ("status", "arm", "start", "stop", "disarm", "reset", "get_config"):
-        _fields(args, what, set(), set())
+        _fields(args, what, set(), set(), top=False)
         return {}
     if cmd == "set_gains":
-        _fields(args, what, set(), {"kp", "kd"})
+        _fields(args, what, set(), {"kp", "kd"}, top=False)
         return {k: _float(v, f"{what}.{k}", 0.0, GAIN_MAX) for k, v in args.items()}
     if cmd == "set_method":
-        _fields(args, what, {"method"}, {"kp", "kd"})
-        if args["method"] not in METHODS:
-            raise ProtocolError("range", f"{what}.method {args['method']!r}: choose from "
+        _fields(args, what, {"method"}, {"kp", "kd"}, top=False)
+        method = args["method"]
+        if not isinstance(method, str):
+            raise ProtocolError("type", f"{what}.method: expected a string, got "
+                                        f"{type(method).__name__}")
+        if method not in METHODS:
+            raise ProtocolError("range", f"{what}.method {brief(method)}: choose from "
                                          f"{', '.join(METHODS)}")
         out = {"method": args["method"]}
         out.update({k: _float(args[k], f"{what}.{k}", 0.0, GAIN_MAX)
                     for k in ("kp", "kd") if k in args})
         return out
     if cmd == "set_config":
-        _fields(args, what, {"changes"}, set())
-        if not isinstance(args["changes"], dict):
-            raise ProtocolError("type", f"{what}.changes: expected a map of sections")
-        return {"changes": args["changes"]}  # validated against the schema by the edge
+        _fields(args, what, {"changes"}, set(), top=False)
+        changes = args["changes"]
+        if not isinstance(changes, dict):
+            raise ProtocolError("type", f"{what}.changes: expected a map of sections, got "
+                                        f"{type(changes).__name__}")
+        for section, keys in changes.items():
+            if not isinstance(keys, dict):
+                raise ProtocolError("type", f"{what}.changes.{brief(section)}: expected a "
+                                            f"map of keys, got {type(keys).__name__}")
+        return {"changes": changes}  # validated against the schema by the edge
     if cmd == "bench":
-        _fields(args, what, set(), {"quick"})
+        _fields(args, what, set(), {"quick"}, top=False)
         quick = args.get("quick", True)
         if not isinstance(quick, bool):
             raise ProtocolError("type", f"{what}.quick: expected a boolean")
         return {"quick": quick}
-    raise ProtocolError("unknown_command", f"{cmd!r}")
+    raise ProtocolError("unknown_command", brief(cmd))
 
 
 def encode_reply(ok: bool, result: dict | None = None, error: str = "",
@@ -253,7 +301,7 @@ def encode_reply(ok: bool, result: dict | None = None, error: str = "",
 
 
 def decode_reply(payload: bytes) -> dict:
-    msg = _unpack(payload, "reply")
+    msg = _unpack(payload, "reply", HOST_LIMITS)
     _fields(msg, "reply", {"ok"}, {"result", "error", "cause"})
     return msg
 
@@ -267,7 +315,7 @@ def encode_telemetry(seq: int, fields: tuple[str, ...], rows: np.ndarray) -> byt
 
 def decode_telemetry(payload: bytes) -> tuple[int, list[str], np.ndarray]:
     what = "telemetry"
-    msg = _unpack(payload, what)
+    msg = _unpack(payload, what, HOST_LIMITS)
     _fields(msg, what, {"seq", "fields", "n", "rows"}, set())
     seq = _int(msg, "seq", what)
     n = _int(msg, "n", what, 0, 1_000_000)
@@ -286,4 +334,4 @@ def encode_status(status: dict) -> bytes:
 
 
 def decode_status(payload: bytes) -> dict:
-    return _unpack(payload, "status")
+    return _unpack(payload, "status", HOST_LIMITS)

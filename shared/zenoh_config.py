@@ -10,6 +10,11 @@ import json
 from pathlib import Path
 
 DEFAULT_EDGE_ENDPOINT = "tcp/127.0.0.1:7447"
+#: zenoh's receive limit for one reassembled message (its own default is 1 GiB): messages
+#: above it are dropped by the transport, so a huge put cannot swell a process. Twice the
+#: protocol's payload limit, so that payloads just above that are still counted.
+MAX_MESSAGE_BYTES = 512 * 1024
+_ZENOH_DEFAULT_MAX = 1 << 30
 
 
 def make_config(config_file: str = "", mode: str = "peer", listen: list[str] | None = None,
@@ -18,7 +23,8 @@ def make_config(config_file: str = "", mode: str = "peer", listen: list[str] | N
 
     Multicast and gossip scouting are disabled unless the file enables them: explicit
     endpoints make ``open()`` take ~1 ms instead of ~0.5 s and keep traffic on the
-    configured links (loopback by default).
+    configured links (loopback by default). The receive limit of one message is
+    ``MAX_MESSAGE_BYTES`` unless the file sets its own.
     """
     import zenoh
 
@@ -38,6 +44,9 @@ def make_config(config_file: str = "", mode: str = "peer", listen: list[str] | N
         cfg.insert_json5("mode", json.dumps(mode))
         cfg.insert_json5("scouting/multicast/enabled", "false")
         cfg.insert_json5("scouting/gossip/enabled", "false")
+    if not has_file or cfg.get_json("transport/link/rx/max_message_size") == \
+            str(_ZENOH_DEFAULT_MAX):
+        cfg.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_BYTES))
     if listen:
         cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if connect:

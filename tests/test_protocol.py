@@ -166,7 +166,22 @@ CRAFTED = [
     (P.decode_telemetry, pack({"v": 1, "seq": 0, "fields": ["a", "b"], "n": 2,
                                "rows": bytes(24)}), "length"),
     (P.decode_command, cmd("fly"), "unknown_command"),
+    # Found by hostile traffic: each of these once killed or stalled the edge.
+    (P.decode_command, cmd("set_gains", v=1), "unknown_field"),      # `v` inside args
+    (P.decode_command, cmd("start", v=None), "unknown_field"),
+    (P.decode_command, cmd("set_config", changes={"controller": 5}), "type"),
+    (P.decode_command, cmd("set_method", method=["prc"]), "type"),
+    (P.decode_command, b"\x83\xa1v\x01\xa3cmd\xa6status\xa4args" + b"\x91" * 990 + b"\x90",
+     "malformed"),                                                    # 990 levels deep
+    (P.decode_reference, b"\xdd" + (87_000).to_bytes(4, "big") + b"\xd4\x00\x00" * 87_000,
+     "malformed"),                                                    # 87,000 ext values
+    (P.decode_command, pack({"v": 1, "cmd": "status", "args": {"k": list(range(300))}}),
+     "malformed"),                                                    # a container too long
+    (P.decode_command, pack({"v": 1, "cmd": "x" * 5000}), "malformed"),  # a string too long
 ]
+
+# Not a decoder's cause: the edge's own failure handling a message (bridge.py).
+EDGE_ONLY_CAUSES = {"internal"}
 
 
 @pytest.mark.parametrize("decode,payload,cause", CRAFTED,
@@ -179,7 +194,7 @@ def test_each_rejection_cause(decode, payload, cause):
 
 
 def test_every_cause_is_exercised():
-    assert {c for _, _, c in CRAFTED} == set(P.CAUSES)
+    assert {c for _, _, c in CRAFTED} == set(P.CAUSES) - EDGE_ONLY_CAUSES
 
 
 def test_reference_range_follows_the_edge_limits():

@@ -34,9 +34,9 @@ STATUS_FIELDS = {"device", "state", "fault", "fault_detail", "fault_cycle", "cyc
                  "ref_index", "buffer_level", "buffer_capacity", "buffer_highest", "method",
                  "kp", "kd", "overruns", "lateness_p99_us", "lateness_max_us", "telemetry_seq",
                  "rejections", "references_accepted", "completed_runs", "rls_resets",
-                 "rate_hz", "time_scale"}
+                 "rate_hz", "time_scale", "decode_max_us", "decode_p99_us"}
 CAUSES = {"malformed", "too_large", "schema_version", "type", "unknown_field",
-          "missing_field", "range", "non_finite", "length", "unknown_command"}
+          "missing_field", "range", "non_finite", "length", "unknown_command", "internal"}
 
 
 def free_port() -> int:

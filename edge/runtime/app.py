@@ -16,27 +16,15 @@ import sys
 import threading
 from pathlib import Path
 
-from edge.control.controller import Controller, ControllerConfig
+from edge.control.controller import Controller
 from edge.hardware import make_hardware
+from edge.runtime.commands import Commands, admit_at_start, controller_config
 from edge.runtime.loop import ControlLoop
 from edge.runtime.reference_buffer import ReferenceBuffer, parse_local_source
 from edge.runtime.rt import scheduling_policy, setup_realtime
 from edge.runtime.sdnotify import Notifier
 from edge.runtime.supervisor import State, Supervisor
 from edge.runtime.telemetry import Recorder, TelemetryRing
-
-
-def controller_config(cfg: dict) -> ControllerConfig:
-    """The controller of an edge configuration."""
-    c = cfg["controller"]
-    return ControllerConfig(
-        method=c["method"], lookahead=c["lookahead"], taps=c["taps"], esn_size=c["esn_size"],
-        esn_leak=c["esn_leak"], esn_spectral_radius=c["esn_spectral_radius"],
-        esn_input_scaling=c["esn_input_scaling"], esn_seed=c["esn_seed"], kp=c["kp"],
-        kd=c["kd"], period_s=1.0 / cfg["loop"]["rate_hz"], u_min=c["u_min_kpa"],
-        u_max=c["u_max_kpa"], forgetting=c["forgetting"], alpha=c["alpha"],
-        trace_max=c["trace_max"], trace_policy=c["trace_policy"], eps=c["eps"],
-        k_in_kpa_per_deg=c["k_in_kpa_per_deg"])
 
 
 def process_age_s() -> float:
@@ -84,10 +72,13 @@ class EdgeApp:
         self.period_s = 1.0 / cfg["loop"]["rate_hz"]
         self.seconds = seconds
         self.ctrl_config = controller_config(cfg)
+        self.commands: Commands | None = None
         self.hw = make_hardware(cfg, self.period_s)
         ts = cfg["hardware"]["sim"]["time_scale"] if cfg["hardware"]["backend"] == "sim" else 1.0
         self.time_scale = ts
-        self.loop = ControlLoop(cfg, self.hw, lambda: Controller(self.ctrl_config),
+        # A controller for local runs and tests; over zenoh, Commands builds them off the
+        # loop's thread from its own (changeable) configuration.
+        self.loop = ControlLoop(cfg, self.hw, lambda: Controller(self._controller_config()),
                                 Supervisor(cfg["supervisor"], self.period_s,
                                            cfg["loop"]["max_consecutive_overruns"]),
                                 ReferenceBuffer(cfg["reference"]["buffer_samples"]),
@@ -102,10 +93,14 @@ class EdgeApp:
         if cfg["zenoh"]["enabled"]:
             from edge.runtime.bridge import ZenohBridge
 
-            self.bridge = ZenohBridge(self)
+            self.commands = Commands(cfg, self.loop, self.hw, lambda: self.bridge.status())
+            self.bridge = ZenohBridge(cfg, self.loop, self.commands, ts)
         self.ready_s = math.nan
         self.warnings: list[str] = []
         self._scratch: ControlLoop | None = None  # warm_up's scratch loop, then the shadow
+
+    def _controller_config(self):
+        return self.commands.ctrl_config if self.commands is not None else self.ctrl_config
 
     def _on_signal(self, signum, _frame) -> None:
         self.loop.stop_requested = True
@@ -127,6 +122,9 @@ class EdgeApp:
         chunk = P.decode_reference(P.encode_reference(0, [0.0]))
         ReferenceBuffer(8).put(chunk.start, chunk.samples)
         spin_until(0)
+        warning = admit_at_start(self.loop.ctrl, self.loop.wall_period_s)
+        if warning:
+            self.log(f"warning: {warning}")
         self._scratch = self._scratch_loop(TelemetryRing(256))
         for _ in range(self.ctrl_config.lookahead + 10):
             self._scratch.cycle()

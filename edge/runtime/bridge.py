@@ -1,68 +1,94 @@
-"""The zenoh bridge, serviced by the control loop's own thread.
+"""The zenoh bridge: decode, call the commands, encode; serviced by the loop's own thread.
 
-Commands arrive in a zenoh ``RingChannel`` (filled by zenoh's Rust threads without the
-GIL) and are drained with ``try_recv()`` after each valve write. References arrive
-through a minimal callback on zenoh's callback thread: it copies the payload into an
-inbox (a deque) and rings a doorbell (one byte into a non-blocking pipe), nothing else.
-The loop waits for its next deadline on that doorbell (``wait``) instead of sleeping
-blind, so a reference chunk is decoded into the buffer within a few hundred microseconds
-of its arrival rather than up to a period later; the wait never runs into the spin tail.
+References and commands arrive through two minimal callbacks on zenoh's threads. Each one
+checks the payload's size *before* copying it (an oversize payload is counted, and a
+command answered, at once), copies the rest into a bounded inbox (by count and by bytes),
+rings a doorbell (one byte into a non-blocking pipe) and returns. The loop waits for its
+next deadline on that doorbell (``wait``), so a reference chunk is decoded within a few
+hundred microseconds of its arrival; commands are taken after each cycle's valve write
+(``service``). Decoding happens on the loop's thread but within a budget: every payload is
+first walked by the compiled ``shared.msgpack_guard`` (at most ``MAX_OBJECTS`` steps), so
+one message costs a bounded time, and a cycle stops taking messages once
+``DECODE_BUDGET_S`` is spent; the rest wait in the inbox. A failure in the edge's own
+handling of a message is counted under the cause ``internal`` with one rate-limited log
+line, never raised.
+
 Telemetry and status go out with ``put()`` under congestion control DROP after the
-cycle's outputs are written, so a stalled consumer can never block the loop (see the
-README for the measurements behind this design).
+cycle's outputs are written, so a stalled consumer can never block the loop.
 """
 
 from __future__ import annotations
 
 import collections
-import copy
 import math
 import os
 import select
-import subprocess
-import sys
-import tempfile
 import time
 
 import numpy as np
 
-from edge.control.controller import Controller
-from edge.control.kernel import C_KD, C_KP, S_EPREV, S_K, S_PRIME, S_UBAR
-from edge.runtime.supervisor import State
+from edge.runtime.commands import CommandError, Commands, Pending
 from edge.runtime.telemetry import FIELDS
+from edge.runtime.timing import Histogram
 from shared import protocol as P
-from shared.config import cross_checks, merge
+from shared.text import brief
 from shared.zenoh_config import DEFAULT_EDGE_ENDPOINT, make_config
 
-RUNTIME_SECTIONS = ("controller", "supervisor")
-INBOX_MAX = 4096          #: reference payloads held between two drains, at most
-DRAIN_MARGIN_S = 1e-4     #: an early drain stops this long before the loop's wake-up time
+INBOX_MAX = 4096               #: reference payloads held between two drains, at most
+INBOX_MAX_BYTES = 8 * 2 ** 20  #: ... and their bytes, at most
+QUERIES_MAX = 64               #: commands waiting for the loop, at most
+DRAIN_MARGIN_S = 3e-4          #: an early drain stops this long before the loop's wake-up
+DECODE_BUDGET_S = 1e-3         #: decoding per cycle after the valve write, at most
+LOG_EVERY_S = 1.0              #: at most one log line per second for internal failures
 
 
 class ZenohBridge:
-    """References in, telemetry and status out, commands answered, a liveliness token."""
+    """References in, telemetry and status out, commands answered, a liveliness token.
 
-    def __init__(self, app) -> None:
-        self.app = app
-        self.loop = app.loop
-        z = app.cfg["zenoh"]
+    Parameters
+    ----------
+    cfg : dict
+        The edge configuration (``zenoh`` and ``device`` sections are read).
+    loop : ControlLoop
+        The loop whose buffer takes the references and whose state is reported.
+    commands : Commands
+        What a decoded command is handed to.
+    time_scale : float
+        Simulated seconds per wall second, for the status.
+    """
+
+    def __init__(self, cfg: dict, loop, commands: Commands, time_scale: float = 1.0) -> None:
+        self.cfg = cfg
+        self.loop = loop
+        self.commands = commands
+        self.time_scale = time_scale
+        z = cfg["zenoh"]
         self.z = z
-        self.keys = P.Keys(z["prefix"], app.cfg["device"]["name"])
+        self.keys = P.Keys(z["prefix"], cfg["device"]["name"])
         self.rejections = dict.fromkeys((*P.CAUSES, "buffer"), 0)
+        # Written by zenoh's callback threads only (a payload refused before the inbox).
+        self.rx_too_large = 0
+        self.rx_buffer = 0
         self.references_accepted = 0
         self.commands_handled = 0
         self.seq = 0
         self.published_rows = 0
         self.dropped_puts = 0
-        self._pending_bench = None
+        self.decode = Histogram()
+        self.decode_max_us = 0.0
+        self._waiting: dict[int, tuple[Pending, object]] = {}  # id(pending) -> (.., query)
         self.session = None
         wall = self.loop.wall_period_s
         self.status_every = max(1, int(round(z["status_period_s"] / wall)))
         self.batch = z["telemetry_batch"]
         self.max_msgs = z["max_messages_per_cycle"]
         self._inbox: collections.deque[bytes] = collections.deque()
-        self.inbox_overflow = 0  # written by the callback thread only
+        self._inbox_in_bytes = 0   # written by the callback thread only
+        self._inbox_out_bytes = 0  # written by the loop's thread only
+        self._queries: collections.deque = collections.deque()
         self.early_drains = 0
+        self._last_log_s = -math.inf
+        self._unlogged = 0
         self._bell_r = self._bell_w = -1
 
     def open(self) -> None:
@@ -78,8 +104,7 @@ class ZenohBridge:
         s = self.session
         drop = zenoh.CongestionControl.DROP
         # Not express: with DROP, an express message takes a whole batch of zenoh's small
-        # transmit queue, and a demo at 20x real time lost a telemetry batch that way
-        # (README, "Over the network").
+        # transmit queue, and a demo at 20x real time lost a telemetry batch that way.
         self.pub_tel = s.declare_publisher(self.keys.telemetry, encoding="application/msgpack",
                                            congestion_control=drop)
         self.pub_status = s.declare_publisher(self.keys.status,
@@ -87,21 +112,19 @@ class ZenohBridge:
                                               congestion_control=drop)
         self._bell_r, self._bell_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
         self.sub_ref = s.declare_subscriber(self.keys.reference, self._on_reference_sample)
-        self.queryable = s.declare_queryable(self.keys.command, zenoh.handlers.RingChannel(64))
+        self.queryable = s.declare_queryable(self.keys.command, self._on_query_arrival)
         self.token = s.liveliness().declare_token(self.keys.alive)
         self.published_rows = self.loop.tel.written
 
     def close(self) -> None:
         if self.session is None:
             return
-        if self._pending_bench is not None:  # answer it: the process is going away
-            query, proc, path, _ = self._pending_bench
-            proc.kill()
-            proc.wait()
-            self._pending_bench = None
-            self._answer(query, P.encode_reply(False, error="bench: edge shutting down",
+        for pending in self.commands.close():
+            self._finish(pending)
+        while self._queries:
+            query, _ = self._queries.popleft()
+            self._answer(query, P.encode_reply(False, error="edge shutting down",
                                                cause="range"))
-            os.unlink(path)
         self.publish_telemetry()
         self.publish_status()
         for entity in (self.token, self.queryable, self.sub_ref, self.pub_status, self.pub_tel):
@@ -115,16 +138,40 @@ class ZenohBridge:
             os.close(fd)
         self._bell_r = self._bell_w = -1
 
-    # ---- zenoh's callback thread: copy, ring, return -------------------------------------
+    # ---- zenoh's callback threads: check the size, copy, ring, return --------------------
     def _on_reference_sample(self, sample) -> None:
-        if len(self._inbox) >= INBOX_MAX:
-            self.inbox_overflow += 1
+        payload = sample.payload
+        n = len(payload)
+        if n > P.MAX_MESSAGE_BYTES:
+            self.rx_too_large += 1
             return
-        self._inbox.append(sample.payload.to_bytes())
+        held = self._inbox_in_bytes - self._inbox_out_bytes
+        if len(self._inbox) >= INBOX_MAX or held + n > INBOX_MAX_BYTES:
+            self.rx_buffer += 1
+            return
+        self._inbox_in_bytes += n
+        self._inbox.append(payload.to_bytes())
         try:
             os.write(self._bell_w, b"\0")
         except OSError:  # the pipe is full: the loop is due to wake anyway
             pass
+
+    def _on_query_arrival(self, query) -> None:
+        payload = query.payload
+        n = len(payload) if payload is not None else 0
+        if n > P.MAX_MESSAGE_BYTES:
+            self.rx_too_large += 1
+            self._answer(query, P.encode_reply(
+                False, error=f"too_large: command: {n} bytes > {P.MAX_MESSAGE_BYTES}",
+                cause="too_large"))
+            return
+        if len(self._queries) >= QUERIES_MAX:
+            self.rx_buffer += 1
+            self._answer(query, P.encode_reply(
+                False, error=f"busy: {QUERIES_MAX} commands already wait for the loop",
+                cause="buffer"))
+            return
+        self._queries.append((query, payload.to_bytes() if payload is not None else b""))
 
     # ---- the loop's wait for its next deadline ----------------------------------------
     def wait(self, until_s: float) -> bool:
@@ -147,25 +194,64 @@ class ZenohBridge:
     def drain_references(self, until_s: float = math.inf) -> None:
         """Decode up to ``max_messages_per_cycle`` inbox payloads, stopping at ``until_s``."""
         inbox = self._inbox
+        clock = time.perf_counter
         for _ in range(self.max_msgs):
-            if not inbox or time.perf_counter() >= until_s:
+            if not inbox or clock() >= until_s:
                 break
-            self._on_reference(inbox.popleft())
+            payload = inbox.popleft()
+            self._inbox_out_bytes += len(payload)
+            t0 = clock()
+            try:
+                self._on_reference(payload)
+            except Exception as exc:  # noqa: BLE001 - counted and logged, never raised
+                self._internal("reference", exc)
+            self._timed(clock() - t0)
 
     # ---- once per cycle ---------------------------------------------------------------
     def service(self, loop) -> None:
-        self.drain_references()
+        clock = time.perf_counter
+        until_s = clock() + DECODE_BUDGET_S
         for _ in range(self.max_msgs):
-            query = self.queryable.try_recv()
-            if query is None:
+            if not self._queries or clock() >= until_s:
                 break
-            self._on_query(query)
-        if self._pending_bench is not None:
-            self._poll_bench()
+            query, payload = self._queries.popleft()
+            t0 = clock()
+            try:
+                self._on_query(query, payload)
+            except Exception as exc:  # noqa: BLE001 - counted, answered and logged
+                self._internal("command", exc, query)
+            self._timed(clock() - t0)
+        self.drain_references(until_s)
+        for pending in self.commands.poll():
+            self._finish(pending)
         if loop.tel.written - self.published_rows >= self.batch:
             self.publish_telemetry()
         if loop.cycles % self.status_every == 0:
             self.publish_status()
+
+    def _timed(self, took_s: float) -> None:
+        us = took_s * 1e6
+        self.decode.add(us)
+        if us > self.decode_max_us:
+            self.decode_max_us = us
+
+    def _internal(self, what: str, exc: Exception, query=None) -> None:
+        """The edge's own handling failed: count, answer, log at most once a second."""
+        self.rejections["internal"] += 1
+        text = f"internal: the edge failed handling this {what} " \
+               f"({type(exc).__name__}: {brief(str(exc))}); it was dropped, the edge goes on"
+        if query is not None:
+            try:
+                self._answer(query, P.encode_reply(False, error=text, cause="internal"))
+            except Exception:  # noqa: BLE001 - the reply is best effort here
+                pass
+        now = time.monotonic()
+        if now - self._last_log_s >= LOG_EVERY_S:
+            more = f" ({self._unlogged} more since the last line)" if self._unlogged else ""
+            self.loop.events.append(f"cycle {self.loop.cycles}: {text}{more}")
+            self._last_log_s, self._unlogged = now, 0
+        else:
+            self._unlogged += 1
 
     def _on_reference(self, payload: bytes) -> None:
         sup = self.loop.sup
@@ -212,13 +298,16 @@ class ZenohBridge:
                 "lateness_max_us": loop.lateness.max_us,
                 "telemetry_seq": self.seq,
                 "rejections": {**self.rejections,
-                               "buffer": self.rejections["buffer"] + self.inbox_overflow},
+                               "too_large": self.rejections["too_large"] + self.rx_too_large,
+                               "buffer": self.rejections["buffer"] + self.rx_buffer},
                 "references_accepted": self.references_accepted,
                 "early_drains": self.early_drains,
                 "completed_runs": loop.completed_runs, "rls_resets": loop.rls_resets,
-                "rate_hz": self.app.cfg["loop"]["rate_hz"], "time_scale": self.app.time_scale,
+                "rate_hz": self.cfg["loop"]["rate_hz"], "time_scale": self.time_scale,
                 "trace_p": loop.ctrl.trace_p, "rss_mb": _rss_mb(),
-                "compute_p50_us": _finite(loop.compute.percentile(50.0))}
+                "compute_p50_us": _finite(loop.compute.percentile(50.0)),
+                "decode_max_us": self.decode_max_us,
+                "decode_p99_us": _finite(self.decode.percentile(99.0))}
 
     def publish_status(self) -> None:
         try:
@@ -226,163 +315,41 @@ class ZenohBridge:
         except Exception:  # noqa: BLE001
             self.dropped_puts += 1
 
-    # ---- commands -----------------------------------------------------------------------
-    def _on_query(self, query) -> None:
-        payload = query.payload.to_bytes() if query.payload is not None else b""
+    # ---- commands: decode, call, encode -------------------------------------------------
+    def _on_query(self, query, payload: bytes) -> None:
         try:
             cmd, args = P.decode_command(payload)
         except P.ProtocolError as exc:
             self.rejections[exc.cause] += 1
             self._answer(query, P.encode_reply(False, error=str(exc), cause=exc.cause))
             return
-        if cmd == "bench":
-            self._start_bench(query, args)  # answered (and dropped) when the child ends
-            return
         try:
-            result = self._run(cmd, args)
+            result = self.commands.run(cmd, args)
         except CommandError as exc:
             self._answer(query, P.encode_reply(False, error=str(exc), cause="range"))
+            return
+        if isinstance(result, Pending):
+            self._waiting[id(result)] = (result, query)  # answered by _finish
             return
         self.commands_handled += 1
         self._answer(query, P.encode_reply(True, result))
         self.publish_status()
+
+    def _finish(self, pending: Pending) -> None:
+        _, query = self._waiting.pop(id(pending))
+        if pending.error:
+            self._answer(query, P.encode_reply(False, error=pending.error, cause="range"))
+            return
+        self.commands_handled += 1
+        self._answer(query, P.encode_reply(True, pending.result))
+        if pending.cmd != "bench":
+            self.publish_status()
 
     def _answer(self, query, payload: bytes) -> None:
         try:
             query.reply(self.keys.command, payload)
         finally:
             query.drop()
-
-    def _run(self, cmd: str, args: dict) -> dict:
-        loop, sup = self.loop, self.loop.sup
-        simple = {"arm": loop.arm, "start": loop.start, "stop": sup.stop,
-                  "disarm": sup.disarm, "reset": sup.reset}
-        if cmd in simple:
-            err = simple[cmd]()
-            if err:
-                raise CommandError(err)
-            return self.status()
-        if cmd == "status":
-            return self.status()
-        if cmd == "get_config":
-            return {"config": _jsonable(self.app.cfg)}
-        if cmd == "set_gains":
-            return self._set_gains(args)
-        if cmd == "set_method":
-            return self._set_method(args)
-        if cmd == "set_config":
-            return self._set_config(args["changes"])
-        raise CommandError(f"{cmd}: not handled")
-
-    def _set_gains(self, args: dict) -> dict:
-        """Gains change in place: the incremental law makes it bumpless."""
-        app, ctrl = self.app, self.loop.ctrl
-        app.ctrl_config = app.ctrl_config.replace(**args)
-        app.cfg["controller"].update(args)
-        cfg = ctrl.arrays["cfg"]
-        if "kp" in args:
-            cfg[C_KP] = args["kp"]
-        if "kd" in args:
-            cfg[C_KD] = args["kd"]
-        ctrl.config = ctrl.config.replace(**args)
-        return self.status()
-
-    def _set_method(self, args: dict) -> dict:
-        """A new controller; while running, it starts from the command being applied."""
-        app, loop = self.app, self.loop
-        try:
-            app.ctrl_config = app.ctrl_config.replace(**args)
-        except ValueError as exc:
-            raise CommandError(str(exc)) from None
-        app.cfg["controller"].update(args)
-        old = loop.ctrl
-        new = Controller(app.ctrl_config)
-        if loop.sup.state == State.RUNNING:
-            # Bumpless: ubar_{k-1} and e~_{k-1} carry over, and the new readout's first
-            # feed-forward value counts as already applied: only its changes act.
-            fst = new.arrays["fst"]
-            fst[S_UBAR] = old.command_kpa
-            fst[S_EPREV] = old.arrays["fst"][S_EPREV]
-            fst[S_K] = 0.0
-            fst[S_PRIME] = 1.0
-        loop.ctrl = new
-        return self.status()
-
-    def _set_config(self, changes: dict) -> dict:
-        if self.loop.sup.state == State.RUNNING:
-            raise CommandError("set_config: not while RUNNING (stop first)")
-        if "lookahead" in changes.get("controller", {}) and \
-                changes["controller"]["lookahead"] != self.app.cfg["controller"]["lookahead"]:
-            raise CommandError("set_config: controller.lookahead sizes the loop's buffers; "
-                               "change it in the file and restart")
-        bad = [k for k in changes if k not in RUNTIME_SECTIONS]
-        if bad:
-            raise CommandError(f"set_config: section(s) {', '.join(map(str, bad))} cannot "
-                               f"change at run time (only {', '.join(RUNTIME_SECTIONS)}); "
-                               f"edit the file and restart")
-        trial = copy.deepcopy(self.app.cfg)
-        problems = merge(trial, changes) or cross_checks(trial)
-        if problems:
-            raise CommandError("set_config: " + "; ".join(problems))
-        from edge.runtime.app import controller_config
-        from edge.runtime.supervisor import Supervisor
-
-        try:
-            ctrl_config = controller_config(trial)
-        except ValueError as exc:
-            raise CommandError(f"set_config: {exc}") from None
-        self.app.cfg.update(trial)
-        self.app.ctrl_config = ctrl_config
-        old = self.loop.sup
-        sup = Supervisor(trial["supervisor"], self.app.period_s,
-                         trial["loop"]["max_consecutive_overruns"])
-        sup.state, sup.fault, sup.fault_detail = old.state, old.fault, old.fault_detail
-        sup.fault_cycle, sup.faults_total = old.fault_cycle, old.faults_total
-        self.loop.sup = sup
-        self.loop.rls_policy = trial["supervisor"]["rls_policy"]
-        self.loop.weight_limit = float(trial["supervisor"]["rls_weight_limit"])
-        self.loop.ctrl = Controller(ctrl_config)
-        return {"config": _jsonable(self.app.cfg)}
-
-    # ---- benchmark in a child process (the loop keeps running) -------------------------
-    def _start_bench(self, query, args: dict) -> None:
-        if self._pending_bench is not None:
-            self._answer(query, P.encode_reply(False, error="bench: already running",
-                                               cause="range"))
-            return
-        out = tempfile.NamedTemporaryFile(suffix=".json", delete=False)
-        out.close()
-        cmd = [sys.executable, "-m", "edge.cli", "bench", "cost", "--json", out.name]
-        if args.get("quick", True):
-            cmd.append("--quick")
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                env={**os.environ, "PRC_BENCH_CHILD": "1"})
-        # The query must outlive this call: keep it; zenoh answers when we reply.
-        self._pending_bench = (query, proc, out.name, time.monotonic())
-
-    def _poll_bench(self) -> None:
-        query, proc, path, t0 = self._pending_bench
-        if proc.poll() is None:
-            return
-        import json
-
-        self._pending_bench = None
-        try:
-            if proc.returncode == 0:
-                with open(path) as fh:
-                    result = json.load(fh)
-                result["wall_s"] = time.monotonic() - t0
-                self._answer(query, P.encode_reply(True, result))
-            else:
-                err = proc.stderr.read().decode(errors="replace")[-500:] if proc.stderr else ""
-                self._answer(query, P.encode_reply(
-                    False, error=f"bench failed ({proc.returncode}): {err}", cause="range"))
-        finally:
-            os.unlink(path)
-
-
-class CommandError(Exception):
-    """A command that is valid but not allowed now; the message says why."""
 
 
 def _rss_mb() -> float:
@@ -395,15 +362,3 @@ def _rss_mb() -> float:
 
 def _finite(x: float) -> float:
     return float(x) if math.isfinite(x) else -1.0
-
-
-def _jsonable(cfg: dict) -> dict:
-    out = {}
-    for k, v in cfg.items():
-        if isinstance(v, dict):
-            out[k] = _jsonable(v)
-        elif isinstance(v, float) and not math.isfinite(v):
-            out[k] = str(v)
-        else:
-            out[k] = v
-    return out

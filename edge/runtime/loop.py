@@ -33,7 +33,7 @@ from edge.runtime.control_cycle import (
     max_abs,
 )
 from edge.runtime.reference_buffer import ReferenceBuffer
-from edge.runtime.supervisor import Fault, State, Supervisor
+from edge.runtime.supervisor import L_SAFE_KPA, Fault, State, Supervisor
 from edge.runtime.telemetry import FIELDS, F, TelemetryRing
 from edge.runtime.timing import Histogram
 
@@ -70,7 +70,6 @@ class ControlLoop:
         self.wall_period_s = self.period_s / time_scale
         self.spin_s = cfg["loop"]["spin_us"] * 1e-6
         self.phase_s = cfg["loop"]["phase_us"] * 1e-6  # < 0: free-running
-        self.safe_kpa = cfg["supervisor"]["safe_pressure_kpa"]
         self.rls_policy = cfg["supervisor"]["rls_policy"]
         self.weight_limit = float(cfg["supervisor"]["rls_weight_limit"])
         # The compiled cycle's values (control_cycle.LV_*): views for Python.
@@ -114,11 +113,23 @@ class ControlLoop:
         self._uses_pressure = controller.config.method == "prc"
         self._lv[LV_RLS_BAD] = 0.0  # the divergence check counts this readout's rejections
 
+    @property
+    def safe_kpa(self) -> float:
+        """The vent command written outside RUNNING: the supervisor's, as configured now."""
+        return float(self.sup.checks[L_SAFE_KPA])
+
     # ---- run control (called between cycles, on the loop's thread) -------------------
     def arm(self) -> str | None:
+        """Arm with a controller built here, on the caller's thread (tests, local runs)."""
+        if self.sup.state != State.VENTED:
+            return self.sup.arm()
+        return self.arm_with(self.make_controller())
+
+    def arm_with(self, controller: Controller) -> str | None:
+        """VENTED -> ARMED with a fresh ``controller`` (built off the loop's thread)."""
         err = self.sup.arm()
         if err is None:
-            self.ctrl = self.make_controller()
+            self.ctrl = controller
             self.ref.clear()
             self.k_ref = 0
             if self.source is not None:
@@ -158,7 +169,7 @@ class ControlLoop:
         elif code > HOLD:
             self._exception(code, r)
         if sup.state != State.RUNNING:
-            out[0] = out[1] = self.safe_kpa
+            out[0] = out[1] = sup.checks[L_SAFE_KPA]
         try:
             self.hw.write(out[0], out[1])
         except HardwareError as exc:

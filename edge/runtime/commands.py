@@ -1,0 +1,351 @@
+"""The edge's commands: the one place that changes the loop's state, controller and settings.
+
+The bridge decodes a command, calls ``Commands.run`` on the loop's thread between cycles and
+encodes what comes back: a result map, a ``CommandError`` (valid but not allowed now), or a
+``Pending`` whose reply comes later (a controller built off the loop's thread, a benchmark
+in a child process); ``poll()``, once per cycle, finishes those.
+
+Rules that keep an accepted change true to what the loop does:
+
+* a new controller (``arm``, ``set_method``, ``set_config`` of the controller section) is
+  built and timed by ``builder.Builder`` off the loop's thread and swapped in at a cycle
+  boundary; one build at a time, and ``stop``, ``disarm``, ``reset``, ``status`` and
+  ``get_config`` are never held behind one;
+* the controller section changes only when not RUNNING, the supervisor section (the
+  safety values: vent pressure, sensor limits, timeouts, divergence policy) only while
+  VENTED; every key then takes effect in the loop, the supervisor and the hardware.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+from edge.control.controller import Controller, ControllerConfig
+from edge.control.kernel import C_KD, C_KP, S_EPREV, S_K, S_PRIME, S_UBAR
+from edge.runtime.builder import Builder, BuildRefused, admit, check_footprint
+from edge.runtime.supervisor import L_SAFE_KPA, State, Supervisor
+from shared.config import cross_checks, merge
+from shared.text import name_list
+
+RUNTIME_SECTIONS = ("controller", "supervisor")
+
+
+def controller_config(cfg: dict) -> ControllerConfig:
+    """The controller of an edge configuration."""
+    c = cfg["controller"]
+    return ControllerConfig(
+        method=c["method"], lookahead=c["lookahead"], taps=c["taps"], esn_size=c["esn_size"],
+        esn_leak=c["esn_leak"], esn_spectral_radius=c["esn_spectral_radius"],
+        esn_input_scaling=c["esn_input_scaling"], esn_seed=c["esn_seed"], kp=c["kp"],
+        kd=c["kd"], period_s=1.0 / cfg["loop"]["rate_hz"], u_min=c["u_min_kpa"],
+        u_max=c["u_max_kpa"], forgetting=c["forgetting"], alpha=c["alpha"],
+        trace_max=c["trace_max"], trace_policy=c["trace_policy"], eps=c["eps"],
+        k_in_kpa_per_deg=c["k_in_kpa_per_deg"])
+
+
+class CommandError(Exception):
+    """A command that is valid but not allowed now; the message says why."""
+
+
+class Pending:
+    """A command answered later: ``result`` or ``error`` is set when ``done``."""
+
+    def __init__(self, cmd: str) -> None:
+        self.cmd = cmd
+        self.done = False
+        self.result: dict | None = None
+        self.error = ""
+
+    def finish(self, result: dict) -> None:
+        self.done, self.result = True, result
+
+    def fail(self, error: str) -> None:
+        self.done, self.error = True, error
+
+
+class Commands:
+    """Every command of ``docs/protocol.md`` section 5 against one edge's loop.
+
+    Parameters
+    ----------
+    cfg : dict
+        The edge configuration; ``set_config`` and the gains update it in place.
+    loop : ControlLoop
+        The loop the commands act on (called only between its cycles).
+    hardware : Hardware
+        The outputs, whose vent value follows ``supervisor.safe_pressure_kpa``.
+    status : callable
+        ``status() -> dict``, the status map most commands return.
+    """
+
+    def __init__(self, cfg: dict, loop, hardware, status) -> None:
+        self.cfg = cfg
+        self.loop = loop
+        self.hw = hardware
+        self.status = status
+        self.ctrl_config = controller_config(cfg)
+        self.builder = Builder(loop.wall_period_s)
+        self._build: tuple | None = None  # (pending, apply(controller)) of the running build
+        self._bench: tuple | None = None  # (pending, process, json path, t0)
+
+    # ---- dispatch --------------------------------------------------------------------
+    def run(self, cmd: str, args: dict) -> dict | Pending:
+        """One decoded command: its result, a ``Pending``, or ``CommandError``."""
+        loop, sup = self.loop, self.loop.sup
+        if cmd == "status":
+            return self.status()
+        if cmd == "get_config":
+            return {"config": jsonable(self.cfg)}
+        if cmd in ("stop", "disarm", "reset", "start"):
+            err = {"stop": sup.stop, "disarm": sup.disarm, "reset": sup.reset,
+                   "start": loop.start}[cmd]()
+            if err:
+                raise CommandError(err + _hint(sup))
+            return self.status()
+        if cmd == "bench":
+            return self._start_bench(args)
+        self._not_building(cmd)
+        if cmd == "arm":
+            return self._arm()
+        if cmd == "set_gains":
+            return self._set_gains(args)
+        if cmd == "set_method":
+            return self._set_method(args)
+        if cmd == "set_config":
+            return self._set_config(args["changes"])
+        raise CommandError(f"{cmd}: not handled")
+
+    def poll(self) -> list[Pending]:
+        """Finish what completed since the last cycle (on the loop's thread)."""
+        finished = []
+        for _tag, ctrl, error in self.builder.done():
+            pending, apply = self._build
+            self._build = None
+            try:
+                if error:
+                    raise CommandError(f"{pending.cmd}: {error}")
+                pending.finish(apply(ctrl))
+            except CommandError as exc:
+                pending.fail(str(exc))
+            finished.append(pending)
+        if self._bench is not None:
+            done = self._poll_bench()
+            if done is not None:
+                finished.append(done)
+        return finished
+
+    def close(self) -> list[Pending]:
+        """Fail whatever is still pending (the edge is going away)."""
+        out = []
+        if self._build is not None:
+            self._build[0].fail(f"{self._build[0].cmd}: edge shutting down")
+            out.append(self._build[0])
+            self._build = None
+        if self._bench is not None:
+            pending, proc, path, _ = self._bench
+            proc.kill()
+            proc.wait()
+            os.unlink(path)
+            pending.fail("bench: edge shutting down")
+            out.append(pending)
+            self._bench = None
+        self.builder.close()
+        return out
+
+    def _not_building(self, cmd: str) -> None:
+        if self._build is not None:
+            raise CommandError(f"{cmd}: busy building a controller for "
+                               f"{self._build[0].cmd}; retry when it has replied "
+                               f"(stop, disarm and reset are always served)")
+
+    def _later(self, cmd: str, config: ControllerConfig, apply) -> Pending:
+        """Build ``config``'s controller off the loop's thread, then ``apply`` it."""
+        try:
+            check_footprint(config)
+        except BuildRefused as exc:
+            raise CommandError(f"{cmd}: {exc}") from None
+        pending = Pending(cmd)
+        self._build = (pending, apply)
+        self.builder.submit(cmd, config, self.loop.ctrl)
+        return pending
+
+    # ---- run control -----------------------------------------------------------------
+    def _arm(self) -> Pending:
+        sup = self.loop.sup
+        if sup.state != State.VENTED:
+            raise CommandError(f"arm: needs state VENTED, state is {sup.state.name}"
+                               + _hint(sup))
+
+        def apply(ctrl: Controller) -> dict:
+            err = self.loop.arm_with(ctrl)
+            if err:
+                raise CommandError(err + _hint(self.loop.sup))
+            return self.status()
+        return self._later("arm", self.ctrl_config, apply)
+
+    # ---- controller ------------------------------------------------------------------
+    def _set_gains(self, args: dict) -> dict:
+        """Gains change in place: the incremental law makes it bumpless."""
+        ctrl = self.loop.ctrl
+        self.ctrl_config = self.ctrl_config.replace(**args)
+        self.cfg["controller"].update(args)
+        cfg = ctrl.arrays["cfg"]
+        if "kp" in args:
+            cfg[C_KP] = args["kp"]
+        if "kd" in args:
+            cfg[C_KD] = args["kd"]
+        ctrl.config = ctrl.config.replace(**args)
+        return self.status()
+
+    def _set_method(self, args: dict) -> Pending:
+        """A new controller; while running, it starts from the command being applied."""
+        try:
+            config = self.ctrl_config.replace(**args)
+        except ValueError as exc:
+            raise CommandError(f"set_method: {exc}") from None
+
+        def apply(new: Controller) -> dict:
+            loop = self.loop
+            if loop.sup.state == State.RUNNING:
+                bumpless(loop.ctrl, new)
+            loop.ctrl = new
+            self.ctrl_config = config
+            self.cfg["controller"].update(args)
+            return self.status()
+        return self._later("set_method", config, apply)
+
+    # ---- configuration ---------------------------------------------------------------
+    def _set_config(self, changes: dict) -> dict | Pending:
+        sup = self.loop.sup
+        bad = [k for k in changes if k not in RUNTIME_SECTIONS]
+        if bad:
+            raise CommandError(f"set_config: section(s) {name_list(bad)} cannot change at "
+                               f"run time (only {', '.join(RUNTIME_SECTIONS)}); edit the "
+                               f"file and restart")
+        if sup.state == State.RUNNING:
+            raise CommandError("set_config: not while RUNNING (stop first)")
+        if changes.get("supervisor") and sup.state != State.VENTED:
+            raise CommandError(f"set_config: the supervisor's safety values change only "
+                               f"while VENTED, state is {sup.state.name}"
+                               + (" (disarm first)" if sup.state == State.ARMED
+                                  else _hint(sup)))
+        trial = copy.deepcopy(self.cfg)
+        problems = merge(trial, changes) or cross_checks(trial)
+        if problems:
+            raise CommandError("set_config: " + "; ".join(problems))
+        if trial["controller"]["lookahead"] != self.cfg["controller"]["lookahead"]:
+            raise CommandError("set_config: controller.lookahead sizes the loop's buffers; "
+                               "change it in the file and restart")
+        try:
+            config = controller_config(trial)
+        except ValueError as exc:
+            raise CommandError(f"set_config: {exc}") from None
+
+        def apply(ctrl: Controller | None) -> dict:
+            state = self.loop.sup.state
+            if state == State.RUNNING or (changes.get("supervisor")
+                                          and state != State.VENTED):
+                raise CommandError(f"set_config: state changed to {state.name} while the "
+                                   f"controller was built; nothing changed")
+            self._apply_config(trial, config, ctrl)
+            return {"config": jsonable(self.cfg)}
+        if trial["controller"] == self.cfg["controller"]:
+            return apply(None)  # the controller and its learning stay as they are
+        return self._later("set_config", config, apply)
+
+    def _apply_config(self, trial: dict, config: ControllerConfig,
+                      ctrl: Controller | None) -> None:
+        loop, old = self.loop, self.loop.sup
+        s = trial["supervisor"]
+        if trial["supervisor"] != self.cfg["supervisor"]:
+            sup = Supervisor(s, loop.period_s, trial["loop"]["max_consecutive_overruns"])
+            sup.state, sup.fault, sup.fault_detail = old.state, old.fault, old.fault_detail
+            sup.fault_cycle, sup.faults_total = old.fault_cycle, old.faults_total
+            sup.cycle = old.cycle
+            loop.sup = sup
+            loop.rls_policy = s["rls_policy"]
+            loop.weight_limit = float(s["rls_weight_limit"])
+            self.hw.safe_kpa = float(sup.checks[L_SAFE_KPA])
+        self.cfg.update(trial)
+        self.ctrl_config = config
+        if ctrl is not None:
+            loop.ctrl = ctrl
+
+    # ---- benchmark in a child process (the loop keeps running) -------------------------
+    def _start_bench(self, args: dict) -> Pending:
+        if self._bench is not None:
+            raise CommandError("bench: already running")
+        out = tempfile.NamedTemporaryFile(suffix=".json", delete=False)
+        out.close()
+        cmd = [sys.executable, "-m", "edge.cli", "bench", "cost", "--json", out.name]
+        if args.get("quick", True):
+            cmd.append("--quick")
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                env={**os.environ, "PRC_BENCH_CHILD": "1"})
+        pending = Pending("bench")
+        self._bench = (pending, proc, out.name, time.monotonic())
+        return pending
+
+    def _poll_bench(self) -> Pending | None:
+        pending, proc, path, t0 = self._bench
+        if proc.poll() is None:
+            return None
+        self._bench = None
+        try:
+            if proc.returncode == 0:
+                with open(path) as fh:
+                    result = json.load(fh)
+                result["wall_s"] = time.monotonic() - t0
+                pending.finish(result)
+            else:
+                err = proc.stderr.read().decode(errors="replace")[-500:] if proc.stderr else ""
+                pending.fail(f"bench failed ({proc.returncode}): {err}")
+        finally:
+            os.unlink(path)
+        return pending
+
+
+def bumpless(old: Controller, new: Controller) -> None:
+    """Hand a running loop over to ``new``: ubar_{k-1} and e~_{k-1} carry over, and the new
+    readout's first feed-forward value counts as already applied, so only its changes act."""
+    fst = new.arrays["fst"]
+    fst[S_UBAR] = old.command_kpa
+    fst[S_EPREV] = old.arrays["fst"][S_EPREV]
+    fst[S_K] = 0.0
+    fst[S_PRIME] = 1.0
+
+
+def admit_at_start(ctrl: Controller, wall_period_s: float) -> str | None:
+    """A warning when the configured controller cannot keep the loop's rate."""
+    try:
+        admit(ctrl, wall_period_s)
+    except BuildRefused as exc:
+        return f"controller: {exc}: expect overruns"
+    return None
+
+
+def _hint(sup) -> str:
+    if sup.state == State.FAULT:
+        return (f" ({sup.fault.name} at cycle {sup.fault_cycle}: clear it with the "
+                f"command reset)")
+    return ""
+
+
+def jsonable(cfg: dict) -> dict:
+    """The configuration as msgpack/JSON can carry it (non-finite floats as strings)."""
+    out = {}
+    for k, v in cfg.items():
+        if isinstance(v, dict):
+            out[k] = jsonable(v)
+        elif isinstance(v, float) and not math.isfinite(v):
+            out[k] = str(v)
+        else:
+            out[k] = v
+    return out
