@@ -222,3 +222,17 @@ def test_stop_and_disarm_are_served_while_a_controller_is_built():
     assert commands.run("disarm", {})["state"] == "VENTED"
     finish(commands, pending)
     assert app.loop.sup.state == State.VENTED
+
+
+def test_large_esn_weights_drawn_in_a_child_process_equal_those_drawn_here():
+    from edge.control.controller import ControllerConfig
+    from edge.control.esn import esn_weights
+    from edge.runtime.builder import CHILD_ESN_SIZE, _child_weights
+
+    config = ControllerConfig(method="esn", esn_size=CHILD_ESN_SIZE, esn_seed=2,
+                              esn_spectral_radius=0.7, esn_input_scaling=0.3)
+    w_r_t, w_in = _child_weights(config)
+    want_r_t, want_in = esn_weights(CHILD_ESN_SIZE, 0.7, 0.3,
+                                    np.random.RandomState(1234567 * 3))
+    np.testing.assert_array_equal(w_r_t, want_r_t)
+    np.testing.assert_array_equal(w_in, want_in)

@@ -15,7 +15,10 @@ period refuses it, with the figures, instead of letting the loop overrun.
 from __future__ import annotations
 
 import collections
-import math
+import os
+import subprocess
+import sys
+import tempfile
 import threading
 import time
 
@@ -29,6 +32,10 @@ MAX_CONTROLLER_BYTES = 64 * 2 ** 20
 #: is the cycle's own work, the bridge and the cache-warming shadow cycle.
 BUDGET_FRACTION = 0.4
 PROBE_STEPS = 40
+#: From this many ESN units the weights are drawn in a child process: numpy's eigenvalue
+#: routine holds the GIL while it copies its input, which at N = 1500 stalls every other
+#: thread of the process, the control loop's included, for milliseconds.
+CHILD_ESN_SIZE = 256
 
 
 class BuildRefused(Exception):
@@ -139,7 +146,7 @@ class Builder:
     def _build(self, config: ControllerConfig, reuse: Controller | None):
         try:
             check_footprint(config)
-            weights = _shared_weights(config, reuse)
+            weights = _shared_weights(config, reuse) or _child_weights(config)
             ctrl = Controller(config, *weights) if weights else Controller(config)
             admit(ctrl, self.wall_period_s)
             return ctrl, None
@@ -156,6 +163,39 @@ def _shared_weights(config: ControllerConfig, reuse: Controller | None):
     old = reuse.config
     same = (old.method in ("esn", "esn2") and old.esn_size == config.esn_size
             and old.esn_seed == config.esn_seed
-            and math.isclose(old.esn_spectral_radius, config.esn_spectral_radius, rel_tol=0)
+            and old.esn_spectral_radius == config.esn_spectral_radius
             and old.esn_input_scaling == config.esn_input_scaling)
     return (reuse.arrays["w_r_t"], reuse.arrays["w_in"]) if same else None
+
+
+def _child_weights(config: ControllerConfig):
+    """``(w_r_t, w_in)`` of a large ESN, drawn by ``python -m edge.runtime.builder``."""
+    if config.method not in ("esn", "esn2") or config.esn_size < CHILD_ESN_SIZE:
+        return None
+    fd, path = tempfile.mkstemp(suffix=".npz")
+    os.close(fd)
+    try:
+        args = [sys.executable, "-m", "edge.runtime.builder", str(config.esn_size),
+                repr(config.esn_spectral_radius), repr(config.esn_input_scaling),
+                str(config.esn_seed), path]
+        proc = subprocess.run(args, capture_output=True, text=True, timeout=600)
+        if proc.returncode != 0:
+            raise ValueError(f"drawing the ESN weights failed: {proc.stderr[-300:]}")
+        with np.load(path) as data:
+            return data["w_r_t"], data["w_in"]
+    finally:
+        os.unlink(path)
+
+
+def _draw(size: int, spectral_radius: float, input_scaling: float, seed: int,
+          path: str) -> None:
+    from edge.control.esn import esn_weights
+
+    rng = np.random.RandomState(1234567 * (seed + 1))  # as controller.allocate_arena
+    w_r_t, w_in = esn_weights(size, spectral_radius, input_scaling, rng)
+    np.savez(path, w_r_t=w_r_t, w_in=w_in)
+
+
+if __name__ == "__main__":
+    _draw(int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4]),
+          sys.argv[5])
