@@ -200,12 +200,10 @@ class ZenohBridge:
                 break
             payload = inbox.popleft()
             self._inbox_out_bytes += len(payload)
-            t0 = clock()
             try:
                 self._on_reference(payload)
             except Exception as exc:  # noqa: BLE001 - counted and logged, never raised
                 self._internal("reference", exc)
-            self._timed(clock() - t0)
 
     # ---- once per cycle ---------------------------------------------------------------
     def service(self, loop) -> None:
@@ -215,12 +213,10 @@ class ZenohBridge:
             if not self._queries or clock() >= until_s:
                 break
             query, payload = self._queries.popleft()
-            t0 = clock()
             try:
                 self._on_query(query, payload)
             except Exception as exc:  # noqa: BLE001 - counted, answered and logged
                 self._internal("command", exc, query)
-            self._timed(clock() - t0)
         self.drain_references(until_s)
         for pending in self.commands.poll():
             self._finish(pending)
@@ -229,8 +225,9 @@ class ZenohBridge:
         if loop.cycles % self.status_every == 0:
             self.publish_status()
 
-    def _timed(self, took_s: float) -> None:
-        us = took_s * 1e6
+    def _timed(self, t0: float) -> None:
+        """Record the time since ``t0`` spent decoding one message."""
+        us = (time.perf_counter() - t0) * 1e6
         self.decode.add(us)
         if us > self.decode_max_us:
             self.decode_max_us = us
@@ -255,11 +252,14 @@ class ZenohBridge:
 
     def _on_reference(self, payload: bytes) -> None:
         sup = self.loop.sup
+        t0 = time.perf_counter()
         try:
             chunk = P.decode_reference(payload, sup.angle_min, sup.angle_max)
         except P.ProtocolError as exc:
             self.rejections[exc.cause] += 1
             return
+        finally:
+            self._timed(t0)
         buf = self.loop.ref
         if buf.put(chunk.start, chunk.samples) == 0 and chunk.samples.shape[0]:
             self.rejections["buffer"] += 1
@@ -317,12 +317,15 @@ class ZenohBridge:
 
     # ---- commands: decode, call, encode -------------------------------------------------
     def _on_query(self, query, payload: bytes) -> None:
+        t0 = time.perf_counter()
         try:
             cmd, args = P.decode_command(payload)
         except P.ProtocolError as exc:
+            self._timed(t0)
             self.rejections[exc.cause] += 1
             self._answer(query, P.encode_reply(False, error=str(exc), cause=exc.cause))
             return
+        self._timed(t0)
         try:
             result = self.commands.run(cmd, args)
         except CommandError as exc:
