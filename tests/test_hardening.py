@@ -72,15 +72,19 @@ def test_a_flood_of_costly_payloads_leaves_the_loop_serving(edge):
     statuses: list[float] = []
     sub = session.declare_subscriber(client.keys.status, lambda _s: statuses.append(
         time.monotonic()))
+    # BLOCK: every payload reaches the edge (a DROP publisher sheds most of such a burst).
+    pub = session.declare_publisher(client.keys.reference,
+                                    congestion_control=zenoh.CongestionControl.BLOCK)
     try:
         before = client.command("status")
         for _ in range(300):
-            client.ref_pub.put(worst)
+            pub.put(worst)
         t_sent = time.monotonic()
         time.sleep(3.0)
         after = alive(client, proc)
     finally:
         sub.undeclare()
+        pub.undeclare()
     got = (after["rejections"]["malformed"] - before["rejections"]["malformed"]
            + after["rejections"]["buffer"] - before["rejections"]["buffer"])
     assert got == 300  # each one counted: decoded and refused, or refused by the full inbox
