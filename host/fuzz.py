@@ -128,6 +128,181 @@ def run(client, session, count: int, seed: int = 0, lo: float = -10.0, hi: float
             "replies": replies, "replies_with_expected_cause": replies_ok}
 
 
+def send_hostile(client, session, payloads: list[bytes], lo: float = -10.0,
+                 hi: float = 90.0) -> dict[str, int]:
+    """Send each payload as a reference put (even index) or a command (odd), paced so that
+    the edge's inbox never overflows; return the expected counts by cause."""
+    import zenoh
+
+    pub = session.declare_publisher(client.keys.reference,
+                                    congestion_control=zenoh.CongestionControl.BLOCK)
+    expected: dict[str, int] = {}
+    queued = 0
+    try:
+        for i, payload in enumerate(payloads):
+            topic = "reference" if i % 2 == 0 else "command"
+            cause = judge(payload, topic, lo, hi)
+            if cause is None:
+                continue
+            expected[cause] = expected.get(cause, 0) + 1
+            if topic == "reference":
+                pub.put(payload)
+                queued += len(payload)
+                if queued > 2 * 2 ** 20 or i % 64 == 0:
+                    time.sleep(0.02)  # well below the edge's 8 MiB inbox
+                    queued = 0
+            else:
+                list(session.get(client.keys.command, payload=payload, timeout=5.0))
+    finally:
+        pub.undeclare()
+    return expected
+
+
+def flood(client, session, count: int, size: int = 64 * 2 ** 20) -> None:
+    """``count`` puts of ``size`` bytes: above zenoh's receive limit, dropped unseen."""
+    import zenoh
+
+    pub = session.declare_publisher(client.keys.reference,
+                                    congestion_control=zenoh.CongestionControl.BLOCK)
+    blob = b"\x00" * size
+    try:
+        for _ in range(count):
+            pub.put(blob)
+    finally:
+        pub.undeclare()
+
+
+def expensive(client) -> dict:
+    """Valid but costly commands against a RUNNING edge; the device is vented at the end."""
+    import threading
+
+    import numpy as np
+
+    client.command("arm")
+    t_s = np.arange(0.0, 120.0, 0.005)
+    ref = 30.0 + 15.0 * np.sin(2 * np.pi * 0.2 * t_s)
+    done = threading.Event()
+
+    def stream() -> None:  # ends at a stop: each start gets its own
+        threading.Thread(target=client.stream, args=(ref,),
+                         kwargs={"should_stop": done.is_set}, daemon=True).start()
+    out: dict = {}
+    try:
+        client.command("start")
+        stream()
+        time.sleep(1.0)
+        before = client.command("status")
+        for label, cmd, args in (
+                ("set_config esn_size 5000 while RUNNING", "set_config",
+                 {"changes": {"controller": {"esn_size": 5000}}}),
+                ("set_method esn (N = 50) while RUNNING", "set_method", {"method": "esn"}),
+                ("set_method prc while RUNNING", "set_method", {"method": "prc"}),
+                ("stop", "stop", {}),
+                ("set_config esn_size 2000 (the largest within 64 MiB) while ARMED",
+                 "set_config", {"changes": {"controller": {"esn_size": 2000}}}),
+                ("start", "start", {}),
+                ("set_method esn (N = 2000) while RUNNING", "set_method", {"method": "esn"}),
+                ("set_method esn (N = 2000) again while RUNNING", "set_method",
+                 {"method": "esn"}),
+                ("set_method prc after it", "set_method", {"method": "prc"})):
+            try:
+                client.command(cmd, timeout_s=120.0, **args)
+                out[label] = "accepted"
+                if cmd == "start":
+                    stream()
+                    time.sleep(0.5)
+            except Exception as exc:  # noqa: BLE001 - a refusal is a result here
+                out[label] = f"refused: {exc}"
+        time.sleep(2.0)
+        after = client.command("status")
+        out["overruns"] = after["overruns"] - before["overruns"]
+        out["state_after"] = after["state"]
+    finally:
+        done.set()
+        try:
+            client.command("disarm")
+        except Exception:  # noqa: BLE001
+            pass
+    return out
+
+
+def run_hostile(client, session, count: int, worst_count: int, flood_count: int,
+                seed: int, progress=None) -> dict:
+    """The hostile phases; the edge's status is polled for its peak memory meanwhile."""
+    import threading
+
+    from host import fuzz_hostile as H
+
+    rng = random.Random(seed)
+    peak = {"rss_mb": -1.0}
+    stop = threading.Event()
+
+    def poll() -> None:
+        while not stop.wait(0.2):
+            try:
+                peak["rss_mb"] = max(peak["rss_mb"], client.command("status")["rss_mb"])
+            except Exception:  # noqa: BLE001 - a missed poll is not a result
+                pass
+
+    status0 = client.command("status")
+    window_s = 10.0
+    time.sleep(window_s)
+    floor = client.command("status")["overruns"] - status0["overruns"]
+    poller = threading.Thread(target=poll, daemon=True)
+    poller.start()
+    phases: dict = {}
+    try:
+        n_trees = max(0, count - worst_count) // 2
+        plan = (("trees", [H.tree(rng) for _ in range(n_trees)]),
+                ("worst_256k", [H.worst(rng) for _ in range(worst_count)]),
+                ("oversize", [H.oversize(rng) for _ in range(20)]))
+        for name, payloads in plan:
+            before = client.command("status")
+            t0 = time.perf_counter()
+            expected = send_hostile(client, session, payloads)
+            time.sleep(1.0)
+            after = client.command("status")
+            phases[name] = _phase(before, after, expected, time.perf_counter() - t0)
+            if progress:
+                progress(name, len(payloads))
+        before = client.command("status")
+        t0 = time.perf_counter()
+        mutated = run(client, session, max(0, count - worst_count - n_trees), seed)
+        time.sleep(1.0)
+        phases["mutations"] = _phase(before, client.command("status"),
+                                     mutated["expected_by_cause"], time.perf_counter() - t0)
+        before = client.command("status")
+        t0 = time.perf_counter()
+        flood(client, session, flood_count)
+        time.sleep(1.0)
+        phases["flood_64mb"] = _phase(before, client.command("status"), {},
+                                      time.perf_counter() - t0)
+        phases["flood_64mb"]["sent"] = flood_count
+    finally:
+        stop.set()
+        poller.join()
+    attack = client.command("status")
+    attack_s = sum(ph["wall_s"] for ph in phases.values())
+    phases["expensive"] = expensive(client)
+    final = client.command("status")
+    return {"phases": phases, "overruns_floor": floor, "floor_window_s": window_s,
+            "overruns_attack": attack["overruns"] - status0["overruns"] - floor,
+            "attack_s": attack_s, "decode_max_us": final["decode_max_us"],
+            "decode_p99_us": final["decode_p99_us"], "rss_mb_before": status0["rss_mb"],
+            "rss_mb_peak": peak["rss_mb"], "rss_mb_after": final["rss_mb"],
+            "state_before": status0["state"], "state_after": final["state"],
+            "counts_match": all(ph.get("counts_match", True) for ph in phases.values())}
+
+
+def _phase(before: dict, after: dict, expected: dict, wall_s: float) -> dict:
+    got = {c: after["rejections"][c] - before["rejections"].get(c, 0)
+           for c in after["rejections"]}
+    got = {c: v for c, v in got.items() if v}
+    return {"sent": sum(expected.values()), "expected_by_cause": expected,
+            "edge_by_cause": got, "counts_match": got == expected,
+            "overruns": after["overruns"] - before["overruns"], "wall_s": wall_s}
+
+
 def _run_cli(args) -> int:
     import json
     import sys
@@ -135,6 +310,23 @@ def _run_cli(args) -> int:
     from host.client import EdgeClient, open_session
 
     session = open_session(args.zenoh_config, args.connect)
+    if args.hostile:
+        try:
+            client = EdgeClient(session, args.device, args.prefix)
+            result = run_hostile(client, session, args.count, args.worst, args.flood,
+                                 args.seed, progress=lambda name, n: print(
+                                     f"[fuzz] {name}: {n} payloads", file=sys.stderr))
+        finally:
+            session.close()
+        text = json.dumps(result, indent=2)
+        print(text)
+        if args.json:
+            with open(args.json, "w") as fh:
+                fh.write(text + "\n")
+        grew = result["rss_mb_peak"] - result["rss_mb_before"]
+        ok = (result["counts_match"] and result["state_after"] == result["state_before"]
+              and grew <= 32.0)
+        return 0 if ok else 1
     try:
         client = EdgeClient(session, args.device, args.prefix)
         before = client.command("status")
@@ -171,4 +363,15 @@ def add_parser(bench_sub) -> None:
     p.add_argument("--count", type=int, default=100_000,
                    help="rejected payloads to send (default 100000)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--hostile", action="store_true",
+                   help="the hostile phases: an idle floor, generated trees (deep, wide, "
+                        "ext, lying headers), --worst 256 KiB structures, oversize payloads, "
+                        "the mutations, a flood of --flood 64 MB puts and valid but costly "
+                        "commands while RUNNING; reports decode_max_us, overruns against "
+                        "the floor and the edge's memory before, at peak and after")
+    p.add_argument("--worst", type=int, default=1000,
+                   help="worst-case 256 KiB payloads in --hostile (default 1000)")
+    p.add_argument("--flood", type=int, default=20,
+                   help="64 MB payloads in --hostile (default 20)")
+    p.add_argument("--json", default="", help="also write the --hostile report here")
     p.set_defaults(func=_run_cli)
