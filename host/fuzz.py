@@ -182,10 +182,12 @@ def expensive(client) -> dict:
     t_s = np.arange(0.0, 120.0, 0.005)
     ref = 30.0 + 15.0 * np.sin(2 * np.pi * 0.2 * t_s)
     done = threading.Event()
+    streamers: list[threading.Thread] = []
 
     def stream() -> None:  # ends at a stop: each start gets its own
-        threading.Thread(target=client.stream, args=(ref,),
-                         kwargs={"should_stop": done.is_set}, daemon=True).start()
+        streamers.append(threading.Thread(target=client.stream, args=(ref,),
+                                          kwargs={"should_stop": done.is_set}, daemon=True))
+        streamers[-1].start()
     out: dict = {}
     try:
         client.command("start")
@@ -219,6 +221,8 @@ def expensive(client) -> dict:
         out["state_after"] = after["state"]
     finally:
         done.set()
+        for t in streamers:
+            t.join(timeout=10.0)
         try:
             client.command("disarm")
         except Exception:  # noqa: BLE001
@@ -227,7 +231,7 @@ def expensive(client) -> dict:
 
 
 def run_hostile(client, session, count: int, worst_count: int, flood_count: int,
-                seed: int, progress=None) -> dict:
+                seed: int, progress=None, floor_s: float = 10.0) -> dict:
     """The hostile phases; the edge's status is polled for its peak memory meanwhile."""
     import threading
 
@@ -245,7 +249,7 @@ def run_hostile(client, session, count: int, worst_count: int, flood_count: int,
                 pass
 
     status0 = client.command("status")
-    window_s = 10.0
+    window_s = floor_s
     time.sleep(window_s)
     floor = client.command("status")["overruns"] - status0["overruns"]
     poller = threading.Thread(target=poll, daemon=True)
