@@ -114,13 +114,20 @@ def _no_ext(code: int, data: bytes) -> None:
     raise ValueError(f"ext type {code} is not used by this protocol")
 
 
-def _unpack(payload: bytes, what: str, limits: G.Limits = EDGE_LIMITS) -> dict:
-    """One msgpack map, its structure and limits checked by ``msgpack_guard`` first."""
+def _unpack(payload: bytes, what: str, limits: G.Limits = EDGE_LIMITS,
+            prescan: bool = True) -> dict:
+    """One msgpack map, its structure and limits checked by ``msgpack_guard`` first.
+
+    Host-side decoders (what an edge sends) skip the compiled pre-scan: a host tool would
+    otherwise compile it on its first message, and msgpack's own length limits suffice
+    for what a host accepts.
+    """
     check_size(len(payload), what)
-    code, offset = G.scan(payload, limits)
-    if code != G.OK:
-        raise ProtocolError("malformed", f"{what}: not a valid message: {G.REASONS[code]} "
-                                         f"at byte {offset}")
+    if prescan:
+        code, offset = G.scan(payload, limits)
+        if code != G.OK:
+            raise ProtocolError("malformed", f"{what}: not a valid message: "
+                                             f"{G.REASONS[code]} at byte {offset}")
     try:
         msg = msgpack.unpackb(payload, raw=False, strict_map_key=True, ext_hook=_no_ext,
                               max_bin_len=limits.max_bin_bytes,
@@ -301,7 +308,7 @@ def encode_reply(ok: bool, result: dict | None = None, error: str = "",
 
 
 def decode_reply(payload: bytes) -> dict:
-    msg = _unpack(payload, "reply", HOST_LIMITS)
+    msg = _unpack(payload, "reply", HOST_LIMITS, prescan=False)
     _fields(msg, "reply", {"ok"}, {"result", "error", "cause"})
     return msg
 
@@ -315,7 +322,7 @@ def encode_telemetry(seq: int, fields: tuple[str, ...], rows: np.ndarray) -> byt
 
 def decode_telemetry(payload: bytes) -> tuple[int, list[str], np.ndarray]:
     what = "telemetry"
-    msg = _unpack(payload, what, HOST_LIMITS)
+    msg = _unpack(payload, what, HOST_LIMITS, prescan=False)
     _fields(msg, what, {"seq", "fields", "n", "rows"}, set())
     seq = _int(msg, "seq", what)
     n = _int(msg, "n", what, 0, 1_000_000)
@@ -334,4 +341,4 @@ def encode_status(status: dict) -> bytes:
 
 
 def decode_status(payload: bytes) -> dict:
-    return _unpack(payload, "status", HOST_LIMITS)
+    return _unpack(payload, "status", HOST_LIMITS, prescan=False)

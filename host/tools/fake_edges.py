@@ -194,6 +194,9 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit("fake-edges: need 1 <= --devices <= 1000, 0 < --rate <= 10000, "
                          "--batch >= 1")
     prefix = C.check_prefix(args.prefix)
+    # Compile (or load) the command decoder's pre-scan now, not inside the publishing
+    # schedule at the first command, which would stall it and then burst.
+    P.decode_command(P.encode_command("status"))
     try:
         listen = args.listen or ([] if args.zenoh_config or args.connect
                                  else [C.DEFAULT_CONNECT])
