@@ -39,10 +39,11 @@ test: $(STAMP_TEST) debian-deps
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
-# Long runs (about 30 min): the full wire fuzz, 16 edges x 10 min, 24 simulated hours.
+# Long runs (about 30 min): the full wire fuzz and the hostile one (100,000 payloads, its
+# report in soak-output/fuzz.json), 16 edges x 10 min, 24 simulated hours.
 soak: $(STAMP_TEST)
 	mkdir -p soak-output
-	$(BIN)/python -m pytest -q -m soak -s
+	PRC_FUZZ_JSON=soak-output/fuzz.json $(BIN)/python -m pytest -q -m soak -s
 	$(BIN)/prc-host bench soak --edges 16 --minutes 10 --json soak-output/soak.json
 	$(BIN)/prc-host bench endurance --hours 24 --json soak-output/endurance.json
 

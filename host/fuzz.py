@@ -1,13 +1,29 @@
-"""``prc-host bench fuzz``: random and mutated payloads at a running edge, over the wire.
+"""``prc-host bench fuzz``: hostile payloads at a running edge, over the wire.
 
-Every payload is first judged by the project's own strict decoder; only payloads it
-rejects are sent (so the expected rejection count per cause is known exactly), half as
-reference puts and half as command queries. Afterwards the edge's status must show the
-same counts by cause, its state and outputs unchanged, and its timing intact.
+Phases (``--phases``, in this order): ``floor`` an idle window (the overruns of this
+machine without any attack); ``mutations`` random and mutated messages; ``trees``
+hostile msgpack written byte by byte (990-deep nesting, wide containers, every ext and
+timestamp form, headers claiming 2^32-1 entries or bytes, long and invalid UTF-8 strings,
+non-string keys, and trees within every limit as a control); ``worst`` payloads just under
+256 KiB built for the most decoding work; ``oversize`` 256 KiB+1 to ~1 MB; ``flood``
+64 MB payloads, above zenoh's receive limit (dropped by the transport: the edge's counters
+must not move); ``expensive`` valid but costly commands against a RUNNING edge
+(set_config and set_method of the largest ESN the schema allows and of the largest that
+fits the edge's controller memory, a burst of get_config, bench), vented at the end.
+
+Every payload is judged by the project's decoder (``judge``) and only rejected ones are
+sent, half as reference puts (paced on the edge's counters so that its bounded inbox never
+overflows) and half as command queries, so the expected count per cause is exact: each
+phase compares it with the edge's counted deltas. The report (JSON) gives per phase the
+payloads, expected and counted causes, overruns and wall time; overall the edge's largest
+decode time (``decode_max_us``), its memory before, at peak (status every 0.2 s) and after
+the attack, the overruns of the attack against the floor, and whether the edge stayed
+alive in its state. Exit code 0 only when every check holds.
 """
 
 from __future__ import annotations
 
+import collections
 import math
 import random
 import struct
@@ -15,16 +31,24 @@ import time
 
 import msgpack
 
+from host import fuzz_trees as T
+from host.client import CommandFailed
+from host.fuzz_wire import ESN_SCHEMA_MAX, Sender, Watch, allowed_overruns, expensive
 from shared import protocol as P
 
+PHASES = ("floor", "mutations", "trees", "worst", "oversize", "flood", "expensive")
+ATTACK = PHASES[1:6]
+RSS_GROWTH_MB = 32.0
 
-def _valid_reference(rng: random.Random) -> dict:
+
+# ---- the original fuzzer: mutations of valid messages ----------------------------------
+def valid_reference(rng: random.Random) -> dict:
     n = rng.randint(1, 64)
     return {"v": 1, "start": rng.randint(0, 10_000),
             "samples": struct.pack(f"<{n}d", *[rng.uniform(10, 50) for _ in range(n)])}
 
 
-def _valid_command(rng: random.Random) -> dict:
+def valid_command(rng: random.Random) -> dict:
     return {"v": 1, "cmd": rng.choice(P.COMMANDS), "args": {}}
 
 
@@ -44,8 +68,7 @@ def mutate(rng: random.Random, msg: dict) -> bytes:
     if kind == 2:  # wrong schema version
         m["v"] = rng.choice([0, 2, 99, "1", None])
     elif kind == 3:  # a field with a wrong type or value
-        key = rng.choice(list(m))
-        m[key] = rng.choice(BAD_VALUES)
+        m[rng.choice(list(m))] = rng.choice(BAD_VALUES)
     elif kind == 4:  # unknown field
         m["extra_" + str(rng.randint(0, 99))] = 1
     elif kind == 5:  # missing field
@@ -77,6 +100,19 @@ def oversized() -> bytes:
     return b"\x00" * (P.MAX_MESSAGE_BYTES + 1)
 
 
+def mutation_items(seed: int):
+    rng = random.Random(seed)
+    i = -1
+    while True:
+        i += 1
+        topic = T.TOPICS[i % 2]
+        if i % 1000 == 999:
+            yield topic, oversized(), "too_large", "oversized", True
+            continue
+        valid = valid_reference(rng) if topic == "reference" else valid_command(rng)
+        yield topic, mutate(rng, valid), None, "mutation", True
+
+
 def judge(payload: bytes, topic: str, lo: float, hi: float) -> str | None:
     """The cause the edge must report for ``payload``, or None if it would be accepted."""
     try:
@@ -86,225 +122,193 @@ def judge(payload: bytes, topic: str, lo: float, hi: float) -> str | None:
             P.decode_command(payload)
     except P.ProtocolError as exc:
         return exc.cause
+    except Exception:  # noqa: BLE001 - what the edge counts as a fault of its own
+        return "internal"
     return None
+
+
+def send_items(sender: Sender, items, count: int, lo: float, hi: float, progress=None,
+               label: str = "") -> dict:
+    """Send ``count`` rejected payloads of ``items`` (topic, payload, intended cause,
+    recipe, certain); an accepted one is not sent. Expected counts by cause: exact, plus
+    ``expected_uncertain`` for payloads the transport may drop."""
+    expected, uncertain, recipes = collections.Counter(), collections.Counter(), \
+        collections.Counter()
+    mismatches: list = []
+    sent = generated = 0
+    for topic, payload, intended, recipe, certain in items:
+        if sent >= count or generated >= 4 * count + 100:
+            break
+        generated += 1
+        cause = judge(payload, topic, lo, hi)
+        if cause is None:
+            continue
+        if intended is not None and cause != intended:
+            mismatches.append(f"{recipe}/{topic}: intended {intended}, decoder says {cause}")
+        (expected if certain else uncertain)[cause] += 1
+        recipes[recipe] += 1
+        sender.send(topic, payload, cause, certain)
+        sent += 1
+        if progress and sent % 5000 == 0:
+            progress(f"{label}: {sent}/{count}")
+    if uncertain:
+        time.sleep(1.0)  # the edge's counters cannot pace what the transport may drop
+    return {"sent": sent, "generated": generated, "by_recipe": dict(recipes),
+            "expected_by_cause": dict(expected), "expected_uncertain": dict(uncertain),
+            "intent_mismatches": len(mismatches), "intent_examples": mismatches[:5]}
+
+
+def _phase(ctx, body) -> dict:
+    """Run ``body()`` between two statuses: the edge's counted deltas against the expected."""
+    st0 = ctx.sender.begin()
+    ctx.watch.take()
+    t0 = time.perf_counter()
+    res = body()
+    st1 = ctx.sender.sync()
+    exp, unc = res.get("expected_by_cause", {}), res.get("expected_uncertain", {})
+    got = {c: n - st0["rejections"].get(c, 0) for c, n in st1["rejections"].items()}
+    accepted = st1["references_accepted"] - st0["references_accepted"]
+    match = accepted == 0 and all(exp.get(c, 0) <= got.get(c, 0) <= exp.get(c, 0) + unc.get(c, 0)
+                                  for c in set(got) | set(exp) | set(unc))
+    res.update(ctx.sender.stats)
+    res.update({"edge_by_cause": {c: n for c, n in got.items() if n},
+                "references_accepted_delta": accepted,
+                "counts_match": match and not ctx.sender.stats["sync_timeouts"],
+                "overruns_delta": st1["overruns"] - st0["overruns"],
+                "rss_mb_peak": max(ctx.watch.take(), st1["rss_mb"]),
+                "decode_max_us": st1.get("decode_max_us"),
+                "decode_max_bytes": st1.get("decode_max_bytes"),
+                "wall_s": round(time.perf_counter() - t0, 3)})
+    ctx.last = st1
+    return res
+
+
+def _idle(ctx, seconds: float) -> dict:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        time.sleep(min(0.2, max(0.0, end - time.monotonic())))
+        ctx.watch.poll()
+    return {"sent": 0}
+
+
+def _flood(ctx, count: int, size: int, progress=None) -> dict:
+    """``count`` payloads of ``size`` bytes, puts and queries by turns, all judged
+    ``too_large`` but expected to be dropped by the transport: nothing may be counted."""
+    payload = T.padded("reference", size)
+    queries = []
+    for i in range(count):
+        if i % 2 == 0:
+            ctx.sender.pub.put(payload)
+        else:
+            queries.append(ctx.session.get(ctx.client.keys.command, payload=payload,
+                                           timeout=3.0))
+        if progress and (i + 1) % 5 == 0:
+            progress(f"flood: {i + 1}/{count} x {size / 2 ** 20:g} MiB")
+    answered = sum(r.ok is not None for h in queries for r in h)
+    time.sleep(1.0)  # anything that got through is counted by now
+    return {"sent": count, "payload_bytes": size, "expected_by_cause": {},
+            "dropped_by_transport_expected": count, "queries_answered": answered}
+
+
+# ---- the whole attack -------------------------------------------------------------------
+def attack(client, session, phases=PHASES, count: int = 100_000, worst: int = 1000,
+           flood: int = 20, flood_bytes: int = T.FLOOD_BYTES, floor_s: float = 10.0,
+           seed: int = 0, esn_max: int = ESN_SCHEMA_MAX, methods=("esn", "esn2"),
+           bench: bool = True, progress=None) -> dict:
+    """Run ``phases``; ``count`` hostile payloads in all (worst, flood and oversize
+    included, the rest split between mutations and trees). Returns the report."""
+    say = progress or (lambda _m: None)
+    watch = Watch(session, client.keys)
+    sender = Sender(client, session, watch)
+    ctx = type("Ctx", (), {})()
+    ctx.client, ctx.session, ctx.watch, ctx.sender = client, session, watch, sender
+    ctx.floor, ctx.floor_s, ctx.last = 0, 0.0, None
+    sup = client.command("get_config")["config"]["supervisor"]
+    lo, hi = sup["angle_min_deg"], sup["angle_max_deg"]
+    n = {"worst": worst, "flood": flood, "oversize": max(10, count // 1000)}
+    n = {p: v for p, v in n.items() if p in phases}
+    shared = [p for p in ("mutations", "trees") if p in phases]
+    rest = max(0, count - sum(n.values()))
+    for i, p in enumerate(shared):
+        n[p] = rest // len(shared) + (i < rest % len(shared))
+    items = {"mutations": mutation_items, "trees": T.hostile_items,
+             "worst": T.worst_items, "oversize": T.oversize_items}
+    report: dict = {"phases": {}, "seed": seed}
+    first = before = after = final = None
+    try:
+        first = before = sender.status()
+        if "floor" in phases:
+            say(f"floor: {floor_s:g} s idle")
+            fl = report["phases"]["floor"] = _phase(ctx, lambda: _idle(ctx, floor_s))
+            ctx.floor, ctx.floor_s = fl["overruns_delta"], fl["wall_s"]
+            before = ctx.last
+        for p in (p for p in ATTACK if p in phases):
+            say(f"{p}: {n[p]} payloads")
+            if p == "flood":
+                body = lambda: _flood(ctx, n["flood"], flood_bytes, say)  # noqa: E731
+            else:
+                body = lambda p=p: send_items(sender, items[p](seed + PHASES.index(p)), n[p],  # noqa: E731
+                                              lo, hi, say, p)
+            report["phases"][p] = _phase(ctx, body)
+        after = sender.status()
+        if "expensive" in phases:
+            say("expensive: commands against a RUNNING edge")
+            report["phases"]["expensive"] = expensive(ctx, esn_max, methods, bench,
+                                                      progress=say)
+        final = sender.status()
+    except CommandFailed as exc:
+        report["error"] = str(exc)
+    finally:
+        sender.close()
+        watch.poll()
+        watch.close()
+    alive = final is not None and client.wait_alive(5.0) and watch.deletes == 0 \
+        and final["cycle"] > first["cycle"]
+    attack_ph = [report["phases"][p] for p in ATTACK if p in report["phases"]]
+    attack_s = sum(ph["wall_s"] for ph in attack_ph)
+    peak = max([ph["rss_mb_peak"] for ph in attack_ph] + [after["rss_mb"] if after else -1])
+    rep = {"payloads_sent": sum(ph["sent"] for ph in attack_ph),
+           "decode_max_us": (after or {}).get("decode_max_us"),
+           "decode_max_bytes": (after or {}).get("decode_max_bytes"),
+           "decode_p99_us": (after or {}).get("decode_p99_us"),
+           "rss_mb_before": before["rss_mb"] if before else None,
+           "rss_mb_peak": peak, "rss_mb_after": after["rss_mb"] if after else None,
+           "overruns_floor": ctx.floor, "floor_window_s": ctx.floor_s,
+           "overruns_attack": (after["overruns"] - before["overruns"]) if after else None,
+           "overruns_allowed": allowed_overruns(ctx.floor, ctx.floor_s, attack_s),
+           "attack_s": round(attack_s, 3), "alive": bool(alive),
+           "liveliness_lost": watch.deletes,
+           "state_before": first["state"] if first else None,
+           "state_after": final["state"] if final else None}
+    internal = sum(ph.get("edge_by_cause", {}).get("internal", 0) for ph in attack_ph)
+    checks = {"counts_match": all(ph["counts_match"] for ph in attack_ph),
+              "no_internal": internal == 0, "alive": rep["alive"],
+              "state_unchanged": rep["state_before"] == rep["state_after"]
+              and after is not None and after["state"] == rep["state_before"],
+              "rss_growth_ok": before is not None and peak - before["rss_mb"] <= RSS_GROWTH_MB,
+              "overruns_ok": after is not None
+              and rep["overruns_attack"] <= rep["overruns_allowed"]}
+    if "expensive" in phases:
+        checks["expensive_ok"] = bool(report["phases"].get("expensive", {}).get("ok"))
+    report.update(rep, counts_match=checks["counts_match"], checks=checks,
+                  ok=all(checks.values()) and "error" not in report)
+    return report
 
 
 def run(client, session, count: int, seed: int = 0, lo: float = -10.0, hi: float = 90.0,
         progress=None) -> dict:
-    """Send exactly ``count`` rejected payloads (a mutation the decoder accepts is not sent
-    and another is drawn); return the expected counts by cause, the number generated and
-    the number of command replies that carried the expected specific cause."""
-    rng = random.Random(seed)
-    expected: dict[str, int] = {}
-    replies_ok = replies = sent = 0
-    ref_pub = client.ref_pub
-    i = -1
-    while sent < count:
-        i += 1
-        topic = "reference" if i % 2 == 0 else "command"
-        if i % 1000 == 999:
-            payload = oversized()
-        else:
-            valid = _valid_reference(rng) if topic == "reference" else _valid_command(rng)
-            payload = mutate(rng, valid)
-        cause = judge(payload, topic, lo, hi)
-        if cause is None:
-            continue
-        sent += 1
-        expected[cause] = expected.get(cause, 0) + 1
-        if topic == "reference":
-            ref_pub.put(payload)
-            if i % 64 == 0:
-                time.sleep(0.002)  # stay below the edge's reference channel capacity
-        else:
-            for reply in session.get(client.keys.command, payload=payload, timeout=5.0):
-                replies += 1
-                if reply.ok is not None:
-                    msg = msgpack.unpackb(reply.ok.payload.to_bytes())
-                    replies_ok += int(msg.get("ok") is False and msg.get("cause") == cause)
-        if progress and sent % 5000 == 0:
-            progress(sent, count)
-    return {"sent": sent, "generated": i + 1, "expected_by_cause": expected,
-            "replies": replies, "replies_with_expected_cause": replies_ok}
-
-
-def send_hostile(client, session, payloads: list[bytes], lo: float = -10.0,
-                 hi: float = 90.0) -> dict[str, int]:
-    """Send each payload as a reference put (even index) or a command (odd), paced so that
-    the edge's inbox never overflows; return the expected counts by cause."""
-    import zenoh
-
-    pub = session.declare_publisher(client.keys.reference,
-                                    congestion_control=zenoh.CongestionControl.BLOCK)
-    expected: dict[str, int] = {}
-    queued = 0
+    """The original fuzzer: ``count`` rejected mutations (a valid one is drawn again);
+    the expected counts by cause, the number generated and the command replies."""
+    watch = Watch(session, client.keys)
+    sender = Sender(client, session, watch)
     try:
-        for i, payload in enumerate(payloads):
-            topic = "reference" if i % 2 == 0 else "command"
-            cause = judge(payload, topic, lo, hi)
-            if cause is None:
-                continue
-            expected[cause] = expected.get(cause, 0) + 1
-            if topic == "reference":
-                pub.put(payload)
-                queued += len(payload)
-                if queued > 2 * 2 ** 20 or i % 64 == 0:
-                    time.sleep(0.02)  # well below the edge's 8 MiB inbox
-                    queued = 0
-            else:
-                list(session.get(client.keys.command, payload=payload, timeout=5.0))
+        sender.begin()
+        res = send_items(sender, mutation_items(seed), count, lo, hi, progress, "mutations")
+        sender.sync()
     finally:
-        pub.undeclare()
-    return expected
-
-
-def flood(client, session, count: int, size: int = 64 * 2 ** 20) -> None:
-    """``count`` puts of ``size`` bytes: above zenoh's receive limit, dropped unseen."""
-    import zenoh
-
-    pub = session.declare_publisher(client.keys.reference,
-                                    congestion_control=zenoh.CongestionControl.BLOCK)
-    blob = b"\x00" * size
-    try:
-        for _ in range(count):
-            pub.put(blob)
-    finally:
-        pub.undeclare()
-
-
-def expensive(client) -> dict:
-    """Valid but costly commands against a RUNNING edge; the device is vented at the end."""
-    import threading
-
-    import numpy as np
-
-    client.command("arm")
-    t_s = np.arange(0.0, 120.0, 0.005)
-    ref = 30.0 + 15.0 * np.sin(2 * np.pi * 0.2 * t_s)
-    done = threading.Event()
-    streamers: list[threading.Thread] = []
-
-    def stream() -> None:  # ends at a stop: each start gets its own
-        streamers.append(threading.Thread(target=client.stream, args=(ref,),
-                                          kwargs={"should_stop": done.is_set}, daemon=True))
-        streamers[-1].start()
-    out: dict = {}
-    try:
-        client.command("start")
-        stream()
-        time.sleep(1.0)
-        before = client.command("status")
-        for label, cmd, args in (
-                ("set_config esn_size 5000 while RUNNING", "set_config",
-                 {"changes": {"controller": {"esn_size": 5000}}}),
-                ("set_method esn (N = 50) while RUNNING", "set_method", {"method": "esn"}),
-                ("set_method prc while RUNNING", "set_method", {"method": "prc"}),
-                ("stop", "stop", {}),
-                ("set_config esn_size 2000 (the largest within 64 MiB) while ARMED",
-                 "set_config", {"changes": {"controller": {"esn_size": 2000}}}),
-                ("start", "start", {}),
-                ("set_method esn (N = 2000) while RUNNING", "set_method", {"method": "esn"}),
-                ("set_method esn (N = 2000) again while RUNNING", "set_method",
-                 {"method": "esn"}),
-                ("set_method prc after it", "set_method", {"method": "prc"})):
-            try:
-                client.command(cmd, timeout_s=120.0, **args)
-                out[label] = "accepted"
-                if cmd == "start":
-                    stream()
-                    time.sleep(0.5)
-            except Exception as exc:  # noqa: BLE001 - a refusal is a result here
-                out[label] = f"refused: {exc}"
-        time.sleep(2.0)
-        after = client.command("status")
-        out["overruns"] = after["overruns"] - before["overruns"]
-        out["state_after"] = after["state"]
-    finally:
-        done.set()
-        for t in streamers:
-            t.join(timeout=10.0)
-        try:
-            client.command("disarm")
-        except Exception:  # noqa: BLE001
-            pass
-    return out
-
-
-def run_hostile(client, session, count: int, worst_count: int, flood_count: int,
-                seed: int, progress=None, floor_s: float = 10.0) -> dict:
-    """The hostile phases; the edge's status is polled for its peak memory meanwhile."""
-    import threading
-
-    from host import fuzz_hostile as H
-
-    rng = random.Random(seed)
-    peak = {"rss_mb": -1.0}
-    stop = threading.Event()
-
-    def poll() -> None:
-        while not stop.wait(0.2):
-            try:
-                peak["rss_mb"] = max(peak["rss_mb"], client.command("status")["rss_mb"])
-            except Exception:  # noqa: BLE001 - a missed poll is not a result
-                pass
-
-    status0 = client.command("status")
-    window_s = floor_s
-    time.sleep(window_s)
-    floor = client.command("status")["overruns"] - status0["overruns"]
-    poller = threading.Thread(target=poll, daemon=True)
-    poller.start()
-    phases: dict = {}
-    try:
-        n_trees = max(0, count - worst_count) // 2
-        plan = (("trees", [H.tree(rng) for _ in range(n_trees)]),
-                ("worst_256k", [H.worst(rng) for _ in range(worst_count)]),
-                ("oversize", [H.oversize(rng) for _ in range(20)]))
-        for name, payloads in plan:
-            before = client.command("status")
-            t0 = time.perf_counter()
-            expected = send_hostile(client, session, payloads)
-            time.sleep(1.0)
-            after = client.command("status")
-            phases[name] = _phase(before, after, expected, time.perf_counter() - t0)
-            if progress:
-                progress(name, len(payloads))
-        before = client.command("status")
-        t0 = time.perf_counter()
-        mutated = run(client, session, max(0, count - worst_count - n_trees), seed)
-        time.sleep(1.0)
-        phases["mutations"] = _phase(before, client.command("status"),
-                                     mutated["expected_by_cause"], time.perf_counter() - t0)
-        before = client.command("status")
-        t0 = time.perf_counter()
-        flood(client, session, flood_count)
-        time.sleep(1.0)
-        phases["flood_64mb"] = _phase(before, client.command("status"), {},
-                                      time.perf_counter() - t0)
-        phases["flood_64mb"]["sent"] = flood_count
-    finally:
-        stop.set()
-        poller.join()
-    attack = client.command("status")
-    attack_s = sum(ph["wall_s"] for ph in phases.values())
-    phases["expensive"] = expensive(client)
-    final = client.command("status")
-    return {"phases": phases, "overruns_floor": floor, "floor_window_s": window_s,
-            "overruns_attack": attack["overruns"] - status0["overruns"] - floor,
-            "attack_s": attack_s, "decode_max_us": final["decode_max_us"],
-            "decode_p99_us": final["decode_p99_us"], "rss_mb_before": status0["rss_mb"],
-            "rss_mb_peak": peak["rss_mb"], "rss_mb_after": final["rss_mb"],
-            "state_before": status0["state"], "state_after": final["state"],
-            "counts_match": all(ph.get("counts_match", True) for ph in phases.values())}
-
-
-def _phase(before: dict, after: dict, expected: dict, wall_s: float) -> dict:
-    got = {c: after["rejections"][c] - before["rejections"].get(c, 0)
-           for c in after["rejections"]}
-    got = {c: v for c, v in got.items() if v}
-    return {"sent": sum(expected.values()), "expected_by_cause": expected,
-            "edge_by_cause": got, "counts_match": got == expected,
-            "overruns": after["overruns"] - before["overruns"], "wall_s": wall_s}
+        sender.close()
+        watch.close()
+    return {**res, **sender.stats}
 
 
 def _run_cli(args) -> int:
@@ -312,70 +316,53 @@ def _run_cli(args) -> int:
     import sys
 
     from host.client import EdgeClient, open_session
+    from host.cliutil import split_choices
 
+    phases = split_choices(args.phases, "--phases", PHASES, "prc-host bench fuzz")
     session = open_session(args.zenoh_config, args.connect)
-    if args.hostile:
-        try:
-            client = EdgeClient(session, args.device, args.prefix)
-            result = run_hostile(client, session, args.count, args.worst, args.flood,
-                                 args.seed, progress=lambda name, n: print(
-                                     f"[fuzz] {name}: {n} payloads", file=sys.stderr))
-        finally:
-            session.close()
-        text = json.dumps(result, indent=2)
-        print(text)
-        if args.json:
-            with open(args.json, "w") as fh:
-                fh.write(text + "\n")
-        grew = result["rss_mb_peak"] - result["rss_mb_before"]
-        ok = (result["counts_match"] and result["state_after"] == result["state_before"]
-              and grew <= 32.0)
-        return 0 if ok else 1
     try:
         client = EdgeClient(session, args.device, args.prefix)
-        before = client.command("status")
-        t0 = time.perf_counter()
-        result = run(client, session, args.count, args.seed,
-                     progress=lambda i, n: print(f"[fuzz] {i}/{n}", file=sys.stderr))
-        time.sleep(1.0)
-        after = client.command("status")
+        if not client.wait_alive(10.0):
+            print(f"prc-host bench fuzz: no edge {args.device!r} alive", file=sys.stderr)
+            return 1
+        report = attack(client, session, phases, args.count, args.worst, args.flood,
+                        int(args.flood_mb * 2 ** 20), args.floor_s, args.seed, args.esn_size,
+                        bench=not args.no_bench,
+                        progress=lambda m: print(f"[fuzz] {m}", file=sys.stderr, flush=True))
     finally:
         session.close()
-    got = {c: after["rejections"][c] - before["rejections"].get(c, 0)
-           for c in after["rejections"]}
-    result.update({
-        "wall_s": time.perf_counter() - t0,
-        "edge_rejections_by_cause": {c: v for c, v in got.items() if v},
-        "counts_match": all(got.get(c, 0) == v for c, v in result["expected_by_cause"].items()),
-        "state_before": before["state"], "state_after": after["state"],
-        "references_accepted_delta": after["references_accepted"]
-        - before["references_accepted"],
-        "overruns_delta": after["overruns"] - before["overruns"],
-        "lateness_p99_us": after["lateness_p99_us"]})
-    print(json.dumps(result, indent=2))
-    ok = (result["counts_match"] and before["state"] == after["state"]
-          and result["references_accepted_delta"] == 0)
-    return 0 if ok else 1
+    text = json.dumps(report, indent=2)
+    print(text)
+    if args.json:
+        with open(args.json, "w") as fh:
+            fh.write(text + "\n")
+    return 0 if report["ok"] else 1
 
 
 def add_parser(bench_sub) -> None:
+    import argparse
+
     from host.net_cli import add_connection_args
 
-    p = bench_sub.add_parser("fuzz", help="malformed payloads at a running edge",
-                             description=__doc__)
+    p = bench_sub.add_parser("fuzz", help="hostile payloads and costly commands at a "
+                             "running edge", description=__doc__,
+                             formatter_class=argparse.RawDescriptionHelpFormatter)
     add_connection_args(p)
     p.add_argument("--count", type=int, default=100_000,
-                   help="rejected payloads to send (default 100000)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--hostile", action="store_true",
-                   help="the hostile phases: an idle floor, generated trees (deep, wide, "
-                        "ext, lying headers), --worst 256 KiB structures, oversize payloads, "
-                        "the mutations, a flood of --flood 64 MB puts and valid but costly "
-                        "commands while RUNNING; reports decode_max_us, overruns against "
-                        "the floor and the edge's memory before, at peak and after")
+                   help="hostile payloads in all (default 100000)")
     p.add_argument("--worst", type=int, default=1000,
-                   help="worst-case 256 KiB payloads in --hostile (default 1000)")
+                   help="of them, worst 256 KiB structures (default 1000)")
     p.add_argument("--flood", type=int, default=20,
-                   help="64 MB payloads in --hostile (default 20)")
-    p.add_argument("--json", default="", help="also write the --hostile report here")
+                   help="of them, --flood-mb payloads (default 20)")
+    p.add_argument("--flood-mb", type=float, default=64.0, help="flood size (default 64)")
+    p.add_argument("--floor-s", type=float, default=10.0,
+                   help="idle window before the attack (default 10 s)")
+    p.add_argument("--phases", default=",".join(PHASES), metavar="LIST",
+                   help=f"comma list of {', '.join(PHASES)} (default all)")
+    p.add_argument("--esn-size", type=int, default=ESN_SCHEMA_MAX,
+                   help=f"ESN of the expensive commands (default {ESN_SCHEMA_MAX}, the "
+                        f"schema's largest; the largest that fits is tried too)")
+    p.add_argument("--no-bench", action="store_true", help="no bench command")
+    p.add_argument("--json", default="", metavar="PATH", help="also write the report here")
+    p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_run_cli)

@@ -236,3 +236,22 @@ def test_large_esn_weights_drawn_in_a_child_process_equal_those_drawn_here():
                                     np.random.RandomState(1234567 * 3))
     np.testing.assert_array_equal(w_r_t, want_r_t)
     np.testing.assert_array_equal(w_in, want_in)
+
+
+def test_the_builder_is_free_again_as_soon_as_its_result_is_read():
+    from edge.control.controller import ControllerConfig
+    from edge.runtime.builder import Builder
+
+    builder = Builder(5e-3)
+    try:
+        for i in range(100):  # a result read at once must never leave it "busy"
+            builder.submit(i, ControllerConfig(method="pd"))
+            end = time.monotonic() + 10
+            got = []
+            while not got and time.monotonic() < end:
+                got = builder.done()
+                time.sleep(0.0002)
+            assert [g[0] for g in got] == [i] and got[0][1] is not None
+            assert not builder.busy
+    finally:
+        builder.close()

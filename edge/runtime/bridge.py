@@ -76,6 +76,7 @@ class ZenohBridge:
         self.dropped_puts = 0
         self.decode = Histogram()
         self.decode_max_us = 0.0
+        self.decode_max_bytes = 0
         self._waiting: dict[int, tuple[Pending, object]] = {}  # id(pending) -> (.., query)
         self.session = None
         wall = self.loop.wall_period_s
@@ -225,12 +226,12 @@ class ZenohBridge:
         if loop.cycles % self.status_every == 0:
             self.publish_status()
 
-    def _timed(self, t0: float) -> None:
-        """Record the time since ``t0`` spent decoding one message."""
+    def _timed(self, t0: float, n_bytes: int) -> None:
+        """Record the time since ``t0`` spent decoding one message of ``n_bytes``."""
         us = (time.perf_counter() - t0) * 1e6
         self.decode.add(us)
         if us > self.decode_max_us:
-            self.decode_max_us = us
+            self.decode_max_us, self.decode_max_bytes = us, n_bytes
 
     def _internal(self, what: str, exc: Exception, query=None) -> None:
         """The edge's own handling failed: count, answer, log at most once a second."""
@@ -259,7 +260,7 @@ class ZenohBridge:
             self.rejections[exc.cause] += 1
             return
         finally:
-            self._timed(t0)
+            self._timed(t0, len(payload))
         buf = self.loop.ref
         if buf.put(chunk.start, chunk.samples) == 0 and chunk.samples.shape[0]:
             self.rejections["buffer"] += 1
@@ -306,7 +307,7 @@ class ZenohBridge:
                 "rate_hz": self.cfg["loop"]["rate_hz"], "time_scale": self.time_scale,
                 "trace_p": loop.ctrl.trace_p, "rss_mb": _rss_mb(),
                 "compute_p50_us": _finite(loop.compute.percentile(50.0)),
-                "decode_max_us": self.decode_max_us,
+                "decode_max_us": self.decode_max_us, "decode_max_bytes": self.decode_max_bytes,
                 "decode_p99_us": _finite(self.decode.percentile(99.0))}
 
     def publish_status(self) -> None:
@@ -321,11 +322,11 @@ class ZenohBridge:
         try:
             cmd, args = P.decode_command(payload)
         except P.ProtocolError as exc:
-            self._timed(t0)
+            self._timed(t0, len(payload))
             self.rejections[exc.cause] += 1
             self._answer(query, P.encode_reply(False, error=str(exc), cause=exc.cause))
             return
-        self._timed(t0)
+        self._timed(t0, len(payload))
         try:
             result = self.commands.run(cmd, args)
         except CommandError as exc:
@@ -339,7 +340,10 @@ class ZenohBridge:
         self.publish_status()
 
     def _finish(self, pending: Pending) -> None:
-        _, query = self._waiting.pop(id(pending))
+        waiting = self._waiting.pop(id(pending), None)
+        if waiting is None:  # nobody waits for it (its query failed before it was kept)
+            return
+        query = waiting[1]
         if pending.error:
             self._answer(query, P.encode_reply(False, error=pending.error, cause="range"))
             return

@@ -139,9 +139,12 @@ class Builder:
             self._wake.wait()
             self._wake.clear()
             while self._jobs and not self._halt:
-                tag, config, reuse = self._jobs[0]
-                self._done.append((tag, *self._build(config, reuse)))
-                self._jobs.popleft()
+                # Taken off the queue before its result is posted: done() reads the queue
+                # to know whether the builder is still busy.
+                tag, config, reuse = self._jobs.popleft()
+                result = self._build(config, reuse)
+                del reuse  # the replaced controller must not outlive its swap here
+                self._done.append((tag, *result))
 
     def _build(self, config: ControllerConfig, reuse: Controller | None):
         try:

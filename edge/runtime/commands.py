@@ -172,8 +172,8 @@ class Commands:
         except BuildRefused as exc:
             raise CommandError(f"{cmd}: {exc}") from None
         pending = Pending(cmd)
-        self._build = (pending, apply)
         self.builder.submit(cmd, config, self.loop.ctrl)
+        self._build = (pending, apply)
         return pending
 
     # ---- run control -----------------------------------------------------------------
