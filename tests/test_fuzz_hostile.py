@@ -190,3 +190,15 @@ def test_full_hostile_attack_of_100k_payloads(tmp_path):
     print(json.dumps({k: v for k, v in report.items() if k != "phases"}, indent=1))
     assert report["payloads_sent"] == 100_000
     assert report["ok"], _failed(report)
+
+
+def test_the_markdown_report_is_stamped_and_lists_every_phase():
+    report = {"phases": {"floor": {"sent": 0, "counts_match": True, "overruns_delta": 0,
+                                   "wall_s": 10.0},
+                         "trees": {"sent": 5, "counts_match": False, "overruns_delta": 1,
+                                   "decode_max_us": 12.5, "wall_s": 2.0}},
+              "payloads_sent": 5, "decode_max_us": 12.5, "rss_mb_before": 190.0, "ok": False}
+    text = fuzz.markdown(report, "bench fuzz --count 5")
+    assert "UTC" in text and "prc-control" in text and "`prc-host bench fuzz --count 5`" in text
+    assert "| trees | 5 | False | 1 | 12.5 | 2.0 |" in text
+    assert "| rss_mb_before | 190.0 |" in text and "| ok | False |" in text

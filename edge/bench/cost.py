@@ -217,7 +217,8 @@ class _Case:
         }
 
 
-def _cpu_name() -> str:
+def cpu_name() -> str:
+    """The processor's name, for the stamps of measured figures."""
     info = Path("/proc/cpuinfo")  # x86 "model name", some ARM boards "Model"
     for line in info.read_text().splitlines() if info.exists() else ():
         if line.startswith(("model name", "Model")):
@@ -263,7 +264,7 @@ def run(sizes=ESN_SIZES, steps: int = 100_000, steps_large: int = 30_000,
     return {"results": rows, "ratios": ratios(rows), "timer_ns": float(np.median(timer)),
             "period_ns": PERIOD_NS, "rounds": rounds,
             "loadavg": [round(v, 2) for v in (*load0, *os.getloadavg())],
-            "machine": {"cpu": _cpu_name(), "arch": platform.machine(),
+            "machine": {"cpu": cpu_name(), "arch": platform.machine(),
                         "python": platform.python_version(), "numpy": np.__version__,
                         "numba": numba.__version__}}
 
