@@ -359,7 +359,8 @@ def markdown(report: dict, command: str) -> str:
              "`prc-edge run` on the embedded defaults (simulated hardware, 200 Hz real "
              "time); do not edit by hand.", "",
              f"Measured {stamp}; command: `prc-host {command}`.", "",
-             "| phase | payloads | counts match | overruns | decode max (us) | wall (s) |",
+             "| phase | payloads | counts match | overruns | decode max since start (us) "
+             "| wall (s) |",
              "|---|---|---|---|---|---|"]
     for name, ph in report["phases"].items():
         lines.append(f"| {name} | {ph.get('sent', '')} | {ph.get('counts_match', '')} | "
@@ -367,7 +368,8 @@ def markdown(report: dict, command: str) -> str:
                      f"{_num(ph.get('decode_max_us'))} | {_num(ph.get('wall_s'))} |")
     lines += ["", "| figure | value |", "|---|---|"]
     for key in ("payloads_sent", "overruns_floor", "floor_window_s", "overruns_attack",
-                "overruns_allowed", "attack_s", "decode_max_us", "decode_p99_us",
+                "overruns_allowed", "attack_s", "decode_max_us", "decode_max_bytes",
+                "decode_p99_us",
                 "rss_mb_before", "rss_mb_peak", "rss_mb_after", "alive", "liveliness_lost",
                 "state_before", "state_after", "counts_match", "ok"):
         lines.append(f"| {key} | {_num(report.get(key))} |")
