@@ -17,6 +17,7 @@ import sys  # noqa: E402
 
 from edge.bench import cli as bench_cli  # noqa: E402
 from edge.runtime import cli as runtime_cli  # noqa: E402
+from shared.version import version  # noqa: E402
 
 DESCRIPTION = """\
 Edge process of the online-learning reservoir-computing controller.
@@ -33,6 +34,7 @@ Edge process of the online-learning reservoir-computing controller.
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="prc-edge", description=DESCRIPTION,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     runtime_cli.add_parsers(sub)
     bench = sub.add_parser("bench", help="benchmarks to run on the board")

@@ -25,6 +25,7 @@ from host.tools import fake_edges as tools_fake_edges
 from host.tools import monitor as tools_monitor
 from host.tools import record as tools_record
 from host.tools import router as tools_router
+from shared.version import version
 
 DESCRIPTION = """\
 Host-side tools of the online-learning reservoir-computing controller
@@ -51,6 +52,7 @@ Host-side tools of the online-learning reservoir-computing controller
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="prc-host", description=DESCRIPTION,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     sim = sub.add_parser("simulate", help="offline simulations with the edge's kernels",
                          description="Offline simulations that call the same compiled "
