@@ -17,6 +17,7 @@ import sys  # noqa: E402
 
 from edge.bench import cli as bench_cli  # noqa: E402
 from edge.runtime import cli as runtime_cli  # noqa: E402
+from shared.extras import check_args  # noqa: E402
 from shared.version import version  # noqa: E402
 
 DESCRIPTION = """\
@@ -44,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    check_args("prc-edge", args)
     return args.func(args)
 
 

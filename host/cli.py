@@ -25,6 +25,7 @@ from host.tools import fake_edges as tools_fake_edges
 from host.tools import monitor as tools_monitor
 from host.tools import record as tools_record
 from host.tools import router as tools_router
+from shared.extras import check_args
 from shared.version import version
 
 DESCRIPTION = """\
@@ -76,6 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    check_args("prc-host", args)
     return args.func(args)
 
 

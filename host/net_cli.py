@@ -17,6 +17,7 @@ import numpy as np
 from host.client import CommandFailed, EdgeClient, open_session
 from host.simulate import experiment as ex
 from shared import references as R
+from shared.extras import require
 
 
 def add_connection_args(p: argparse.ArgumentParser, device: bool = True) -> None:
@@ -62,6 +63,7 @@ def make_reference(spec: str, duration_s: float, period_s: float = 5e-3) -> np.n
         at = int(round(float(params.get("at", 5.0)) / period_s))
         return R.step(n, at, float(params.get("low", 10.0)), float(params.get("high", 40.0)))
     if kind == "lorenz":
+        require("--reference lorenz", ("scipy",))
         return R.lorenz63(n, period_s, str(params.get("component", "z")),
                           float(params.get("min", 10.0)), float(params.get("max", 50.0)))
     return R.complex_deg(n, float(params.get("min", 10.0)), float(params.get("max", 50.0)),
@@ -253,7 +255,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     add_experiment_args(e)
     e.add_argument("--wait", type=float, default=30.0, metavar="S",
                    help="seconds to wait for the edge to appear (default 30)")
-    e.set_defaults(func=_experiment)
+    e.set_defaults(func=_experiment,
+                   needs=lambda a: ("scipy",) + (("matplotlib",) if a.out else ()))
 
     d = sub.add_parser(
         "demo", help="the main job: a simulated edge + the experiment over zenoh",
@@ -265,4 +268,4 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     d.set_defaults(out=Path("demo-output"))
     d.add_argument("--time-scale", type=float, default=20.0, metavar="X",
                    help="simulated seconds per wall second (default 20)")
-    d.set_defaults(func=_demo)
+    d.set_defaults(func=_demo, needs=("scipy", "matplotlib"))

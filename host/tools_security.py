@@ -324,4 +324,4 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "are used, e.g. /etc/prc-edge/certs on the board (default: DIR of --out)")
     p.add_argument("--prefix", default="prc",
                    help="key prefix that the rendered ACL protects (default prc)")
-    p.set_defaults(func=_certs)
+    p.set_defaults(func=_certs, needs=("cryptography",))

@@ -108,4 +108,4 @@ def add_parsers(bench_sub: argparse._SubParsersAction) -> None:
     c.add_argument("--steps", type=int, default=100_000, help="timed steps per case")
     c.add_argument("--steps-large", type=int, default=30_000,
                    help="timed steps for N >= 1000 (default 30000, to stay near 2 min)")
-    c.set_defaults(func=_bench_cost)
+    c.set_defaults(func=_bench_cost, needs=lambda a: ("matplotlib",) if a.out else ())

@@ -68,7 +68,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quick", action="store_true",
                    help="40 s triangles, 5 s step holds, 2400 input holds (for tests)")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, needs=lambda a: ("matplotlib",) if a.out else ())
 
 
 def run(args: argparse.Namespace) -> int:

@@ -59,7 +59,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "following edge/plants/protocol.py, e.g. examples.own_plant:make_plants "
                         "(run in a Python loop, slower than the built-in compiled models)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, needs=lambda a: ("scipy",) + (("matplotlib",) if a.out else ()))
 
 
 def load_plant_factory(spec: str):

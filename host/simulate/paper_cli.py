@@ -47,7 +47,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=None, metavar="N",
                    help="threads running seeds in parallel (default: one per core)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, needs=lambda a: ("scipy",) + (("matplotlib",) if a.out else ()))
 
 
 def _split(text: str, option: str, allowed) -> list[str]:

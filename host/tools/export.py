@@ -168,4 +168,4 @@ def add_parser(sub) -> None:
     p.add_argument("file", metavar="FILE.mcap", help="a recording of prc-host record")
     p.add_argument("--csv", metavar="OUT.csv", help="write one line per telemetry row")
     p.add_argument("--npz", metavar="OUT.npz", help="write one structured array per device")
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, needs=("mcap",))

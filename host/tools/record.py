@@ -236,4 +236,4 @@ def add_parser(sub) -> None:
     p.add_argument("--report", type=float, default=5.0, metavar="S",
                    help="print progress and loss every S seconds (0: never; default 5)")
     C.add_zenoh_args(p)
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, needs=("mcap",))
