@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from host.client import CommandFailed, EdgeClient, open_session
+from host.motion import stopping
 from host.simulate import experiment as ex
 from shared import references as R
 from shared.extras import require
@@ -97,36 +98,42 @@ def _send(args: argparse.Namespace) -> int:
             client.command("stop")
         if st["state"] in ("RUNNING", "ARMED"):
             client.command("disarm")
-        client.command("arm")
-        client.send_reference(0, ref[:2000], end=ref.shape[0])
-        client.command("start")
-
-        tty = sys.stderr.isatty()
-        last = [-1]
-
-        def show(consumed, n, st):
-            pct = 100 * consumed // max(1, n)
-            if tty or pct // 10 != last[0]:
-                last[0] = pct // 10
-                head, tail = ("\r", "   ") if tty else ("", "\n")
-                sys.stderr.write(f"{head}[send] {args.device}: {consumed}/{n} samples, "
-                                 f"buffer {st['buffer_level']}, state {st['state']}{tail}")
-                sys.stderr.flush()
-            if st["state"] == "FAULT":
-                raise CommandFailed(f"edge faulted: {st['fault']}: {st['fault_detail']}")
-
-        client.stream(ref, on_progress=show)
-        sys.stderr.write("\n")
-        if args.disarm:
-            client.command("disarm")
-        print(f"sent {ref.shape[0]} samples to {args.device}; state "
-              f"{client.command('status')['state']}")
+        with stopping(client, "prc-host send"):
+            _drive(client, args, ref)
     except CommandFailed as exc:
         print(f"prc-host send: {exc}", file=sys.stderr)
         return 1
     finally:
         session.close()
     return 0
+
+
+def _drive(client, args: argparse.Namespace, ref) -> None:
+    """Arm, start and stream ``ref``, showing progress; raises CommandFailed on a fault."""
+    client.command("arm")
+    client.send_reference(0, ref[:2000], end=ref.shape[0])
+    client.command("start")
+
+    tty = sys.stderr.isatty()
+    last = [-1]
+
+    def show(consumed, n, st):
+        pct = 100 * consumed // max(1, n)
+        if tty or pct // 10 != last[0]:
+            last[0] = pct // 10
+            head, tail = ("\r", "   ") if tty else ("", "\n")
+            sys.stderr.write(f"{head}[send] {args.device}: {consumed}/{n} samples, "
+                             f"buffer {st['buffer_level']}, state {st['state']}{tail}")
+            sys.stderr.flush()
+        if st["state"] == "FAULT":
+            raise CommandFailed(f"edge faulted: {st['fault']}: {st['fault_detail']}")
+
+    client.stream(ref, on_progress=show)
+    sys.stderr.write("\n")
+    if args.disarm:
+        client.command("disarm")
+    print(f"sent {ref.shape[0]} samples to {args.device}; state "
+          f"{client.command('status')['state']}")
 
 
 # ---- experiment -------------------------------------------------------------------------
@@ -147,7 +154,9 @@ def _experiment(args: argparse.Namespace) -> int:
             print(f"prc-host experiment: no edge {args.device!r} alive under "
                   f"{args.prefix}/ within {args.wait:g} s", file=sys.stderr)
             return 1
-        result = net_experiment.run_experiment(client, session, refs, methods, args.duration)
+        with stopping(client, "prc-host experiment"):
+            result = net_experiment.run_experiment(client, session, refs, methods,
+                                                   args.duration)
     except CommandFailed as exc:
         print(f"prc-host experiment: {exc}", file=sys.stderr)
         return 1
@@ -209,7 +218,7 @@ def _demo(args: argparse.Namespace) -> int:
           f"tcp/127.0.0.1:{port}", file=sys.stderr)
     edge = subprocess.Popen([sys.executable, "-m", "edge.cli", "run", "--config", str(cfg)],
                             stdout=subprocess.DEVNULL, stderr=open(tmp / "edge.log", "w"),
-                            env={**os.environ})
+                            env={**os.environ}, start_new_session=True)  # stopped by us
     t0 = time.perf_counter()
     rc = 1
     try:

@@ -1,0 +1,58 @@
+"""A host command that sets a device in motion stops it when the operator stops the command.
+
+``with stopping(client, "prc-host send"):`` around the part of a command that drives a
+device: SIGINT (Ctrl-C) or SIGTERM inside it sends ``stop`` to the device (outputs
+vented), waits for the edge's confirmation, prints one line and exits 130, without a
+traceback. The signals are ignored while the stop is under way, so a second Ctrl-C cannot
+cut it short; the stop itself waits at most ``STOP_TIMEOUT_S``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import sys
+
+STOP_TIMEOUT_S = 5.0
+EXIT_INTERRUPTED = 130  #: 128 + SIGINT, as a shell reports a command stopped by Ctrl-C
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGTERM, delivered as an interruption like Ctrl-C."""
+
+
+def _on_sigterm(_signum, _frame) -> None:
+    raise Interrupted()
+
+
+@contextlib.contextmanager
+def stopping(client, what: str, stream=None):
+    """Stop ``client``'s device and exit 130 on SIGINT or SIGTERM inside the block."""
+    stream = stream or sys.stderr
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        yield
+    except KeyboardInterrupt as exc:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        why = "SIGTERM" if isinstance(exc, Interrupted) else "interrupted"
+        head = "\n" if stream.isatty() else ""  # after a progress line ending in \r
+        print(f"{head}{what}: {why}: {stop_text(client)}", file=stream, flush=True)
+        raise SystemExit(EXIT_INTERRUPTED) from None
+    finally:
+        if signal.getsignal(signal.SIGTERM) is _on_sigterm:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def stop_text(client) -> str:
+    """Stop the device if it runs; one line on what it is doing now."""
+    device = client.keys.device
+    try:
+        state = client.command("status", timeout_s=STOP_TIMEOUT_S)["state"]
+        if state == "RUNNING":
+            state = client.command("stop", timeout_s=STOP_TIMEOUT_S)["state"]
+            return f"{device} stopped ({state}, outputs vented)"
+        return f"{device} was not running ({state})"
+    except Exception as exc:  # noqa: BLE001 - the line must say what happened, not crash
+        return (f"could not confirm that {device} stopped ({exc}); it stops by itself when "
+                f"its reference runs out")

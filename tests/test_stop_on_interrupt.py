@@ -1,0 +1,56 @@
+"""Ctrl-C or SIGTERM on a host command that drives a device stops the device: real edge,
+real host process, loopback."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from tests.conftest import ROOT
+from tests.test_network import _running_edge
+
+
+def _wait_state(client, want, timeout_s: float = 60.0) -> dict:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        st = client.command("status")
+        if st["state"] in want:
+            return st
+        time.sleep(0.02)
+    raise AssertionError(f"state {st['state']}, wanted {want}")
+
+
+@pytest.mark.parametrize("argv,sig", [
+    (["send", "--reference", "sine:freq=0.2,min=10,max=50", "--duration", "300"],
+     signal.SIGINT),
+    (["send", "--reference", "sine:freq=0.2,min=10,max=50", "--duration", "300"],
+     signal.SIGTERM),
+    (["experiment", "--references", "sine_0.1hz", "--methods", "pd", "--duration", "300"],
+     signal.SIGINT),
+])
+def test_interrupting_a_driving_command_stops_the_device(tmp_path, argv, sig):
+    with _running_edge(tmp_path) as (client, _session, port, _edge):
+        host = subprocess.Popen([sys.executable, "-m", "host.cli", *argv, "--connect",
+                                 f"tcp/127.0.0.1:{port}", "--device", "t1"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                cwd=ROOT)
+        try:
+            running = _wait_state(client, {"RUNNING"})
+            time.sleep(0.3)
+            host.send_signal(sig)
+            out, err = host.communicate(timeout=30)
+        finally:
+            if host.poll() is None:
+                host.kill()
+        after = client.command("status")
+    assert host.returncode == 130, err
+    assert "Traceback" not in err
+    lines = [ln for ln in err.splitlines() if "stopped" in ln]
+    assert len(lines) == 1 and "t1 stopped (ARMED, outputs vented)" in lines[0], err
+    # Stopped by the command: not at the reference's end, not by a fault.
+    assert after["state"] == "ARMED" and after["fault"] == "NONE"
+    assert after["completed_runs"] == running["completed_runs"]
