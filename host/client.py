@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from shared import protocol as P
-from shared.zenoh_config import make_config
+from shared.zenoh_config import HOST_LEASE_MS, make_config
 
 DEFAULT_CONNECT = ["tcp/127.0.0.1:7447"]
 
@@ -24,7 +24,7 @@ def open_session(config_file: str = "", connect: list[str] | None = None,
     if not config_file and not connect and not listen:
         connect = DEFAULT_CONNECT
     try:
-        return zenoh.open(make_config(config_file, mode, listen, connect))
+        return zenoh.open(make_config(config_file, mode, listen, connect, HOST_LEASE_MS))
     except zenoh.ZError as exc:
         raise SystemExit(f"zenoh: cannot open a session ({config_file or connect}): {exc}") \
             from None

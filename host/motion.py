@@ -4,7 +4,8 @@
 device: SIGINT (Ctrl-C) or SIGTERM inside it sends ``stop`` to the device (outputs
 vented), waits for the edge's confirmation, prints one line and exits 130, without a
 traceback. The signals are ignored while the stop is under way, so a second Ctrl-C cannot
-cut it short; the stop itself waits at most ``STOP_TIMEOUT_S``.
+cut it short; the stop itself waits at most ``STOP_TIMEOUT_S``. A host that cannot run
+this (SIGKILL, a crash, a lost network) is covered by the driver token the block holds.
 """
 
 from __future__ import annotations
@@ -27,9 +28,11 @@ def _on_sigterm(_signum, _frame) -> None:
 
 @contextlib.contextmanager
 def stopping(client, what: str, stream=None):
-    """Stop ``client``'s device and exit 130 on SIGINT or SIGTERM inside the block."""
+    """Drive ``client``'s device inside the block: stop it and exit 130 on SIGINT or
+    SIGTERM, and hold a driver token that the edge watches (``driver_token``)."""
     stream = stream or sys.stderr
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    token = driver_token(client)
     try:
         yield
     except KeyboardInterrupt as exc:
@@ -40,8 +43,18 @@ def stopping(client, what: str, stream=None):
         print(f"{head}{what}: {why}: {stop_text(client)}", file=stream, flush=True)
         raise SystemExit(EXIT_INTERRUPTED) from None
     finally:
+        token.undeclare()
         if signal.getsignal(signal.SIGTERM) is _on_sigterm:
             signal.signal(signal.SIGTERM, previous)
+
+
+def driver_token(client):
+    """Declare this session the device's driver: the liveliness token
+    ``<prefix>/<device>/driver/<session id>``. If it vanishes while the device runs (the
+    host killed, its network cut: zenoh ends it after the session's lease,
+    ``shared.zenoh_config.HOST_LEASE_MS``), the edge stops with fault DRIVER_LOST."""
+    zid = str(client.session.info.zid())
+    return client.session.liveliness().declare_token(f"{client.keys.driver}/{zid}")
 
 
 def stop_text(client) -> str:

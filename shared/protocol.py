@@ -97,6 +97,11 @@ class Keys:
     def alive(self) -> str:
         return self._k("alive")
 
+    @property
+    def driver(self) -> str:
+        """Liveliness tokens of the sessions driving the device: ``driver/<session id>``."""
+        return self._k("driver")
+
 
 def wildcard(prefix: str, topic: str) -> str:
     """``<prefix>/*/<topic>``: the topic of every device."""

@@ -225,7 +225,7 @@ def test_killed_host_mid_run_makes_the_edge_vent(edge):
     while st["state"] == "RUNNING" and time.monotonic() < t_kill + 20:
         time.sleep(0.02)
         st = client.command("status")
-    assert st["fault"] == "REFERENCE_UNDERRUN"
+    assert st["fault"] == "DRIVER_LOST"  # the driver token ended, not the samples
 
 
 def test_edge_runs_the_cost_benchmark_on_command_while_controlling(edge):

@@ -28,6 +28,7 @@ import time
 import numpy as np
 
 from edge.runtime.commands import CommandError, Commands, Pending
+from edge.runtime.supervisor import Fault, State
 from edge.runtime.telemetry import FIELDS
 from edge.runtime.timing import Histogram
 from shared import protocol as P
@@ -88,6 +89,7 @@ class ZenohBridge:
         self._inbox_out_bytes = 0  # written by the loop's thread only
         self._queries: collections.deque = collections.deque()
         self.early_drains = 0
+        self._driver_gone = ""  # session id of a driver whose token vanished (callback)
         self._last_log_s = -math.inf
         self._unlogged = 0
         self._bell_r = self._bell_w = -1
@@ -113,6 +115,8 @@ class ZenohBridge:
                                               congestion_control=drop)
         self._bell_r, self._bell_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
         self.sub_ref = s.declare_subscriber(self.keys.reference, self._on_reference_sample)
+        self.sub_driver = s.liveliness().declare_subscriber(f"{self.keys.driver}/*",
+                                                            self._on_driver, history=True)
         self.queryable = s.declare_queryable(self.keys.command, self._on_query_arrival)
         self.token = s.liveliness().declare_token(self.keys.alive)
         self.published_rows = self.loop.tel.written
@@ -128,7 +132,8 @@ class ZenohBridge:
                                                cause="range"))
         self.publish_telemetry()
         self.publish_status()
-        for entity in (self.token, self.queryable, self.sub_ref, self.pub_status, self.pub_tel):
+        for entity in (self.token, self.queryable, self.sub_driver, self.sub_ref,
+                       self.pub_status, self.pub_tel):
             try:
                 entity.undeclare()
             except Exception:  # noqa: BLE001 - best effort at shutdown
@@ -174,6 +179,13 @@ class ZenohBridge:
             return
         self._queries.append((query, payload.to_bytes() if payload is not None else b""))
 
+    def _on_driver(self, sample) -> None:
+        """A driver's liveliness token came or went; the loop acts on a loss (service)."""
+        import zenoh
+
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self._driver_gone = str(sample.key_expr).rsplit("/", 1)[-1]
+
     # ---- the loop's wait for its next deadline ----------------------------------------
     def wait(self, until_s: float) -> bool:
         """Sleep until ``perf_counter() >= until_s`` or a reference arrives; on arrival,
@@ -208,6 +220,8 @@ class ZenohBridge:
 
     # ---- once per cycle ---------------------------------------------------------------
     def service(self, loop) -> None:
+        if self._driver_gone:
+            self._on_driver_lost(loop)
         clock = time.perf_counter
         until_s = clock() + DECODE_BUDGET_S
         for _ in range(self.max_msgs):
@@ -225,6 +239,16 @@ class ZenohBridge:
             self.publish_telemetry()
         if loop.cycles % self.status_every == 0:
             self.publish_status()
+
+    def _on_driver_lost(self, loop) -> None:
+        """A driving session vanished: a running device stops (latched, vented next cycle)."""
+        zid, self._driver_gone = self._driver_gone, ""
+        if loop.sup.state == State.RUNNING:
+            loop.sup.trip(Fault.DRIVER_LOST, f"the driving session {zid[:16]} is gone (its "
+                                              f"liveliness token ended: killed, or its "
+                                              f"network lost for its lease)")
+            loop.events.append(f"cycle {loop.cycles}: FAULT DRIVER_LOST: driver {zid[:16]} "
+                               f"gone; outputs vented")
 
     def _timed(self, t0: float, n_bytes: int) -> None:
         """Record the time since ``t0`` spent decoding one message of ``n_bytes``."""

@@ -73,6 +73,7 @@ class Fault(IntEnum):
     RLS_DIVERGED = 5
     OVERRUNS = 6
     HARDWARE = 7
+    DRIVER_LOST = 8
 
 
 class Supervisor:

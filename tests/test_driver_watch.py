@@ -1,0 +1,64 @@
+"""A driving host that vanishes stops the device within its lease, however many samples are
+buffered: SIGKILL (the socket closes) and SIGSTOP (a frozen host, as a cut network: zenoh
+ends its session after the lease)."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from shared import protocol as P
+from shared.zenoh_config import HOST_LEASE_MS
+from tests.conftest import ROOT
+from tests.test_network import _running_edge
+
+
+def _stopped_after(rows: list, t_signal: float) -> float:
+    """Seconds from ``t_signal`` (CLOCK_MONOTONIC) to the first row not RUNNING."""
+    for t_wall_s, state in rows:
+        if t_wall_s >= t_signal and state != 2:
+            return t_wall_s - t_signal
+    raise AssertionError("the device never left RUNNING")
+
+
+@pytest.mark.parametrize("sig,bound_s", [(signal.SIGKILL, 1.0),
+                                         (signal.SIGSTOP, HOST_LEASE_MS / 1000 + 2.0)])
+def test_a_vanished_driver_stops_the_device_with_driver_lost(tmp_path, sig, bound_s):
+    with _running_edge(tmp_path) as (client, session, port, _edge):
+        rows: list = []
+
+        def on_telemetry(sample) -> None:
+            _, fields, batch = P.decode_telemetry(sample.payload.to_bytes())
+            i_t, i_s = fields.index("t_wall_s"), fields.index("state")
+            rows.extend((r[i_t], r[i_s]) for r in batch)
+
+        sub = session.declare_subscriber(client.keys.telemetry, on_telemetry)
+        host = subprocess.Popen([sys.executable, "-m", "host.cli", "send", "--reference",
+                                 "sine:freq=0.2,min=10,max=50", "--duration", "600",
+                                 "--connect", f"tcp/127.0.0.1:{port}", "--device", "t1"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
+        try:
+            end = time.monotonic() + 60
+            while client.command("status")["state"] != "RUNNING" and time.monotonic() < end:
+                time.sleep(0.02)
+            time.sleep(0.5)
+            buffered = client.command("status")["buffer_level"]
+            t_signal = time.monotonic()
+            host.send_signal(sig)
+            while client.command("status")["state"] == "RUNNING" and \
+                    time.monotonic() < t_signal + 15:
+                time.sleep(0.02)
+            time.sleep(0.3)
+            st = client.command("status")
+        finally:
+            host.kill()
+            host.wait()
+            sub.undeclare()
+    assert st["state"] == "FAULT" and st["fault"] == "DRIVER_LOST", st
+    assert buffered > 1000  # seconds of motion were still buffered
+    took_s = _stopped_after(rows, t_signal)
+    assert took_s < bound_s, f"stopped {took_s:.3f} s after the signal"
