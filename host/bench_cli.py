@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from host import bench_cost, bench_latency, fuzz, soak
+from host import bench_cost, bench_latency, bench_stop, fuzz, soak
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
@@ -15,5 +15,6 @@ def add_parsers(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
     bench_latency.add_parser(bench_sub)
     bench_cost.add_parser(bench_sub)
     fuzz.add_parser(bench_sub)
+    bench_stop.add_parser(bench_sub)
     soak.add_parsers(bench_sub)
     return bench_sub

@@ -62,3 +62,16 @@ def test_a_vanished_driver_stops_the_device_with_driver_lost(tmp_path, sig, boun
     assert buffered > 1000  # seconds of motion were still buffered
     took_s = _stopped_after(rows, t_signal)
     assert took_s < bound_s, f"stopped {took_s:.3f} s after the signal"
+
+
+def test_bench_stop_measures_each_way_from_the_telemetry():
+    import json
+
+    from tests.conftest import run_cli
+
+    proc = run_cli("prc-host", "bench", "stop", "--tries", "1", "--ways", "sigint,sigkill",
+                   timeout=300)
+    ways = json.loads(proc.stdout)["ways"]
+    assert ways["sigint"]["states"] == ["ARMED"] and ways["sigint"]["faults"] == ["NONE"]
+    assert ways["sigkill"]["faults"] == ["DRIVER_LOST"]
+    assert all(w["stopped"] == 1 and w["max_ms"] > 0 for w in ways.values())
