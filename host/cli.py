@@ -16,7 +16,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import argparse  # noqa: E402
 import sys
 
-from host import bench_cli, net_cli, tools_security  # noqa: E402
+from host import bench_cli, net_cli, operate, tools_security  # noqa: E402
 from host.simulate import characterize_cli, experiment_cli, paper_cli
 from host.tools import bench as tools_bench
 from host.tools import devices as tools_devices
@@ -33,6 +33,10 @@ Host-side tools of the online-learning reservoir-computing controller
 (Shen, Miyazaki, Kawashima, RoboSoft 2025).
 
   send              stream a reference to an edge over zenoh
+  arm, start, stop, disarm, reset, status DEVICE... | --all
+                    the device's state machine, one line per device
+  gains, method, config get|set
+                    PD gains, the controller's method, the configuration
   experiment        the paper's experiment over zenoh against a running edge
   demo              the main job: a simulated edge + the experiment over zenoh
   bench latency     reference-to-effect latency over zenoh on loopback
@@ -59,6 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
                          description="Offline simulations that call the same compiled "
                                      "kernels as the edge process.")
     net_cli.add_parsers(sub)
+    operate.add_parsers(sub)
     bench_cli.add_parsers(sub)
     tools_devices.add_parser(sub)
     tools_record.add_parser(sub)

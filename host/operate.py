@@ -1,0 +1,169 @@
+"""The operator's commands: every command of the edge protocol from the shell.
+
+``prc-host arm|start|stop|disarm|reset|status DEVICE... | --all``, ``prc-host gains``,
+``prc-host method``, ``prc-host config get|set``. One line per device; a refusal prints
+the edge's own text and what to do next, and the exit status is 1 if any device refused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tomllib
+
+from host.tools import common as C
+from shared import protocol as P
+
+SIMPLE = {"arm": "VENTED -> ARMED: a fresh controller, the reference buffer cleared",
+          "start": "ARMED -> RUNNING: outputs driven from the buffered reference",
+          "stop": "RUNNING -> ARMED: outputs vented, the run can resume",
+          "disarm": "ARMED or RUNNING -> VENTED: outputs vented",
+          "reset": "FAULT -> VENTED: clear a latched fault",
+          "status": "the device's state, fault, reference buffer and counters"}
+
+
+def line(device: str, st: dict) -> str:
+    """One line of a device's state."""
+    text = (f"{device}: {st['state']}, {st['method']} kp={st['kp']:g} kd={st['kd']:g}, "
+            f"ref_index {st['ref_index']}, buffer {st['buffer_level']}/"
+            f"{st['buffer_capacity']}, overruns {st['overruns']}")
+    if st["state"] == "FAULT":
+        text += f", fault {st['fault']} at cycle {st['fault_cycle']}: {st['fault_detail']}"
+    return text
+
+
+def hint(device: str, cmd: str, st: dict | None) -> str:
+    """What the operator can do about a refusal, from the device's state now."""
+    if st is None:
+        return ""
+    state = st["state"]
+    if state == "FAULT":
+        return (f"state is FAULT ({st['fault']} at cycle {st['fault_cycle']}): clear it "
+                f"with `prc-host reset {device}`")
+    if cmd == "arm" and state in ("ARMED", "RUNNING"):
+        return f"already {state}: `prc-host disarm {device}` first for a fresh run"
+    if cmd == "start" and state == "VENTED":
+        return f"arm it first: `prc-host arm {device}` and stream a reference"
+    if cmd in ("stop", "disarm") and state == "VENTED":
+        return "it is already vented"
+    if cmd == "config set" and state != "VENTED":
+        return f"state is {state}: `prc-host disarm {device}` first"
+    return ""
+
+
+def run_on(client, cmd: str, args: dict, label: str) -> tuple[bool, str]:
+    """``(ok, line)`` of one command on one device."""
+    from host.client import CommandFailed
+
+    device = client.keys.device
+    try:
+        result = client.command(cmd, timeout_s=60.0, **args)
+    except CommandFailed as exc:
+        try:
+            st = client.command("status")
+        except CommandFailed:
+            st = None
+        why = str(exc).removeprefix(f"{device} {cmd}: ")
+        more = hint(device, label, st)
+        return False, f"{device}: {label} refused: {why}" + (f"; {more}" if more else "")
+    if cmd in ("get_config", "set_config"):
+        return True, json.dumps({device: result["config"]}, indent=2)
+    return True, line(device, result)
+
+
+def devices_of(args, session) -> list[str]:
+    if args.all:
+        found = C.live_devices(session, args.prefix)
+        if not found:
+            raise SystemExit(f"prc-host {args.command}: no live device under "
+                             f"{args.prefix}/*/alive")
+        return found
+    if not args.devices:
+        raise SystemExit(f"prc-host {args.command}: name a DEVICE or give --all")
+    return args.devices
+
+
+def parse_changes(pairs: list[str]) -> dict:
+    """``section.key=value`` pairs as set_config's ``changes``; values are TOML values
+    (``0.02``, ``true``, ``"esn"``; a bare word is taken as a string)."""
+    changes: dict = {}
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        section, dot, name = key.strip().partition(".")
+        if not sep or not dot or not section or not name:
+            raise SystemExit(f"prc-host config set: {pair!r}: expected section.key=value, "
+                             f"e.g. controller.kp=0.02")
+        try:
+            value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()
+        changes.setdefault(section, {})[name] = value
+    return changes
+
+
+def _run(args: argparse.Namespace) -> int:
+    from host.client import EdgeClient
+
+    cmd, label, payload = args.edge_cmd, args.command, {}
+    if args.command == "gains":
+        payload = {k: v for k, v in (("kp", args.kp), ("kd", args.kd)) if v is not None}
+        if not payload:
+            raise SystemExit("prc-host gains: give --kp and/or --kd")
+    elif args.command == "method":
+        payload = {"method": args.method_name}
+        payload.update({k: v for k, v in (("kp", args.kp), ("kd", args.kd)) if v is not None})
+    elif args.command == "config":
+        label = f"config {args.action}"
+        cmd = "get_config" if args.action == "get" else "set_config"
+        if args.action == "set":
+            payload = {"changes": parse_changes(args.pairs)}
+    session = C.open_from_args(args)
+    ok_all = True
+    try:
+        for device in devices_of(args, session):
+            ok, text = run_on(EdgeClient(session, device, args.prefix), cmd, payload, label)
+            ok_all &= ok
+            print(text, file=sys.stdout if ok else sys.stderr, flush=True)
+    finally:
+        session.close()
+    return 0 if ok_all else 1
+
+
+def _targets(p: argparse.ArgumentParser, first: tuple = ()) -> None:
+    """Zenoh arguments, the positionals ``first`` (name, kwargs), then DEVICE... / --all."""
+    C.add_zenoh_args(p)
+    for name, kwargs in first:
+        p.add_argument(name, **kwargs)
+    p.add_argument("devices", nargs="*", metavar="DEVICE", help="device name(s)")
+    p.add_argument("--all", action="store_true", help="every live device under the prefix")
+
+
+def add_parsers(sub) -> None:
+    for name, what in SIMPLE.items():
+        p = sub.add_parser(name, help=what, description=f"{name}: {what}.",
+                           epilog=f"example: prc-host {name} edge-1")
+        _targets(p)
+        p.set_defaults(func=_run, edge_cmd=name)
+    g = sub.add_parser("gains", help="set the PD gains in place (bumpless)",
+                       epilog="example: prc-host gains edge-1 --kp 0.01 --kd 0.0001")
+    _targets(g)
+    g.add_argument("--kp", type=float, help="K_P, kPa/deg")
+    g.add_argument("--kd", type=float, help="K_D, kPa s/deg")
+    g.set_defaults(func=_run, edge_cmd="set_gains")
+    m = sub.add_parser("method", help="a new controller of another method",
+                       epilog="example: prc-host method prc edge-1")
+    _targets(m, (("method_name", {"choices": P.METHODS, "metavar": "METHOD",
+                                  "help": f"one of {', '.join(P.METHODS)}"}),))
+    m.add_argument("--kp", type=float, help="K_P, kPa/deg")
+    m.add_argument("--kd", type=float, help="K_D, kPa s/deg")
+    m.set_defaults(func=_run, edge_cmd="set_method")
+    c = sub.add_parser("config", help="the device's configuration: get, or set keys",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog="examples:\n  prc-host config get edge-1\n"
+                              "  prc-host config set edge-1 --key controller.kp=0.02 "
+                              "--key supervisor.angle_max_deg=80")
+    _targets(c, (("action", {"choices": ("get", "set")}),))
+    c.add_argument("--key", dest="pairs", action="append", default=[],
+                   metavar="SECTION.KEY=VALUE", help="a key to set (repeatable)")
+    c.set_defaults(func=_run, edge_cmd="get_config")
