@@ -69,3 +69,29 @@ def stop_text(client) -> str:
     except Exception as exc:  # noqa: BLE001 - the line must say what happened, not crash
         return (f"could not confirm that {device} stopped ({exc}); it stops by itself when "
                 f"its reference runs out")
+
+
+def check_reference(client, samples_deg, what: str) -> None:
+    """Refuse, before anything is sent, a reference outside the device's angle limits
+    (its ``supervisor`` section): ``SystemExit`` naming the first bad sample."""
+    import numpy as np
+
+    sup = client.command("get_config")["config"]["supervisor"]
+    lo, hi = float(sup["angle_min_deg"]), float(sup["angle_max_deg"])
+    ref = np.asarray(samples_deg, dtype=float)
+    bad = np.flatnonzero(~np.isfinite(ref) | (ref < lo) | (ref > hi))
+    if bad.size:
+        i = int(bad[0])
+        limit = f"below angle_min_deg {lo:g}" if ref[i] < lo else (
+            f"above angle_max_deg {hi:g}" if ref[i] > hi else "not finite")
+        raise SystemExit(f"{what}: reference sample {i} is {ref[i]:g} deg, {limit} of "
+                         f"{client.keys.device} ({bad.size} of {ref.size} samples out of "
+                         f"[{lo:g}, {hi:g}]); nothing was sent")
+
+
+def grown_rejections(before: dict, now: dict) -> str:
+    """The rejection counters that grew between two status maps, as ``cause +n``."""
+    grew = {c: n - before.get("rejections", {}).get(c, 0)
+            for c, n in now.get("rejections", {}).items()}
+    text = ", ".join(f"{c} +{d}" for c, d in sorted(grew.items()) if d > 0)
+    return f" (rejections since the start: {text})" if text else ""

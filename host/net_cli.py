@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from host.client import CommandFailed, EdgeClient, open_session
-from host.motion import stopping
+from host.motion import check_reference, grown_rejections, stopping
 from host.simulate import experiment as ex
 from shared import references as R
 from shared.extras import require
@@ -98,8 +98,9 @@ def _send(args: argparse.Namespace) -> int:
             client.command("stop")
         if st["state"] in ("RUNNING", "ARMED"):
             client.command("disarm")
+        check_reference(client, ref, "prc-host send")
         with stopping(client, "prc-host send"):
-            _drive(client, args, ref)
+            _drive(client, args, ref, client.command("status"))
     except CommandFailed as exc:
         print(f"prc-host send: {exc}", file=sys.stderr)
         return 1
@@ -108,8 +109,9 @@ def _send(args: argparse.Namespace) -> int:
     return 0
 
 
-def _drive(client, args: argparse.Namespace, ref) -> None:
-    """Arm, start and stream ``ref``, showing progress; raises CommandFailed on a fault."""
+def _drive(client, args: argparse.Namespace, ref, before: dict) -> None:
+    """Arm, start and stream ``ref``, showing progress; raises CommandFailed on a fault,
+    naming the rejections counted since ``before`` (a status)."""
     client.command("arm")
     client.send_reference(0, ref[:2000], end=ref.shape[0])
     client.command("start")
@@ -126,7 +128,9 @@ def _drive(client, args: argparse.Namespace, ref) -> None:
                              f"buffer {st['buffer_level']}, state {st['state']}{tail}")
             sys.stderr.flush()
         if st["state"] == "FAULT":
-            raise CommandFailed(f"edge faulted: {st['fault']}: {st['fault_detail']}")
+            raise CommandFailed(f"edge faulted: {st['fault']}: {st['fault_detail']}"
+                                f"{grown_rejections(before, st)}; clear it with "
+                                f"`prc-host reset {args.device}`")
 
     client.stream(ref, on_progress=show)
     sys.stderr.write("\n")

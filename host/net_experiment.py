@@ -113,6 +113,10 @@ def run_experiment(client: EdgeClient, session, references: list[str], methods: 
     table: dict = {}
     traces: dict = {}
     refs = {r: ex.REFERENCES[r].make(n) for r in references}
+    from host.motion import check_reference
+
+    for r, samples in refs.items():  # every run's reference, before any moves
+        check_reference(client, samples, f"prc-host experiment: {r}")
     total = len(references) * len(methods)
     done = 0
     tty = sys.stderr.isatty()

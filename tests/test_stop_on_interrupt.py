@@ -54,3 +54,29 @@ def test_interrupting_a_driving_command_stops_the_device(tmp_path, argv, sig):
     # Stopped by the command: not at the reference's end, not by a fault.
     assert after["state"] == "ARMED" and after["fault"] == "NONE"
     assert after["completed_runs"] == running["completed_runs"]
+
+
+def test_a_reference_beyond_the_device_limits_is_refused_before_anything_is_sent(tmp_path):
+    from tests.conftest import run_cli
+
+    with _running_edge(tmp_path) as (client, _session, port, _edge):
+        before = client.command("status")
+        proc = run_cli("prc-host", "send", "--reference", "step:at=0.5,low=10,high=100",
+                       "--duration", "2", "--connect", f"tcp/127.0.0.1:{port}", "--device",
+                       "t1", check=False)
+        after = client.command("status")
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert "reference sample 100 is 100 deg, above angle_max_deg 90 of t1" in proc.stderr
+    assert "nothing was sent" in proc.stderr
+    assert after["state"] == "VENTED" and after["references_accepted"] == \
+        before["references_accepted"] and after["rejections"] == before["rejections"]
+
+
+def test_a_reported_fault_names_the_rejections_that_grew():
+    from host.motion import grown_rejections
+
+    before = {"rejections": {"range": 1, "buffer": 0, "type": 2}}
+    now = {"rejections": {"range": 5, "buffer": 0, "type": 2, "internal": 1}}
+    assert grown_rejections(before, now) == " (rejections since the start: internal +1, " \
+                                            "range +4)"
+    assert grown_rejections(now, now) == ""
