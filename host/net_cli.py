@@ -160,7 +160,7 @@ def _experiment(args: argparse.Namespace) -> int:
             return 1
         with stopping(client, "prc-host experiment"):
             result = net_experiment.run_experiment(client, session, refs, methods,
-                                                   args.duration)
+                                                   args.duration, kp=args.kp, kd=args.kd)
     except CommandFailed as exc:
         print(f"prc-host experiment: {exc}", file=sys.stderr)
         return 1
@@ -171,6 +171,7 @@ def _experiment(args: argparse.Namespace) -> int:
     if args.json:
         doc = ex.to_json(result)
         doc["telemetry_lost"] = result["telemetry_lost"]
+        doc["provenance"] = result["provenance"]
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(doc, indent=2))
         print(f"wrote {args.json}")
@@ -187,6 +188,10 @@ def add_experiment_args(p: argparse.ArgumentParser) -> None:
                    help="seconds of reference per run (default 60)")
     p.add_argument("--json", type=Path, metavar="PATH", help="metrics as JSON")
     p.add_argument("--out", type=Path, metavar="DIR", help="figures and CSV traces")
+    p.add_argument("--kp", type=float, help="K_P of every run, kPa/deg (default: the "
+                                            "device's configured controller.kp)")
+    p.add_argument("--kd", type=float, help="K_D of every run, kPa s/deg (default: the "
+                                            "device's configured controller.kd)")
 
 
 # ---- demo ---------------------------------------------------------------------------------
@@ -229,7 +234,8 @@ def _demo(args: argparse.Namespace) -> int:
         ns = argparse.Namespace(connect=[f"tcp/127.0.0.1:{port}"], zenoh_config="",
                                 prefix="prc", device="demo", references=args.references,
                                 methods=args.methods, duration=args.duration,
-                                json=args.out / "experiment.json", out=args.out, wait=120.0)
+                                json=args.out / "experiment.json", out=args.out, wait=120.0,
+                                kp=args.kp, kd=args.kd)
         rc = _experiment(ns)
     finally:
         edge.terminate()

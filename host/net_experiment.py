@@ -67,10 +67,11 @@ def _ready(client: EdgeClient) -> None:
 
 
 def run_one(client: EdgeClient, tel: TelemetryCollector, method: str, ref: np.ndarray,
-            time_scale: float, progress=None) -> dict:
-    """One run; return its telemetry rows (RUNNING cycles) and RMSE after 10 s."""
+            time_scale: float, progress=None, kp: float = 1e-2, kd: float = 1e-4) -> dict:
+    """One run with the PD gains ``kp`` (kPa/deg) and ``kd`` (kPa s/deg); return its
+    telemetry rows (RUNNING cycles) and RMSE after 10 s."""
     _ready(client)
-    client.command("set_method", method=method, kp=1e-2, kd=1e-4)
+    client.command("set_method", method=method, kp=kp, kd=kd)
     time.sleep(SETTLE_S / time_scale)
     client.command("arm")
     tel.take()  # discard what came before this run
@@ -100,10 +101,18 @@ def run_one(client: EdgeClient, tel: TelemetryCollector, method: str, ref: np.nd
 
 
 def run_experiment(client: EdgeClient, session, references: list[str], methods: list[str],
-                   duration_s: float = ex.DURATION_S, progress: bool = True) -> dict:
+                   duration_s: float = ex.DURATION_S, progress: bool = True,
+                   kp: float | None = None, kd: float | None = None) -> dict:
     """Every (reference, method) over the network; the result has the shape of
-    ``host.simulate.experiment.run_experiment`` (one seed: the edge's)."""
+    ``host.simulate.experiment.run_experiment`` (one seed: the edge's) plus its
+    ``provenance``. The PD gains are ``kp``/``kd``, by default the device's own."""
     import sys
+
+    from host.provenance import provenance
+
+    origin = provenance(client)
+    kp = origin["config"]["controller"]["kp"] if kp is None else kp
+    kd = origin["config"]["controller"]["kd"] if kd is None else kd
 
     t0 = time.perf_counter()
     st = client.command("status")
@@ -129,7 +138,7 @@ def run_experiment(client: EdgeClient, session, references: list[str], methods: 
                         sys.stderr.write(f"\r[experiment] run {done + 1}/{total} {r}/{m}: "
                                          f"{consumed}/{n_all} samples   ")
                         sys.stderr.flush()
-                out = run_one(client, tel, m, refs[r], time_scale, show)
+                out = run_one(client, tel, m, refs[r], time_scale, show, kp, kd)
                 done += 1
                 if progress and not tty:
                     print(f"[experiment] run {done}/{total} {r}/{m}: RMSE {out['rmse']:.3f} deg "
@@ -149,7 +158,7 @@ def run_experiment(client: EdgeClient, session, references: list[str], methods: 
         tel.close()
     result = {"references": table, "seeds": 1, "steps": n, "workers": 1,
               "traces": traces, "reference_arrays": refs, "telemetry_lost": lost,
-              "device": client.keys.device}
+              "device": client.keys.device, "provenance": {**origin, "kp": kp, "kd": kd}}
     if "prc" in methods and "linear" in methods:
         result["prc_vs_linear_reduction"] = ex.prc_vs_linear_reduction(table)
     result["wall_s"] = time.perf_counter() - t0

@@ -33,6 +33,7 @@ from edge.runtime.telemetry import FIELDS
 from edge.runtime.timing import Histogram
 from shared import protocol as P
 from shared.text import brief
+from shared.version import version
 from shared.zenoh_config import DEFAULT_EDGE_ENDPOINT, make_config
 
 INBOX_MAX = 4096               #: reference payloads held between two drains, at most
@@ -41,6 +42,7 @@ QUERIES_MAX = 64               #: commands waiting for the loop, at most
 DRAIN_MARGIN_S = 3e-4          #: an early drain stops this long before the loop's wake-up
 DECODE_BUDGET_S = 1e-3         #: decoding per cycle after the valve write, at most
 LOG_EVERY_S = 1.0              #: at most one log line per second for internal failures
+EDGE_VERSION = version()
 
 
 class ZenohBridge:
@@ -312,7 +314,8 @@ class ZenohBridge:
 
     def status(self) -> dict:
         loop, sup = self.loop, self.loop.sup
-        return {"device": self.keys.device, "state": sup.state.name, "fault": sup.fault.name,
+        return {"device": self.keys.device, "version": EDGE_VERSION,
+                "state": sup.state.name, "fault": sup.fault.name,
                 "fault_detail": sup.fault_detail, "fault_cycle": sup.fault_cycle,
                 "cycle": loop.cycles, "ref_index": loop.k_ref,
                 "buffer_level": loop.ref.level(loop.k_ref),

@@ -20,6 +20,7 @@ import socket
 import sys
 import time
 
+from host.provenance import metadata
 from host.tools import common as C
 from shared import protocol as P
 
@@ -70,6 +71,7 @@ class TelemetryRecorder:
         from mcap.writer import CompressionType, Writer
 
         self.prefix = prefix
+        self.session = session
         self.key = C.key_for(prefix, device, "telemetry")
         self.flush_s = flush_s
         self.fh = open(path, "wb")  # noqa: SIM115 - closed in close()
@@ -97,6 +99,9 @@ class TelemetryRecorder:
                 "publish_time": "t_s of the batch's last row, ns (edge control time)",
                 "sequence": "telemetry seq mod 2**32"})
             self.channels[topic] = ch
+            # Where this device's data come from: its configuration, versions, gains.
+            self.writer.add_metadata(f"prc-device-{device}",
+                                     metadata(self.session, self.prefix, device))
         return ch
 
     def poll(self, limit: int = 10_000) -> int:
