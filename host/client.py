@@ -21,8 +21,15 @@ def open_session(config_file: str = "", connect: list[str] | None = None,
     """Open a zenoh session for a host tool (a loopback peer of the edge by default)."""
     import zenoh
 
+    from shared.endpoints import check_endpoints
+
     if not config_file and not connect and not listen:
         connect = DEFAULT_CONNECT
+    try:
+        check_endpoints(connect, "--connect")
+        check_endpoints(listen, "--listen")
+    except ValueError as exc:
+        raise SystemExit(f"prc-host: {exc}") from None
     try:
         return zenoh.open(make_config(config_file, mode, listen, connect, HOST_LEASE_MS))
     except zenoh.ZError as exc:

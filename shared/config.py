@@ -232,6 +232,14 @@ def cross_checks(cfg: dict) -> list[str]:
     if phase_us >= period_us:
         out.append(f"loop.phase_us: {phase_us:g} must be below the period, {period_us:g} us "
                    f"(or -1)")
+    from shared.endpoints import check_endpoint
+
+    for key in ("listen", "connect"):
+        for i, endpoint in enumerate(cfg["zenoh"][key]):
+            try:
+                check_endpoint(endpoint, f"zenoh.{key}[{i}]")
+            except ValueError as exc:
+                out.append(str(exc))
     name = cfg["device"]["name"]
     if not name or not all(ch.isascii() and (ch.isalnum() or ch in "-_") for ch in name):
         out.append(f"device.name: {name!r} must be non-empty letters, digits, '-' or '_'")

@@ -99,7 +99,11 @@ class ZenohBridge:
     def open(self) -> None:
         import zenoh
 
+        from shared.endpoints import check_free
+
         listen = self.z["listen"] or ([] if self.z["config_file"] else [DEFAULT_EDGE_ENDPOINT])
+        for endpoint in listen:
+            check_free(endpoint, "zenoh.listen")
         cfg = make_config(self.z["config_file"], "peer", listen, self.z["connect"])
         try:
             self.session = zenoh.open(cfg)

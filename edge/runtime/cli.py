@@ -44,12 +44,34 @@ def _run(args: argparse.Namespace) -> int:
         cfg["hardware"]["sim"]["time_scale"] = args.time_scale
     if args.seconds is not None and not args.seconds > 0:
         raise SystemExit(f"prc-edge run: --seconds {args.seconds}: must be > 0")
+    _endpoints(cfg, args)
     try:
         app = EdgeApp(cfg, reference=args.reference, record=args.record, seconds=args.seconds)
         return app.run()
     except (HardwareError, ValueError) as exc:
         print(f"prc-edge run: {exc}", file=sys.stderr)
         return 1
+
+
+def _endpoints(cfg: dict, args: argparse.Namespace) -> None:
+    """--listen / --connect into the configuration, checked; a listen port in use is one
+    line before anything starts."""
+    from shared.endpoints import check_endpoints, check_free
+    from shared.zenoh_config import DEFAULT_EDGE_ENDPOINT
+
+    z = cfg["zenoh"]
+    try:
+        if args.listen:
+            z["listen"] = check_endpoints(args.listen, "--listen")
+        if args.connect:
+            z["connect"] = check_endpoints(args.connect, "--connect")
+        if z["enabled"]:
+            where = "--listen" if args.listen else "zenoh.listen"
+            for endpoint in z["listen"] or ([] if z["config_file"] else
+                                            [DEFAULT_EDGE_ENDPOINT]):
+                check_free(endpoint, where)
+    except ValueError as exc:
+        raise SystemExit(f"prc-edge run: {exc}") from None
 
 
 def _check(args: argparse.Namespace) -> int:
@@ -84,6 +106,12 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--reference", metavar="SPEC", help="local reference source (see above)")
     p.add_argument("--record", metavar="FILE", help="store every telemetry record in FILE")
     p.add_argument("--seconds", type=float, metavar="S", help="stop after S seconds of control")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="zenoh endpoint to listen on, repeatable, replacing [zenoh] listen "
+                        "(e.g. tcp/0.0.0.0:7447 to accept hosts on the LAN)")
+    p.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="zenoh endpoint to connect to, repeatable, replacing [zenoh] connect "
+                        "(e.g. a router: tcp/192.168.1.10:7448)")
     p.add_argument("--time-scale", type=float, metavar="X",
                    help="sim backend: run X times faster than real time")
     p.set_defaults(func=_run)
