@@ -43,8 +43,16 @@ class EdgeClient:
     def __init__(self, session, device: str, prefix: str = P.DEFAULT_PREFIX) -> None:
         self.session = session
         self.keys = P.Keys(prefix, device)
-        self.ref_pub = session.declare_publisher(self.keys.reference,
-                                                 encoding="application/msgpack")
+        self._ref_pub = None
+
+    @property
+    def ref_pub(self):
+        """The reference publisher, declared at first use (a client that only queries,
+        such as a recorder's, declares nothing)."""
+        if self._ref_pub is None:
+            self._ref_pub = self.session.declare_publisher(self.keys.reference,
+                                                           encoding="application/msgpack")
+        return self._ref_pub
 
     def command(self, cmd: str, timeout_s: float = 5.0, **args) -> dict:
         """Send a command; return its ``result`` or raise ``CommandFailed``."""

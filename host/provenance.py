@@ -14,8 +14,8 @@ from shared.version import version
 
 
 def provenance(client) -> dict:
-    """One device's provenance now (two commands to the edge, through ``client``: an
-    ``EdgeClient`` or anything with ``command(cmd)`` and ``keys``)."""
+    """One device's provenance now (two commands to the edge through ``client``, an
+    ``EdgeClient``)."""
     st = client.command("status")
     cfg = client.command("get_config")["config"]
     return {"device": client.keys.device, "prefix": client.keys.prefix,
@@ -26,34 +26,14 @@ def provenance(client) -> dict:
             "rate_hz": st["rate_hz"], "time_scale": st["time_scale"], "config": cfg}
 
 
-class Querier:
-    """Commands to one device without declaring anything (for a recorder)."""
-
-    def __init__(self, session, keys, timeout_s: float = 2.0) -> None:
-        self.session, self.keys, self.timeout_s = session, keys, timeout_s
-
-    def command(self, cmd: str, **args) -> dict:
-        from shared import protocol as P
-
-        for reply in self.session.get(self.keys.command, payload=P.encode_command(cmd, **args),
-                                      timeout=self.timeout_s):
-            if reply.ok is None:
-                raise RuntimeError(f"{cmd}: {reply.err.payload.to_bytes()!r}")
-            msg = P.decode_reply(reply.ok.payload.to_bytes())
-            if not msg["ok"]:
-                raise RuntimeError(f"{cmd}: {msg['error']}")
-            return msg["result"]
-        raise RuntimeError(f"{cmd}: no answer within {self.timeout_s:g} s")
-
-
 def metadata(session, prefix: str, device: str) -> dict[str, str]:
     """A device's provenance as MCAP metadata (strings); what failed, if it failed."""
     import json
 
-    from shared import protocol as P
+    from host.client import EdgeClient
 
     try:
-        origin = provenance(Querier(session, P.Keys(prefix, device)))
+        origin = provenance(EdgeClient(session, device, prefix))
     except Exception as exc:  # noqa: BLE001 - a recording goes on without it
         return {"device": device, "host_version": version(), "host": platform.node(),
                 "unavailable": str(exc)[:200]}

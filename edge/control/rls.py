@@ -11,7 +11,7 @@ per step is enough. The covariance update is written as ``P -= h h^T`` with
 ``h = g / sqrt(lambda + phi^T g)``: ``h_i * h_j == h_j * h_i`` in IEEE arithmetic, so P stays
 *exactly* symmetric step after step.
 
-Safeguards (``../shared/notes/rls-and-kernels.md``):
+Safeguards (the usual ones for online RLS):
 
 - the denominator ``lambda + phi^T P phi`` must be finite and above ``den_min``;
 - the prediction error, the gain and the new weights must be finite;

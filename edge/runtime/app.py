@@ -1,6 +1,6 @@
 """The edge daemon: builds the loop from a configuration and runs it with a lifecycle.
 
-Start-up order (``../shared/notes/edge-realtime.md``): load and check the configuration,
+Start-up order (each step before the next for a measured reason): load and check the configuration,
 build and configure the hardware, compile/warm every kernel, start the helper threads
 (recorder, event printer), then raise the control thread (SCHED_FIFO, affinity,
 mlockall, gc.freeze), activate the hardware (outputs at the safe value), send READY=1,

@@ -1,6 +1,6 @@
 """Real-time set-up of the control thread, each step optional and reported.
 
-Order matters (``../shared/notes/edge-realtime.md``): start helper threads first (they
+Order matters (measured on a small board): start helper threads first (they
 inherit the policy of the thread that creates them), then raise only the control thread,
 with reset-on-fork, so that whatever it starts later begins under normal scheduling.
 Every step that the process is not permitted to do is reported as a warning and the loop

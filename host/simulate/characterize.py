@@ -11,8 +11,8 @@ method; nothing here changes it) through the compiled kernels' ``run()`` batch m
 * Steps from rest: 0->200, 0->400 kPa, then vent 400->0 kPa; first-crossing times of
   63 % / 90 % of each change (resolved to one 5 ms period), P_out overshoot and its
   thermal relaxation.
-* Memory and NARMA-2 (``/work/shared/notes/actuator-models.md``, "Characterising a
-  reservoir"): input ``u(t) ~ U(0, 0.5)`` held for ``hold_periods`` control periods and
+* Memory and NARMA-2 (the usual characterisation of a reservoir): input
+  ``u(t) ~ U(0, 0.5)`` held for ``hold_periods`` control periods and
   sent as ``P_in = 800 u`` kPa; features of hold ``t`` are ``feature_samples`` evenly
   spaced samples of the MEASURED P_out within that hold (the last one at its end), plus a
   bias; ridge readout on standardised features, trained and tested on separate segments.

@@ -1,6 +1,6 @@
 """The paper's simulation study (Section 4), reproduced with the edge's kernels.
 
-Protocol (``../shared/notes/paper-protocol.md``): plant ``y_{k+1} = y_k/(1+y_k^2) + u_k^3``,
+Protocol (the paper's, as its public code runs it): plant ``y_{k+1} = y_k/(1+y_k^2) + u_k^3``,
 ``y~ = y + N(0, 0.1)``, ESN N = 50, leak 0.8, spectral radius 0.8, delta = 5, alpha = 1,
 lambda = 1 - 1e-6, tau = 5 ms, 8400 steps, no saturation, K_P = 1e-4 and K_D = 1e-6 (the
 high-gain case: 1e-2 and 1e-4). Seed ``s`` seeds numpy's legacy generator with
