@@ -248,7 +248,10 @@ def test_a_client_from_the_document_drives_a_real_edge(edge):
         assert all(r["command_kpa"] == 0.0 for r in rows if r["state"] != 2.0)
         late = [r for r in running if r["ref_index"] > 200]
         err = sum(abs(r["ref_deg"] - r["angle_deg"]) for r in late) / len(late)
-        assert err < 15.0  # it is tracking, roughly
+        # Tracking, roughly: an idle actuator would be ~37 deg off this square wave; the
+        # usual error is 7-8 deg, and a loaded machine skipping cycles at 10x real time
+        # has been seen to double it.
+        assert err < 20.0
         assert rows[-1]["state"] == 1.0  # ARMED after stop
 
         # 7. disarm, then SIGTERM: exit 0, the token goes away
