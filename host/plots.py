@@ -7,10 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
-COLORS = {"pd": "tab:orange", "linear": "tab:green", "esn": "tab:red", "prc": "tab:blue",
-          "esn2": "tab:purple"}
-LABELS = {"pd": "PD", "linear": "Linear+PD", "esn": "ESN+PD", "prc": "PRC+PD",
-          "esn2": "2xESN+PD"}
+from shared import methods as M
+
+COLORS = {m.name: m.color for m in M.TABLE}
+LABELS = {m.name: m.label for m in M.TABLE}
 
 
 def _style(ax) -> None:

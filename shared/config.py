@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from shared import methods as M
 from shared.text import MAX_SHOWN, brief
 
 MAX_PROBLEMS = 10  #: problems listed in one error; the rest are counted
@@ -74,7 +75,7 @@ SCHEMA: dict[str, Any] = {
                                         doc="fault after this many overrun cycles in a row; 0 off"),
     },
     "controller": {
-        "method": Key(str, "prc", choices=("pd", "linear", "esn", "prc", "esn2")),
+        "method": Key(str, "prc", choices=M.NAMES),
         "lookahead": Key(int, 50, 1, 1000, doc="delta, steps"),
         "taps": Key(int, 5, 1, 1000, doc="n_u"),
         "esn_size": Key(int, 50, 1, 5000),

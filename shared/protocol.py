@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import msgpack
 import numpy as np
 
+from shared import methods as M
 from shared import msgpack_guard as G
 from shared.text import brief, name_list
 
@@ -237,7 +238,7 @@ def decode_reference(payload: bytes, lo_deg: float = -360.0,
 
 # ---- commands -------------------------------------------------------------------------------
 GAIN_MAX = 1e6
-METHODS = ("pd", "linear", "esn", "prc", "esn2")
+METHODS = M.NAMES
 
 
 def encode_command(cmd: str, **args) -> bytes:

@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from shared import methods as M
+
 
 def _bench_step(args: argparse.Namespace) -> int:
     from edge.bench import step
@@ -69,7 +71,7 @@ def add_parsers(bench_sub: argparse._SubParsersAction) -> None:
                     help="loop rate (default: the config's, 200 Hz)")
     lp.add_argument("--config", default=None, metavar="FILE",
                     help="edge configuration to start from (default: built-in defaults)")
-    lp.add_argument("--method", default=None, choices=("pd", "linear", "esn", "prc", "esn2"))
+    lp.add_argument("--method", default=None, choices=M.NAMES)
     lp.add_argument("--zenoh", action="store_true",
                     help="run the zenoh bridge too (publishes telemetry and status)")
     lp.add_argument("--floor", action="store_true",

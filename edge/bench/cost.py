@@ -39,6 +39,7 @@ from edge.control.kernel import C_DELTA, S_PIN, controller_step, tuple_args
 from edge.control.reference import ReferenceController
 from edge.control.rls import CNT_UPDATES
 from edge.runtime.clock import clock_ns
+from shared import methods as M
 
 PERIOD_NS = 5_000_000  #: the hardware control period, 5 ms
 DELTA = 50
@@ -92,15 +93,15 @@ def timed_steps(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
 
 def case_config(method: str, n: int) -> ControllerConfig:
     """The paper's hardware settings (delta 50, n_u 5) for ``method`` at reservoir size n."""
-    if method in ("esn", "esn2"):
+    if M.uses_esn(method):
         return ControllerConfig(method=method, lookahead=DELTA, esn_size=n)
     return ControllerConfig(method=method, lookahead=DELTA, taps=TAPS)
 
 
 def cases(sizes=ESN_SIZES) -> list[tuple[str, int]]:
     """``(method, n)`` for every benchmarked case, in table order."""
-    return [("pd", 0), ("linear", 0), ("prc", TAPS)] + [(m, n) for m in ("esn", "esn2")
-                                                        for n in sizes]
+    fixed = [(m, TAPS if M.get(m).physical else 0) for m in M.DISPLAY if not M.uses_esn(m)]
+    return fixed + [(m, n) for m in M.DISPLAY if M.uses_esn(m) for n in sizes]
 
 
 def rls_flops(d: int) -> int:
@@ -132,11 +133,9 @@ def step_flops(config: ControllerConfig) -> int:
         return pd
     d = config.state_size + config.lookahead
     total = pd + 2 * d + rls_flops(d)
-    if config.method == "esn":
-        total += esn_flops(config.esn_size)
-    elif config.method == "esn2":
-        total += 2 * esn_flops(config.esn_size)
-    elif config.method == "prc":
+    m = M.get(config.method)
+    total += m.esn_count * esn_flops(config.esn_size)
+    if m.physical:
         total += 5
     return total
 
@@ -244,7 +243,7 @@ def run(sizes=ESN_SIZES, steps: int = 100_000, steps_large: int = 30_000,
     todo = []
     for method, n in cases(sizes):
         config = case_config(method, n)
-        esn = method in ("esn", "esn2")
+        esn = M.uses_esn(method)
         if esn and n not in weights:
             rng = np.random.RandomState(1234567 * (config.esn_seed + 1))
             weights[n] = esn_weights(n, config.esn_spectral_radius,
@@ -311,11 +310,6 @@ def format_table(doc: dict) -> str:
     return "\n".join(lines)
 
 
-# The colours and names of host/plots.py (edge does not import host).
-_COLORS = {"pd": "tab:orange", "linear": "tab:green", "esn": "tab:red", "prc": "tab:blue",
-           "esn2": "tab:purple"}
-_LABELS = {"pd": "PD", "linear": "Linear+PD", "esn": "ESN+PD", "prc": "PRC+PD",
-           "esn2": "2xESN+PD"}
 
 
 def plot(doc: dict, path: Path) -> None:
@@ -328,10 +322,10 @@ def plot(doc: dict, path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
     for ax, key, xlabel in ((axes[0], "state_bytes", "controller state (bytes)"),
                             (axes[1], "flops", "floating-point operations per step")):
-        for method in ("pd", "linear", "prc", "esn", "esn2"):
+        for method in M.DISPLAY:
             rs = [r for r in doc["results"] if r["method"] == method]
-            x, c = [r[key] for r in rs], _COLORS[method]
-            ax.plot(x, [r["median_ns"] for r in rs], "o-", color=c, label=_LABELS[method])
+            x, c = [r[key] for r in rs], M.get(method).color
+            ax.plot(x, [r["median_ns"] for r in rs], "o-", color=c, label=M.get(method).label)
             ax.plot(x, [r["p99_ns"] for r in rs], "^", color=c, mfc="none", ms=5)
             for r in rs if method == "esn" else ():
                 ax.annotate(f"N={r['n']}", (r[key], r["median_ns"]), fontsize=7,

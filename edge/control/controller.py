@@ -25,6 +25,7 @@ from edge.control.rls import (
     rls_reset,
     rls_trace,
 )
+from shared import methods as M
 
 METHODS = K.METHOD_NAMES
 TRACE_POLICIES = {"rescale": TRACE_RESCALE, "reset": TRACE_RESET}
@@ -113,11 +114,10 @@ class ControllerConfig:
     @property
     def state_size(self) -> int:
         """r: size of the reservoir part of the regressor (0 for linear and pd)."""
-        if self.method in ("esn", "esn2"):
+        m = M.get(self.method)
+        if m.esn_count:
             return self.esn_size
-        if self.method == "prc":
-            return self.taps
-        return 0
+        return self.taps if m.physical else 0
 
     def replace(self, **changes) -> ControllerConfig:
         """Return a copy with some fields changed (validated)."""
@@ -179,7 +179,8 @@ def allocate_arena(config: ControllerConfig, w_r_t: np.ndarray | None = None,
     delta = config.lookahead
     d = r + delta
     dp = padded_size(d)  # RLS arrays padded (zeros) so that P's rows start 32-byte aligned
-    n = config.esn_size if config.method in ("esn", "esn2") else 0
+    esn_count = M.get(config.method).esn_count
+    n = config.esn_size if esn_count else 0
     if n and w_r_t is None:
         rng = np.random.RandomState(1234567 * (config.esn_seed + 1))
         w_r_t, w_in = esn_weights(n, config.esn_spectral_radius, config.esn_input_scaling, rng)
@@ -189,7 +190,7 @@ def allocate_arena(config: ControllerConfig, w_r_t: np.ndarray | None = None,
         raise ValueError(f"ESN weights of shape {w_r_t.shape}/{w_in.shape}, expected ({n}, {n})")
     shapes = {"cfg": (1, K.N_CFG), "fst": (1, K.N_FST), "w": (1, dp), "P": (dp, dp),
               "hp": (1, dp + 1), "work": (3, dp), "xh": (delta + 1, r),
-              "x2": (1, r if config.method == "esn2" else 0), "yh": (1, delta),
+              "x2": (1, r if esn_count == 2 else 0), "yh": (1, delta),
               "uh": (1, delta + 1), "w_r_t": (n, n), "w_in": (1, n), "pre": (1, n)}
     per_line = ALIGN_BYTES // 8
     ints = aligned_zeros(K.I_LAYOUT + 3 * len(K.ARENA_ORDER), dtype=np.int64)

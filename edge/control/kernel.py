@@ -35,14 +35,15 @@ from numba import njit
 from edge.control.esn import esn_update, esn_update2
 from edge.control.prc import prc_update
 from edge.control.rls import rls_update
+from shared import methods as M
 
 # prc_update inlined into the step (the same Python function, compiled in place): a call
 # that receives array views costs ~60 ns of reference counting, 4 % of the prc step.
 _prc_update = njit(nogil=True, inline="always")(prc_update.py_func)
 
 # Methods.
-PD, LINEAR, ESN, PRC, ESN2 = 0, 1, 2, 3, 4
-METHOD_NAMES = ("pd", "linear", "esn", "prc", "esn2")
+PD, LINEAR, ESN, PRC, ESN2 = (M.get(n).code for n in ("pd", "linear", "esn", "prc", "esn2"))
+METHOD_NAMES = M.NAMES
 
 # cfg: read-only float64 parameters.
 C_METHOD, C_DELTA, C_R, C_KP, C_KD, C_TAU, C_UMIN, C_UMAX = 0, 1, 2, 3, 4, 5, 6, 7

@@ -25,6 +25,7 @@ import time
 import numpy as np
 
 from edge.control.controller import Controller, ControllerConfig
+from shared import methods as M
 
 #: RLS covariance plus ESN matrix of one controller, at most (the build needs about twice).
 MAX_CONTROLLER_BYTES = 64 * 2 ** 20
@@ -45,7 +46,7 @@ class BuildRefused(Exception):
 def footprint_bytes(config: ControllerConfig) -> int:
     """Bytes of the two square matrices of a controller: P (d x d) and the ESN's W_r."""
     d = config.state_size + config.lookahead
-    n = config.esn_size if config.method in ("esn", "esn2") else 0
+    n = config.esn_size if M.uses_esn(config.method) else 0
     return 8 * (d * d + n * n)
 
 
@@ -86,7 +87,7 @@ def admit(controller: Controller, wall_period_s: float) -> float:
 
 def _size_text(cfg: ControllerConfig) -> str:
     d = cfg.state_size + cfg.lookahead
-    if cfg.method in ("esn", "esn2"):
+    if M.uses_esn(cfg.method):
         return f"esn_size {cfg.esn_size}, {d} regressor values"
     return f"{d} regressor values"
 
@@ -161,10 +162,10 @@ class Builder:
 
 def _shared_weights(config: ControllerConfig, reuse: Controller | None):
     """``(w_r_t, w_in)`` of ``reuse`` when ``config`` draws the same reservoir."""
-    if reuse is None or config.method not in ("esn", "esn2"):
+    if reuse is None or not M.uses_esn(config.method):
         return None
     old = reuse.config
-    same = (old.method in ("esn", "esn2") and old.esn_size == config.esn_size
+    same = (M.uses_esn(old.method) and old.esn_size == config.esn_size
             and old.esn_seed == config.esn_seed
             and old.esn_spectral_radius == config.esn_spectral_radius
             and old.esn_input_scaling == config.esn_input_scaling)
@@ -173,7 +174,7 @@ def _shared_weights(config: ControllerConfig, reuse: Controller | None):
 
 def _child_weights(config: ControllerConfig):
     """``(w_r_t, w_in)`` of a large ESN, drawn by ``python -m edge.runtime.builder``."""
-    if config.method not in ("esn", "esn2") or config.esn_size < CHILD_ESN_SIZE:
+    if not M.uses_esn(config.method) or config.esn_size < CHILD_ESN_SIZE:
         return None
     fd, path = tempfile.mkstemp(suffix=".npz")
     os.close(fd)

@@ -36,6 +36,7 @@ from edge.runtime.reference_buffer import ReferenceBuffer
 from edge.runtime.supervisor import L_SAFE_KPA, Fault, State, Supervisor
 from edge.runtime.telemetry import FIELDS, F, TelemetryRing
 from edge.runtime.timing import Histogram
+from shared import methods as M
 
 F_STATE, F_FAULT, F_CMD = F["state"], F["fault"], F["command_kpa"]
 F_P_IN, F_COMPUTE = F["p_in_cmd_kpa"], F["compute_us"]
@@ -110,7 +111,7 @@ class ControlLoop:
     @ctrl.setter
     def ctrl(self, controller: Controller) -> None:
         self._ctrl = controller
-        self._uses_pressure = controller.config.method == "prc"
+        self._uses_pressure = M.get(controller.config.method).physical
         self._lv[LV_RLS_BAD] = 0.0  # the divergence check counts this readout's rejections
 
     @property

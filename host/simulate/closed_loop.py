@@ -15,6 +15,7 @@ from edge.control.kernel import C_DELTA, S_PIN, controller_step
 from edge.plants.actuator import SA_THETA, actuator_step
 from edge.plants.nonlinear_map import nonlinear_map_step
 from edge.plants.reservoir import reservoir_step
+from shared import methods as M
 
 
 @njit(cache=True, nogil=True)
@@ -85,7 +86,7 @@ def run_pneumatic_python(controller, actuator, reservoir, ref_padded: np.ndarray
     follow ``edge.plants.protocol`` (``reservoir`` may be None unless the method is prc).
     """
     delta = controller.config.lookahead
-    drive = controller.config.method == "prc"
+    drive = M.get(controller.config.method).physical
     if drive and reservoir is None:
         raise ValueError("method prc needs a reservoir plant")
     out = {k: np.empty(n_steps) for k in ("angle_meas_deg", "angle_deg", "u_kpa", "p_out_kpa")}

@@ -19,12 +19,13 @@ from edge.control.kernel import tuple_args
 from edge.plants import BendingActuator, DualPamReservoir, load_profile
 from host.progress import Progress, run_parallel
 from host.simulate.closed_loop import run_pneumatic, run_pneumatic_python
+from shared import methods as M
 from shared import references as refs
 
 PERIOD_S = 5e-3
 DURATION_S = 60.0
 SKIP_S = 10.0
-METHODS = ("pd", "linear", "prc", "esn", "esn2")
+METHODS = M.DISPLAY
 #: ESN input weights are scaled so the 10-50 deg reference gives pre-activations of order 1
 #: (chosen: the paper gives no ESN setting for the hardware; with scaling 1 a reference in
 #: degrees would saturate every tanh unit).
@@ -90,7 +91,7 @@ def run_one(method: str, seed: int, ref: np.ndarray, plants: PlantFactory | None
     reservoir = DualPamReservoir(profile, seed=r_seed)
     out = {k: np.empty(n) for k in ("angle_meas_deg", "angle_deg", "u_kpa", "p_out_kpa")}
     run_pneumatic(*tuple_args(allocate(config)), *actuator.kernel_args(),
-                  *reservoir.kernel_args(), method == "prc", padded, out["angle_meas_deg"],
+                  *reservoir.kernel_args(), M.get(method).physical, padded, out["angle_meas_deg"],
                   out["angle_deg"], out["u_kpa"], out["p_out_kpa"])
     return out
 

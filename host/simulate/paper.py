@@ -25,6 +25,7 @@ from edge.control.controller import ControllerConfig, allocate
 from edge.control.esn import esn_weights
 from host.progress import Progress, run_parallel
 from host.simulate.closed_loop import run_nonlinear_map_arrays
+from shared import methods as M
 from shared import references as refs
 
 N_STEPS = 8400
@@ -72,7 +73,7 @@ def run_one(case: PaperCase, method: str, seed: int, ref: np.ndarray,
     """One seed of one controller: return the noise-free output ``y`` (n_steps,)."""
     config = controller_config(case, method)
     rng = np.random.RandomState(1234567 * (seed + 1))
-    if method in ("esn", "esn2"):
+    if M.uses_esn(method):
         w_r_t, w_in = esn_weights(50, 0.8, 1.0, rng)
         arrays = allocate(config, w_r_t, w_in)
     else:
