@@ -7,9 +7,9 @@ import time
 import numpy as np
 
 from shared import protocol as P
-from shared.zenoh_config import HOST_LEASE_MS, make_config
+from shared.zenoh_config import DEFAULT_EDGE_ENDPOINT, HOST_LEASE_MS, make_config
 
-DEFAULT_CONNECT = ["tcp/127.0.0.1:7447"]
+DEFAULT_CONNECT = [DEFAULT_EDGE_ENDPOINT]
 
 
 class CommandFailed(RuntimeError):

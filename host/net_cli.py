@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -18,16 +17,16 @@ from host.client import CommandFailed, EdgeClient, open_session
 from host.motion import check_reference, grown_rejections, stopping
 from host.simulate import experiment as ex
 from shared import references as R
+from shared.endpoints import free_port
 from shared.extras import require
 
 
 def add_connection_args(p: argparse.ArgumentParser, device: bool = True) -> None:
-    p.add_argument("--connect", action="append", metavar="ENDPOINT",
-                   help="zenoh endpoint of the edge or router (repeatable; default "
-                        "tcp/127.0.0.1:7447)")
-    p.add_argument("--zenoh-config", metavar="FILE", default="",
-                   help="zenoh JSON5 configuration (e.g. deploy/zenoh/host-client.json5)")
-    p.add_argument("--prefix", default="prc", help="key prefix (default prc)")
+    """The zenoh arguments of every tool (``host.tools.common.add_zenoh_args``), and
+    ``--device`` unless ``device`` is false."""
+    from host.tools.common import add_zenoh_args
+
+    add_zenoh_args(p)
     if device:
         p.add_argument("--device", default="edge-1", help="device name (default edge-1)")
 
@@ -209,12 +208,6 @@ seed = 0
 [zenoh]
 listen = ["tcp/127.0.0.1:{port}"]
 """
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _demo(args: argparse.Namespace) -> int:

@@ -56,3 +56,10 @@ def check_free(value: str, where: str) -> None:
             if exc.errno == errno.EADDRNOTAVAIL:
                 raise ValueError(f"{where} {value}: {host} is not an address of this "
                                  f"machine") from None
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 now (for a local edge, a demo, a test)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

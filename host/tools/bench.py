@@ -6,13 +6,13 @@ import argparse
 import json
 import os
 import select
-import socket
 import subprocess
 import sys
 import tempfile
 import time
 
 from host.tools import common as C
+from shared.endpoints import free_port
 
 DESCRIPTION = """\
 Start N simulated edges in a separate process (host/tools/fake_edges.py: telemetry in the
@@ -28,12 +28,6 @@ EXAMPLES = """\
   prc-host bench recorder --devices 16 --seconds 10 --batch 1  # 3200 messages/s
   prc-host bench recorder --devices 4 --seconds 2 --json out.json
 """
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _readline(proc: subprocess.Popen, timeout_s: float) -> str:

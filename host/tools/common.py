@@ -9,8 +9,9 @@ import time
 from dataclasses import dataclass
 
 from shared import protocol as P
+from shared.zenoh_config import DEFAULT_EDGE_ENDPOINT
 
-DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+DEFAULT_CONNECT = DEFAULT_EDGE_ENDPOINT
 
 
 def add_zenoh_args(p: argparse.ArgumentParser) -> None:
