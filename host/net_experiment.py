@@ -74,6 +74,7 @@ def run_one(client: EdgeClient, tel: TelemetryCollector, method: str, ref: np.nd
     client.command("set_method", method=method, kp=kp, kd=kd)
     time.sleep(SETTLE_S / time_scale)
     client.command("arm")
+    before = client.command("status")
     tel.take()  # discard what came before this run
     client.send_reference(0, ref[:2000], end=ref.shape[0])
     client.command("start")
@@ -83,8 +84,11 @@ def run_one(client: EdgeClient, tel: TelemetryCollector, method: str, ref: np.nd
         if progress:
             progress(consumed, n)
         if st["state"] == "FAULT":
+            from host.motion import grown_rejections
+
             raise CommandFailed(f"{method}: edge faulted during the run: {st['fault']}: "
-                                f"{st['fault_detail']}")
+                                f"{st['fault_detail']}{grown_rejections(before, st)}; "
+                                f"clear it with `prc-host reset {client.keys.device}`")
 
     client.stream(ref, chunk=400, ahead=4000, on_progress=on_progress)
     time.sleep(0.2)
