@@ -52,11 +52,12 @@ def fake_edges(devices: int = 2, seconds: float = 20.0):
         yield endpoint
     finally:
         proc.send_signal(signal.SIGTERM)
-        try:
-            out, err = proc.communicate(timeout=10)
+        try:  # generous: a cold first run on a loaded machine has taken over 10 s here
+            out, err = proc.communicate(timeout=30)
         except subprocess.TimeoutExpired:
             proc.kill()
             out, err = proc.communicate()
+            err = f"no exit 30 s after SIGTERM; stderr:\n{err}"
     assert proc.returncode == 0, err
     assert json.loads(out.strip().splitlines()[-1])["failed"] == 0
 
