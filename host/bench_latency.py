@@ -63,11 +63,11 @@ def _pct(x: np.ndarray) -> dict:
 
 def measure(seconds: float, rate_hz: float, lead: int = 2, wake: bool = True) -> dict:
     """Run the measurement; return the figures in milliseconds."""
-    from edge.bench.loop import _profile_for_rate
+    from edge.plants.profile import profile_for_rate
 
     port = free_port()
     tmp = Path(tempfile.mkdtemp(prefix="prc-lat-"))
-    profile = _profile_for_rate(rate_hz) if rate_hz != 200.0 else ""
+    profile = profile_for_rate(rate_hz) if rate_hz != 200.0 else ""
     (tmp / "edge.toml").write_text(CONFIG.format(rate=rate_hz, port=port, profile=profile,
                                                     wake=str(wake).lower()))
     edge = subprocess.Popen([sys.executable, "-m", "edge.cli", "run", "--config",

@@ -17,7 +17,7 @@ import time
 import numpy as np
 import pytest
 
-from edge.bench.loop import _profile_for_rate
+from edge.plants.profile import profile_for_rate
 from host.client import EdgeClient, open_session
 from host.net_cli import free_port
 from host.net_experiment import TelemetryCollector
@@ -57,7 +57,7 @@ def _next_row_after(tel: TelemetryCollector, t_s: float, f: dict, timeout_s: flo
 def test_a_chunk_is_buffered_before_the_next_cycle_only_when_waking(tmp_path, wake):
     port = free_port()
     cfg = tmp_path / "edge.toml"
-    cfg.write_text(CONFIG.format(port=port, profile=_profile_for_rate(10.0),
+    cfg.write_text(CONFIG.format(port=port, profile=profile_for_rate(10.0),
                                  wake=str(wake).lower()))
     proc = subprocess.Popen([sys.executable, "-m", "edge.cli", "run", "--config", str(cfg)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)

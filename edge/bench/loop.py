@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from edge.plants.profile import profile_for_rate
 from shared.config import load_config
 
 
@@ -60,7 +61,7 @@ def bench_loop(seconds: float, rate_hz: float | None = None, config: str | None 
     if cfg["loop"]["rate_hz"] != 200.0:
         # The plant profile is sampled at 200 Hz; other rates use the nonlinear-map-free
         # sim with the profile's period matched to the loop (see edge/plants/profile.py).
-        cfg["hardware"]["sim"]["profile"] = _profile_for_rate(cfg["loop"]["rate_hz"])
+        cfg["hardware"]["sim"]["profile"] = profile_for_rate(cfg["loop"]["rate_hz"])
     app = EdgeApp(cfg, reference="sine:freq=0.1,min=10,max=50", seconds=seconds,
                   log=lambda _m: None)
     app.run()
@@ -80,22 +81,3 @@ def bench_loop(seconds: float, rate_hz: float | None = None, config: str | None 
     if floor:  # after the loop, so that ready_s stays the time from process start
         result["floor"] = measure_floor(cfg, seconds)
     return result
-
-
-def _profile_for_rate(rate_hz: float) -> str:
-    """A copy of the default plant profile with ``timing.period_s = 1 / rate_hz`` (and as
-    many integration sub-steps as keep each at <= 0.5 ms)."""
-    import importlib.resources
-    import math
-    import re
-    import tempfile
-
-    text = importlib.resources.files("edge.plants").joinpath("default_profile.toml").read_text()
-    text = re.sub(r"(?m)^period_s\s*=\s*[0-9.eE+-]+", f"period_s = {1.0 / rate_hz!r}", text)
-    # At least the profile's 10 sub-steps, and none longer than its 0.5 ms.
-    substeps = max(10, math.ceil(1.0 / rate_hz / 5e-4 - 1e-9))
-    text = re.sub(r"(?m)^substeps\s*=\s*[0-9]+", f"substeps = {substeps}", text)
-    fh = tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False)
-    fh.write(text)
-    fh.close()
-    return fh.name

@@ -259,3 +259,22 @@ def load_profile(path: str | Path | None = None) -> Profile:
     except tomllib.TOMLDecodeError as exc:
         raise ProfileError(f"{source}: TOML syntax error: {exc}") from exc
     return parse_profile(data, source)
+
+
+def profile_for_rate(rate_hz: float) -> str:
+    """A copy of the default plant profile with ``timing.period_s = 1 / rate_hz`` (and as
+    many integration sub-steps as keep each at <= 0.5 ms)."""
+    import importlib.resources
+    import math
+    import re
+    import tempfile
+
+    text = importlib.resources.files("edge.plants").joinpath("default_profile.toml").read_text()
+    text = re.sub(r"(?m)^period_s\s*=\s*[0-9.eE+-]+", f"period_s = {1.0 / rate_hz!r}", text)
+    # At least the profile's 10 sub-steps, and none longer than its 0.5 ms.
+    substeps = max(10, math.ceil(1.0 / rate_hz / 5e-4 - 1e-9))
+    text = re.sub(r"(?m)^substeps\s*=\s*[0-9]+", f"substeps = {substeps}", text)
+    fh = tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False)
+    fh.write(text)
+    fh.close()
+    return fh.name

@@ -20,12 +20,8 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-FIELDS = ("cycle", "t_s", "ref_index", "ref_deg", "angle_deg", "u_ff_kpa", "u_fb_kpa",
-          "command_kpa", "p_in_cmd_kpa", "p_out_kpa", "state", "fault", "rls_updates",
-          "rls_rejected", "rls_trace_events", "bad_input", "lateness_us", "compute_us",
-          "overruns", "ref_level", "t_wall_s", "ref_rx_index", "ref_rx_wall_s")
-F = {name: i for i, name in enumerate(FIELDS)}
-N_FIELDS = len(FIELDS)
+from shared.telemetry import FIELDS, N_FIELDS, F  # noqa: F401 - the wire's columns
+
 MAGIC = b"PRCTEL1\n"
 HEADER_BYTES = 4096
 

@@ -21,9 +21,9 @@ import time
 
 import numpy as np
 
-from edge.runtime.telemetry import FIELDS, F
 from host.tools import common as C
 from shared import protocol as P
+from shared.telemetry import FIELDS, F
 
 DESCRIPTION = """\
 Start N simulated edges in one process: telemetry batches in the edge's real format
