@@ -27,12 +27,14 @@ def _on_sigterm(_signum, _frame) -> None:
 
 
 @contextlib.contextmanager
-def stopping(client, what: str, stream=None):
-    """Drive ``client``'s device inside the block: stop it and exit 130 on SIGINT or
-    SIGTERM, and hold a driver token that the edge watches (``driver_token``)."""
+def stopping(clients, what: str, stream=None):
+    """Drive the device of each of ``clients`` (one ``EdgeClient`` or a list) inside the
+    block: stop them and exit 130 on SIGINT or SIGTERM (one line per device), and hold a
+    driver token for each that its edge watches (``driver_token``)."""
     stream = stream or sys.stderr
+    clients = list(clients) if isinstance(clients, (list, tuple)) else [clients]
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
-    token = driver_token(client)
+    tokens = [driver_token(c) for c in clients]
     try:
         yield
     except KeyboardInterrupt as exc:
@@ -40,10 +42,13 @@ def stopping(client, what: str, stream=None):
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         why = "SIGTERM" if isinstance(exc, Interrupted) else "interrupted"
         head = "\n" if stream.isatty() else ""  # after a progress line ending in \r
-        print(f"{head}{what}: {why}: {stop_text(client)}", file=stream, flush=True)
+        for client in clients:
+            print(f"{head}{what}: {why}: {stop_text(client)}", file=stream, flush=True)
+            head = ""
         raise SystemExit(EXIT_INTERRUPTED) from None
     finally:
-        token.undeclare()
+        for token in tokens:
+            token.undeclare()
         if signal.getsignal(signal.SIGTERM) is _on_sigterm:
             signal.signal(signal.SIGTERM, previous)
 

@@ -16,7 +16,9 @@ from host.tools import common as C
 from shared import protocol as P
 
 SIMPLE = {"arm": "VENTED -> ARMED: a fresh controller, the reference buffer cleared",
-          "start": "ARMED -> RUNNING: outputs driven from the buffered reference",
+          "start": "ARMED -> RUNNING: outputs driven from the buffered reference; stays "
+                   "while it runs, as its driver (Ctrl-C stops it; --detach leaves it "
+                   "running on its buffer)",
           "stop": "RUNNING -> ARMED: outputs vented, the run can resume",
           "disarm": "ARMED or RUNNING -> VENTED: outputs vented",
           "reset": "FAULT -> VENTED: clear a latched fault",
@@ -121,12 +123,41 @@ def _run(args: argparse.Namespace) -> int:
     session = C.open_from_args(args)
     ok_all = True
     try:
-        for device in devices_of(args, session):
-            ok, text = run_on(EdgeClient(session, device, args.prefix), cmd, payload, label)
+        clients = [EdgeClient(session, d, args.prefix) for d in devices_of(args, session)]
+        if cmd == "start" and not args.detach:
+            return _start_and_drive(clients)
+        for client in clients:
+            ok, text = run_on(client, cmd, payload, label)
             ok_all &= ok
             print(text, file=sys.stdout if ok else sys.stderr, flush=True)
     finally:
         session.close()
+    return 0 if ok_all else 1
+
+
+def _start_and_drive(clients) -> int:
+    """Start the devices and stay while any runs, as their driver: Ctrl-C or SIGTERM stops
+    them, and if this host dies or loses its network their edges stop (DRIVER_LOST)."""
+    import time
+
+    from host.motion import stopping
+
+    ok_all = True
+    with stopping(clients, "prc-host start"):
+        running = []
+        for client in clients:
+            ok, text = run_on(client, "start", {}, "start")
+            ok_all &= ok
+            print(text, file=sys.stdout if ok else sys.stderr, flush=True)
+            if ok:
+                running.append(client)
+        while running:
+            time.sleep(0.2)
+            for client in list(running):
+                st = client.command("status")
+                if st["state"] != "RUNNING":
+                    running.remove(client)
+                    print(line(client.keys.device, st), flush=True)
     return 0 if ok_all else 1
 
 
@@ -144,7 +175,11 @@ def add_parsers(sub) -> None:
         p = sub.add_parser(name, help=what, description=f"{name}: {what}.",
                            epilog=f"example: prc-host {name} edge-1")
         _targets(p)
-        p.set_defaults(func=_run, edge_cmd=name)
+        if name == "start":
+            p.add_argument("--detach", action="store_true",
+                           help="return at once; the device runs on what is buffered, "
+                                "unwatched, and faults by underrun when it runs out")
+        p.set_defaults(func=_run, edge_cmd=name, detach=False)
     g = sub.add_parser("gains", help="set the PD gains in place (bumpless)",
                        epilog="example: prc-host gains edge-1 --kp 0.01 --kd 0.0001")
     _targets(g)

@@ -80,3 +80,29 @@ def test_a_reported_fault_names_the_rejections_that_grew():
     assert grown_rejections(before, now) == " (rejections since the start: internal +1, " \
                                             "range +4)"
     assert grown_rejections(now, now) == ""
+
+
+@pytest.mark.parametrize("sig,want", [(signal.SIGINT, ("ARMED", "NONE", 130)),
+                                      (signal.SIGKILL, ("FAULT", "DRIVER_LOST", -9))])
+def test_prc_host_start_drives_what_it_starts(tmp_path, sig, want):
+    import numpy as np
+
+    with _running_edge(tmp_path) as (client, _session, port, _edge):
+        client.command("arm")
+        client.send_reference(0, np.full(8000, 30.0), end=8000)  # 4 s of wall time
+        host = subprocess.Popen([sys.executable, "-m", "host.cli", "start", "t1",
+                                 "--connect", f"tcp/127.0.0.1:{port}"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                cwd=ROOT)
+        try:
+            _wait_state(client, {"RUNNING"})
+            time.sleep(0.3)
+            host.send_signal(sig)
+            _, err = host.communicate(timeout=30)
+            after = _wait_state(client, {"ARMED", "FAULT"}, 10.0)
+        finally:
+            if host.poll() is None:
+                host.kill()
+    assert (after["state"], after["fault"], host.returncode) == want, err
+    assert "Traceback" not in err
+    assert after["completed_runs"] == 0  # stopped, not run to its end
