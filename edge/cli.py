@@ -15,10 +15,10 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import argparse  # noqa: E402
 import sys  # noqa: E402
 
-from edge.bench import cli as bench_cli  # noqa: E402
-from edge.runtime import cli as runtime_cli  # noqa: E402
-from shared.extras import check_args  # noqa: E402
-from shared.version import version  # noqa: E402
+from prc_control.edge.bench import cli as bench_cli  # noqa: E402
+from prc_control.edge.runtime import cli as runtime_cli  # noqa: E402
+from prc_control.shared.extras import check_args  # noqa: E402
+from prc_control.shared.version import version  # noqa: E402
 
 DESCRIPTION = """\
 Edge process of the online-learning reservoir-computing controller.

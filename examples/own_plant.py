@@ -9,8 +9,8 @@ See ``edge/plants/protocol.py``.
 import math
 import random
 
-from edge.plants import ActuatorPlant, ReservoirPlant
-from host.simulate.experiment import format_table, run_experiment
+from prc_control.edge.plants import ActuatorPlant, ReservoirPlant
+from prc_control.host.simulate.experiment import format_table, run_experiment
 
 
 class LaggyActuator:

@@ -16,17 +16,14 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import argparse  # noqa: E402
 import sys
 
-from host import bench_cli, net_cli, operate, tools_security  # noqa: E402
-from host.simulate import characterize_cli, experiment_cli, paper_cli
-from host.tools import bench as tools_bench
-from host.tools import devices as tools_devices
-from host.tools import export as tools_export
-from host.tools import fake_edges as tools_fake_edges
-from host.tools import monitor as tools_monitor
-from host.tools import record as tools_record
-from host.tools import router as tools_router
-from shared.extras import check_args
-from shared.version import version
+from prc_control.host.bench import cli as bench_cli
+from prc_control.host.net import cli as net_cli
+from prc_control.host.net import operate
+from prc_control.host.report import cli as report_cli
+from prc_control.host.simulate import cli as simulate_cli
+from prc_control.host.tools import cli as tools_cli
+from prc_control.shared.extras import check_args
+from prc_control.shared.version import version
 
 DESCRIPTION = """\
 Host-side tools of the online-learning reservoir-computing controller
@@ -59,24 +56,13 @@ def build_parser() -> argparse.ArgumentParser:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"%(prog)s {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    sim = sub.add_parser("simulate", help="offline simulations with the edge's kernels",
-                         description="Offline simulations that call the same compiled "
-                                     "kernels as the edge process.")
+    # Each package registers its own commands (its cli.add_parsers).
     net_cli.add_parsers(sub)
     operate.add_parsers(sub)
     bench_cli.add_parsers(sub)
-    tools_devices.add_parser(sub)
-    tools_record.add_parser(sub)
-    tools_export.add_parser(sub)
-    tools_monitor.add_parser(sub)
-    tools_router.add_parser(sub)
-    tools_security.add_parser(sub)
-    tools_fake_edges.add_parser(sub)
-    tools_bench.add_parser(sub)
-    sim_sub = sim.add_subparsers(dest="study", metavar="STUDY", required=True)
-    paper_cli.add_parser(sim_sub)
-    characterize_cli.add_parser(sim_sub)
-    experiment_cli.add_parser(sim_sub)
+    tools_cli.add_parsers(sub)
+    report_cli.add_parsers(sub)
+    simulate_cli.add_parsers(sub)
     return parser
 
 

@@ -46,7 +46,10 @@ def _export(rev: str, into: Path) -> str:
         (into / "edge").rename(dest)
     for path in dest.rglob("*.py"):
         text = path.read_text()
-        text = re.sub(r"\b(from|import) edge\.", rf"\1 {name}.", text)
+        # Revisions before the prc_control namespace import bare edge/shared.
+        text = re.sub(r"\b(from|import) (prc_control\.)?edge\.", rf"\1 {name}.", text)
+        text = re.sub(r"\b(from|import) shared\b", r"\1 prc_control.shared", text)
+        text = text.replace('"prc_control.edge.', f'"{name}.')
         path.write_text(text.replace('"edge.', f'"{name}.'))
     return name
 

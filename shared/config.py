@@ -14,8 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from shared import methods as M
-from shared.text import MAX_SHOWN, brief
+from prc_control.shared import methods as M
+from prc_control.shared.text import MAX_SHOWN, brief
 
 MAX_PROBLEMS = 10  #: problems listed in one error; the rest are counted
 
@@ -233,7 +233,7 @@ def cross_checks(cfg: dict) -> list[str]:
     if phase_us >= period_us:
         out.append(f"loop.phase_us: {phase_us:g} must be below the period, {period_us:g} us "
                    f"(or -1)")
-    from shared.endpoints import check_endpoint
+    from prc_control.shared.endpoints import check_endpoint
 
     for key in ("listen", "connect"):
         for i, endpoint in enumerate(cfg["zenoh"][key]):

@@ -32,7 +32,7 @@ def key_numba_cache() -> str:
     """Set ``NUMBA_CACHE_DIR`` if it is not set; return the directory in use."""
     if os.environ.get("NUMBA_CACHE_DIR"):
         return os.environ["NUMBA_CACHE_DIR"]
-    from shared.version import version
+    from prc_control.shared.version import version
 
     root = Path(__file__).resolve().parents[1]
     base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")

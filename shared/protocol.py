@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import msgpack
 import numpy as np
 
-from shared import methods as M
-from shared import msgpack_guard as G
-from shared.text import brief, name_list
+from prc_control.shared import methods as M
+from prc_control.shared import msgpack_guard as G
+from prc_control.shared.text import brief, name_list
 
 SCHEMA_VERSION = 1
 DEFAULT_PREFIX = "prc"

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from host.simulate import characterize as chz
+from prc_control.host.simulate import characterize as chz
 
 PNG = b"\x89PNG\r\n\x1a\n"
 FIGURES = ("characterize_loops.png", "characterize_steps.png", "characterize_memory.png")

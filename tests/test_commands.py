@@ -13,11 +13,11 @@ import time
 import numpy as np
 import pytest
 
-from edge.runtime.app import EdgeApp
-from edge.runtime.commands import CommandError, Commands, Pending
-from edge.runtime.supervisor import State
-from edge.runtime.telemetry import F
-from shared.config import load_config
+from prc_control.edge.runtime.app import EdgeApp
+from prc_control.edge.runtime.commands import CommandError, Commands, Pending
+from prc_control.edge.runtime.supervisor import State
+from prc_control.edge.runtime.telemetry import F
+from prc_control.shared.config import load_config
 
 BASE = load_config(None)
 SINE = "sine:freq=0.5,min=10,max=50"
@@ -225,9 +225,9 @@ def test_stop_and_disarm_are_served_while_a_controller_is_built():
 
 
 def test_large_esn_weights_drawn_in_a_child_process_equal_those_drawn_here():
-    from edge.control.controller import ControllerConfig
-    from edge.control.esn import esn_weights
-    from edge.runtime.builder import CHILD_ESN_SIZE, _child_weights
+    from prc_control.edge.control.controller import ControllerConfig
+    from prc_control.edge.control.esn import esn_weights
+    from prc_control.edge.runtime.builder import CHILD_ESN_SIZE, _child_weights
 
     config = ControllerConfig(method="esn", esn_size=CHILD_ESN_SIZE, esn_seed=2,
                               esn_spectral_radius=0.7, esn_input_scaling=0.3)
@@ -239,8 +239,8 @@ def test_large_esn_weights_drawn_in_a_child_process_equal_those_drawn_here():
 
 
 def test_the_builder_is_free_again_as_soon_as_its_result_is_read():
-    from edge.control.controller import ControllerConfig
-    from edge.runtime.builder import Builder
+    from prc_control.edge.control.controller import ControllerConfig
+    from prc_control.edge.runtime.builder import Builder
 
     builder = Builder(5e-3)
     try:

@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from edge.control.controller import Controller, ControllerConfig, allocate
-from edge.control.esn import esn_weights
-from edge.control.reference import ReferenceController
-from edge.plants.nonlinear_map import nonlinear_map_step
-from host.simulate.closed_loop import run_nonlinear_map_arrays
-from shared import references as refs
+from prc_control.edge.control.controller import Controller, ControllerConfig, allocate
+from prc_control.edge.control.esn import esn_weights
+from prc_control.edge.control.reference import ReferenceController
+from prc_control.edge.plants.nonlinear_map import nonlinear_map_step
+from prc_control.host.simulate.closed_loop import run_nonlinear_map_arrays
+from prc_control.shared import references as refs
 
 RTOL = 1e-9
 # The readout weights themselves: PRC's five pressure taps are a low-pass filtered signal and
@@ -92,7 +92,7 @@ def test_kernel_equals_reference_on_the_pneumatic_experiment_settings(method):
 @pytest.mark.parametrize("method", ["esn", "linear", "pd", "esn2"])
 @pytest.mark.parametrize("case", ["sine", "lorenz_y_high_gain"])
 def test_compiled_paper_loop_equals_reference_loop(method, case):
-    from host.simulate import paper
+    from prc_control.host.simulate import paper
 
     c = paper.CASES[case]
     n = 2400

@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from edge.bench import cost
-from edge.control.controller import Controller, allocate
-from edge.control.kernel import N_CFG, N_CNT, N_FST, tuple_args
-from edge.control.rls import padded_size
+from prc_control.edge.bench import cost
+from prc_control.edge.control.controller import Controller, allocate
+from prc_control.edge.control.kernel import N_CFG, N_CNT, N_FST, tuple_args
+from prc_control.edge.control.rls import padded_size
 
 KEYS = {"method": str, "n": int, "delta": int, "median_ns": float, "p99_ns": float,
         "flops": int, "state_bytes": int, "numpy_median_ns": float}

@@ -11,8 +11,8 @@ import time
 
 import pytest
 
-from shared import protocol as P
-from shared.zenoh_config import HOST_LEASE_MS
+from prc_control.shared import protocol as P
+from prc_control.shared.zenoh_config import HOST_LEASE_MS
 from tests.conftest import ROOT
 from tests.test_network import _running_edge
 
@@ -37,7 +37,8 @@ def test_a_vanished_driver_stops_the_device_with_driver_lost(tmp_path, sig, boun
             rows.extend((r[i_t], r[i_s]) for r in batch)
 
         sub = session.declare_subscriber(client.keys.telemetry, on_telemetry)
-        host = subprocess.Popen([sys.executable, "-m", "host.cli", "send", "--reference",
+        host = subprocess.Popen([sys.executable, "-m", "prc_control.host.cli", "send",
+                                 "--reference",
                                  "sine:freq=0.2,min=10,max=50", "--duration", "600",
                                  "--connect", f"tcp/127.0.0.1:{port}", "--device", "t1"],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from edge.runtime.telemetry import F, read_record_file
+from prc_control.edge.runtime.telemetry import F, read_record_file
 from tests.conftest import BIN, ROOT, run_cli
 
 SIM_CONFIG = """
@@ -270,7 +270,7 @@ def test_outputs_are_vented_on_sigterm_and_by_prc_edge_vent_after_sigkill(tmp_pa
 def test_compiled_spin_reads_the_clock_of_perf_counter_and_waits_without_the_gil():
     import threading
 
-    from edge.runtime.clock import spin_until
+    from prc_control.edge.runtime.clock import spin_until
 
     assert time.get_clock_info("perf_counter").implementation.endswith("CLOCK_MONOTONIC)")
     t0 = time.perf_counter()
@@ -295,7 +295,7 @@ def test_compiled_spin_reads_the_clock_of_perf_counter_and_waits_without_the_gil
 def test_the_embedded_defaults_are_the_shipped_configuration():
     # `prc-edge run` without --config runs on the defaults; deploy/edge.toml documents them
     # (and fills in an example board's IIO channel map, unused by the sim backend).
-    from shared.config import load_config
+    from prc_control.shared.config import load_config
 
     embedded, shipped = load_config(None), load_config(ROOT / "deploy" / "edge.toml")
     del embedded["hardware"]["iio"], shipped["hardware"]["iio"]

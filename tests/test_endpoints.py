@@ -7,7 +7,7 @@ import socket
 
 import pytest
 
-from shared.endpoints import check_endpoint, check_free
+from prc_control.shared.endpoints import check_endpoint, check_free
 from tests.conftest import run_cli
 
 

@@ -9,8 +9,8 @@ import sys
 import numpy as np
 import pytest
 
-from edge.plants import BendingActuator, DualPamReservoir
-from host.simulate import experiment as ex
+from prc_control.edge.plants import BendingActuator, DualPamReservoir
+from prc_control.host.simulate import experiment as ex
 from tests.conftest import ROOT
 
 

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from shared.extras import missing, require
+from prc_control.shared.extras import missing, require
 
 # Hides the optional modules from a child interpreter, as an install without [host] would.
 BLOCK = """
@@ -23,15 +23,15 @@ sys.exit(main({argv!r}))
 
 
 @pytest.mark.parametrize("mod,argv,module", [
-    ("host.cli", ["demo"], "scipy"),
-    ("host.cli", ["simulate", "paper", "--seeds", "1"], "scipy"),
-    ("host.cli", ["simulate", "experiment", "--seeds", "1"], "scipy"),
-    ("host.cli", ["simulate", "characterize", "--out", "x"], "matplotlib"),
-    ("host.cli", ["experiment", "--connect", "tcp/127.0.0.1:9"], "scipy"),
-    ("host.cli", ["record", "--out", "x.mcap"], "mcap"),
-    ("host.cli", ["export", "x.mcap", "--csv", "x.csv"], "mcap"),
-    ("host.cli", ["certs", "--out", "x"], "cryptography"),
-    ("edge.cli", ["bench", "cost", "--quick", "--out", "x"], "matplotlib"),
+    ("prc_control.host.cli", ["demo"], "scipy"),
+    ("prc_control.host.cli", ["simulate", "paper", "--seeds", "1"], "scipy"),
+    ("prc_control.host.cli", ["simulate", "experiment", "--seeds", "1"], "scipy"),
+    ("prc_control.host.cli", ["simulate", "characterize", "--out", "x"], "matplotlib"),
+    ("prc_control.host.cli", ["experiment", "--connect", "tcp/127.0.0.1:9"], "scipy"),
+    ("prc_control.host.cli", ["record", "--out", "x.mcap"], "mcap"),
+    ("prc_control.host.cli", ["export", "x.mcap", "--csv", "x.csv"], "mcap"),
+    ("prc_control.host.cli", ["certs", "--out", "x"], "cryptography"),
+    ("prc_control.edge.cli", ["bench", "cost", "--quick", "--out", "x"], "matplotlib"),
 ])
 def test_a_command_without_its_extra_names_it_and_how_to_install_it(tmp_path, mod, argv,
                                                                    module):

@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 from numba import njit
 
-from edge.bench.cost import plant_advance
-from edge.control.controller import Controller, ControllerConfig
-from edge.control.esn import esn_update, esn_update2, esn_weights, tanh_vec
-from edge.control.reference import ReferenceController
-from edge.control.rls import (
+from prc_control.edge.bench.cost import plant_advance
+from prc_control.edge.control.controller import Controller, ControllerConfig
+from prc_control.edge.control.esn import esn_update, esn_update2, esn_weights, tanh_vec
+from prc_control.edge.control.reference import ReferenceController
+from prc_control.edge.control.rls import (
     DEFER_MIN_SIZE,
     N_COUNTERS,
     TRACE_RESCALE,

@@ -14,10 +14,10 @@ import sys
 
 import pytest
 
-from host import fuzz, fuzz_wire
-from host import fuzz_trees as T
-from host.client import EdgeClient, open_session
-from host.net_cli import free_port
+from prc_control.host.bench import fuzz, fuzz_wire
+from prc_control.host.bench import fuzz_trees as T
+from prc_control.host.net.cli import free_port
+from prc_control.host.net.client import EdgeClient, open_session
 from tests.conftest import ROOT
 from tests.test_network import edge  # noqa: F401 - the fixture
 
@@ -90,8 +90,8 @@ def test_the_streams_are_reproducible_from_the_seed_and_cover_every_recipe():
 
 
 def test_largest_esn_is_the_edge_s_own_memory_rule():
-    from edge.control.controller import ControllerConfig
-    from edge.runtime.builder import MAX_CONTROLLER_BYTES, footprint_bytes
+    from prc_control.edge.control.controller import ControllerConfig
+    from prc_control.edge.runtime.builder import MAX_CONTROLLER_BYTES, footprint_bytes
 
     n = fuzz_wire.largest_esn(50)
     fits = [footprint_bytes(ControllerConfig(method="esn", esn_size=k, lookahead=50))
@@ -156,7 +156,8 @@ def _deployed_edge(tmp_path):
     cfg = tmp_path / "edge.toml"
     cfg.write_text(f'[device]\nname = "soak"\n[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n')
     log = open(tmp_path / "edge.log", "w")  # noqa: SIM115 - closed with the process
-    proc = subprocess.Popen([sys.executable, "-m", "edge.cli", "run", "--config", str(cfg)],
+    proc = subprocess.Popen([sys.executable, "-m", "prc_control.edge.cli", "run", "--config",
+                             str(cfg)],
                             stdout=subprocess.DEVNULL, stderr=log, cwd=ROOT)
     session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
     try:

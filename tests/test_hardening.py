@@ -11,7 +11,7 @@ import msgpack
 import pytest
 import zenoh
 
-from shared import protocol as P
+from prc_control.shared import protocol as P
 from tests.test_network import _running_edge
 
 

@@ -21,8 +21,8 @@ import msgpack
 import numpy as np
 import pytest
 
-from host.cli import main as host_main
-from host.tools.common import SeqTracker, device_of
+from prc_control.host.cli import main as host_main
+from prc_control.host.net.common import SeqTracker, device_of
 from tests.conftest import BIN, ROOT
 
 pytest.importorskip("mcap")
@@ -43,7 +43,7 @@ def readline(proc: subprocess.Popen, timeout_s: float) -> str:
 def fake_edges(devices: int = 2, seconds: float = 20.0):
     """Simulated edges on a free loopback port; yields their endpoint."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    proc = subprocess.Popen([sys.executable, "-m", "host.tools.fake_edges", "--devices",
+    proc = subprocess.Popen([sys.executable, "-m", "prc_control.host.tools.fake_edges", "--devices",
                              str(devices), "--seconds", str(seconds), "--listen", endpoint],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     try:
@@ -209,10 +209,10 @@ def test_a_killed_recorder_leaves_a_readable_file(tmp_path):
 def test_recorder_counts_lost_batches_from_seq_gaps(tmp_path):
     import zenoh
 
-    from host.tools.common import StopFlag
-    from host.tools.record import TelemetryRecorder
-    from shared import protocol as P
-    from shared.zenoh_config import make_config
+    from prc_control.host.net.common import StopFlag
+    from prc_control.host.tools.record import TelemetryRecorder
+    from prc_control.shared import protocol as P
+    from prc_control.shared.zenoh_config import make_config
 
     ep = f"tcp/127.0.0.1:{free_port()}"
     with zenoh.open(make_config("", "peer", [ep], None)) as edge, \

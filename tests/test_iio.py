@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from edge.hardware import (
+from prc_control.edge.hardware import (
     R_ANGLE,
     R_P_ACT,
     R_P_IN,
@@ -24,8 +24,8 @@ from edge.hardware import (
     Lifecycle,
     make_hardware,
 )
-from edge.hardware.iio import IioHardware
-from shared.config import defaults
+from prc_control.edge.hardware.iio import IioHardware
+from prc_control.shared.config import defaults
 
 # Calibrations: bend 0.05 deg/count - 10 deg, pressure 0.2 kPa/count - 5 kPa,
 # actuator valve 0.1 kPa/count (0..4095), reservoir valve 0.25 kPa/count + 20 kPa (100..4000).

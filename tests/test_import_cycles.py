@@ -15,7 +15,7 @@ def module_graph() -> dict[str, set[str]]:
     for pkg in PACKAGES:
         for path in (ROOT / pkg).rglob("*.py"):
             parts = path.relative_to(ROOT).with_suffix("").parts
-            name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+            name = ".".join(("prc_control",) + (parts[:-1] if parts[-1] == "__init__" else parts))
             files[name] = path
 
     def resolve(name: str) -> str | None:
@@ -88,5 +88,22 @@ def test_the_finder_sees_a_cycle_when_there_is_one():
 
 def test_no_module_of_the_project_imports_itself_through_others():
     graph = module_graph()
-    assert "edge.runtime.bridge" in graph and "edge.runtime.app" in graph
+    assert "prc_control.edge.runtime.bridge" in graph and "prc_control.edge.runtime.app" in graph
     assert cycles(graph) == []
+
+
+def test_project_code_imports_itself_only_through_the_prc_control_namespace():
+    """A bare ``import edge`` would work from the repository root only, and load a second
+    copy of the module beside ``prc_control.edge``."""
+    bare = []
+    for pkg in (*PACKAGES, "tests"):
+        for path in (ROOT / pkg).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text(), str(path))):
+                names = []
+                if isinstance(node, ast.Import):
+                    names = [a.name for a in node.names]
+                elif isinstance(node, ast.ImportFrom) and node.module:
+                    names = [node.module]
+                bare += [f"{path.relative_to(ROOT)}:{node.lineno}: {n}" for n in names
+                         if n.split(".")[0] in PACKAGES]
+    assert bare == []

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from edge.control import kernel as K
-from edge.control.controller import Controller, ControllerConfig
-from shared import methods as M
-from shared import protocol as P
-from shared.config import SCHEMA
+from prc_control.edge.control import kernel as K
+from prc_control.edge.control.controller import Controller, ControllerConfig
+from prc_control.shared import methods as M
+from prc_control.shared import protocol as P
+from prc_control.shared.config import SCHEMA
 
 
 def test_every_list_of_methods_is_the_table():

@@ -8,9 +8,9 @@ import random
 import msgpack
 import pytest
 
-from shared import msgpack_guard as G
-from shared import protocol as P
-from shared.text import brief, name_list
+from prc_control.shared import msgpack_guard as G
+from prc_control.shared import protocol as P
+from prc_control.shared.text import brief, name_list
 
 WIDE = G.Limits(max_depth=16, max_objects=10 ** 6, max_container=10 ** 6,
                 max_str_bytes=10 ** 6, max_bin_bytes=10 ** 6)
@@ -95,7 +95,7 @@ def test_error_texts_stay_short_whatever_the_value():
 
 
 def test_config_errors_do_not_recurse_or_grow():
-    from shared.config import defaults, merge
+    from prc_control.shared.config import defaults, merge
 
     deep: list = []
     for _ in range(3000):

@@ -13,9 +13,9 @@ import time
 import numpy as np
 import pytest
 
-from host.client import CommandFailed, EdgeClient, open_session
-from host.net_cli import free_port
-from host.net_experiment import TelemetryCollector
+from prc_control.host.net.cli import free_port
+from prc_control.host.net.client import CommandFailed, EdgeClient, open_session
+from prc_control.host.net.experiment import TelemetryCollector
 from tests.conftest import ROOT, run_cli
 
 EDGE_CONFIG = """
@@ -41,7 +41,8 @@ def _running_edge(tmp_path, name: str = "t1", env: dict | None = None,
     port = free_port()
     cfg = tmp_path / "edge.toml"
     cfg.write_text(EDGE_CONFIG.format(name=name, port=port, time_scale=10.0, timeout=0.5))
-    proc = subprocess.Popen([sys.executable, "-m", "edge.cli", "run", "--config", str(cfg)],
+    proc = subprocess.Popen([sys.executable, "-m", "prc_control.edge.cli", "run", "--config",
+                             str(cfg)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
                             env=env)
     session = None
@@ -186,7 +187,7 @@ def test_send_streams_a_reference(edge):
 
 
 def test_fuzzed_payloads_are_rejected_by_cause_and_change_nothing(edge):
-    from host import fuzz
+    from prc_control.host.bench import fuzz
 
     client, session, *_ = edge
     client.command("arm")
@@ -210,7 +211,7 @@ def test_fuzzed_payloads_are_rejected_by_cause_and_change_nothing(edge):
 
 def test_killed_host_mid_run_makes_the_edge_vent(edge):
     client, _, port, _ = edge
-    sender = subprocess.Popen([sys.executable, "-m", "host.cli", "send", "--connect",
+    sender = subprocess.Popen([sys.executable, "-m", "prc_control.host.cli", "send", "--connect",
                                f"tcp/127.0.0.1:{port}", "--device", "t1", "--reference",
                                "sine:freq=0.2,min=10,max=50", "--duration", "120"],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)

@@ -8,8 +8,8 @@ import shutil
 import subprocess
 import sys
 
-from shared.numba_cache import source_hash
-from shared.version import version
+from prc_control.shared.numba_cache import source_hash
+from prc_control.shared.version import version
 from tests.conftest import ROOT, run_cli
 
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from numba import njit
 
-from edge.plants import (
+from prc_control.edge.plants import (
     ActuatorPlant,
     BendingActuator,
     DualPamReservoir,
@@ -219,7 +219,7 @@ def test_kernels_are_callable_from_compiled_code(profile):
 
 # ---- profile ------------------------------------------------------------------------------
 def _default_text() -> str:
-    return resources.files("edge.plants").joinpath("default_profile.toml").read_text()
+    return resources.files("prc_control.edge.plants").joinpath("default_profile.toml").read_text()
 
 
 def _write(tmp_path: Path, text: str) -> Path:

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from shared import protocol as P
+from prc_control.shared import protocol as P
 
 DECODERS = (P.decode_reference, P.decode_command, P.decode_telemetry, P.decode_reply,
             P.decode_status)

@@ -150,7 +150,8 @@ time_scale = 10.0
 listen = ["tcp/127.0.0.1:{port}"]
 prefix = "{PREFIX}"
 """)
-    proc = subprocess.Popen([sys.executable, "-m", "edge.cli", "run", "--config", str(cfg)],
+    proc = subprocess.Popen([sys.executable, "-m", "prc_control.edge.cli", "run", "--config",
+                             str(cfg)],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:

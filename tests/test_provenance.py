@@ -7,7 +7,7 @@ import json
 
 from mcap.reader import make_reader
 
-from shared.version import version
+from prc_control.shared.version import version
 from tests.conftest import run_cli
 from tests.test_network import _running_edge
 

@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 _PROBE = """
 import json, os, subprocess, sys, threading
-from edge.runtime.rt import scheduling_policy, setup_realtime
+from prc_control.edge.runtime.rt import scheduling_policy, setup_realtime
 warnings = setup_realtime(10, -1, False)
 if any("SCHED_FIFO" in w for w in warnings):
     print(json.dumps({"skip": warnings}))

@@ -17,10 +17,10 @@ import time
 import numpy as np
 import pytest
 
-from edge.plants.profile import profile_for_rate
-from host.client import EdgeClient, open_session
-from host.net_cli import free_port
-from host.net_experiment import TelemetryCollector
+from prc_control.edge.plants.profile import profile_for_rate
+from prc_control.host.net.cli import free_port
+from prc_control.host.net.client import EdgeClient, open_session
+from prc_control.host.net.experiment import TelemetryCollector
 from tests.conftest import ROOT
 
 CONFIG = """
@@ -59,7 +59,8 @@ def test_a_chunk_is_buffered_before_the_next_cycle_only_when_waking(tmp_path, wa
     cfg = tmp_path / "edge.toml"
     cfg.write_text(CONFIG.format(port=port, profile=profile_for_rate(10.0),
                                  wake=str(wake).lower()))
-    proc = subprocess.Popen([sys.executable, "-m", "edge.cli", "run", "--config", str(cfg)],
+    proc = subprocess.Popen([sys.executable, "-m", "prc_control.edge.cli", "run", "--config",
+                             str(cfg)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     session = None
     try:

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from edge.control.rls import (
+from prc_control.edge.control.rls import (
     CNT_REJECT_DEN,
     CNT_REJECT_NONFINITE,
     CNT_TRACE_RESCALE,

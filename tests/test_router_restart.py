@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from host.net_cli import free_port
+from prc_control.host.net.cli import free_port
 from tests.conftest import ROOT
 
 EDGE = """
@@ -40,7 +40,7 @@ def open_when_up(cfg, timeout_s=30.0):
 
 
 def start_router(port):
-    return subprocess.Popen([sys.executable, "-m", "host.cli", "router", "--listen",
+    return subprocess.Popen([sys.executable, "-m", "prc_control.host.cli", "router", "--listen",
                              f"tcp/127.0.0.1:{port}", "--quiet"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, cwd=ROOT)
 
@@ -48,9 +48,9 @@ def start_router(port):
 def test_edge_reconnects_after_a_router_restart_and_the_gap_shows_in_seq(tmp_path):
     import zenoh
 
-    from host.client import EdgeClient
-    from shared import protocol as P
-    from shared.zenoh_config import make_config
+    from prc_control.host.net.client import EdgeClient
+    from prc_control.shared import protocol as P
+    from prc_control.shared.zenoh_config import make_config
 
     port = free_port()
     cfg = tmp_path / "edge.toml"
@@ -62,7 +62,7 @@ def test_edge_reconnects_after_a_router_restart_and_the_gap_shows_in_seq(tmp_pat
     edge = session = None
     try:  # everything started is stopped in `finally`, whatever fails
         session = open_when_up(host_cfg)  # the router is up once a client can open
-        edge = subprocess.Popen([sys.executable, "-m", "edge.cli", "run", "--config",
+        edge = subprocess.Popen([sys.executable, "-m", "prc_control.edge.cli", "run", "--config",
                                  str(cfg)], stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL, cwd=ROOT)
         client = EdgeClient(session, "r1")

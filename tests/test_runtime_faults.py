@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from edge.control.controller import Controller
-from edge.runtime.app import EdgeApp
-from edge.runtime.supervisor import Fault, State
-from edge.runtime.telemetry import F
-from shared.config import load_config
+from prc_control.edge.control.controller import Controller
+from prc_control.edge.runtime.app import EdgeApp
+from prc_control.edge.runtime.supervisor import Fault, State
+from prc_control.edge.runtime.telemetry import F
+from prc_control.shared.config import load_config
 
 BASE = load_config(None)
 

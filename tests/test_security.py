@@ -34,12 +34,12 @@ import numpy as np
 import pytest
 import zenoh
 
-from edge.runtime.supervisor import State
-from edge.runtime.telemetry import F
-from host.client import EdgeClient, open_session
-from host.net_cli import free_port
-from shared import protocol as P
-from shared.zenoh_config import make_config
+from prc_control.edge.runtime.supervisor import State
+from prc_control.edge.runtime.telemetry import F
+from prc_control.host.net.cli import free_port
+from prc_control.host.net.client import EdgeClient, open_session
+from prc_control.shared import protocol as P
+from prc_control.shared.zenoh_config import make_config
 from tests.conftest import ROOT, run_cli
 
 DEVICE = "s1"
@@ -131,7 +131,7 @@ def edge_toml(tmp_path_factory, name: str, config: Path) -> str:
 def edge(pki, tmp_path_factory):
     """A simulated edge with the secured configuration; yields the host's EdgeClient."""
     toml = edge_toml(tmp_path_factory, DEVICE, pki.dir / "edge-tls.json5")
-    with process("edge.cli", "run", "--config", toml) as proc, \
+    with process("prc_control.edge.cli", "run", "--config", toml) as proc, \
             open_when_up(lambda: zconfig(pki, "host"), proc, "secured edge") as session:
         client = EdgeClient(session, DEVICE)
         assert client.wait_alive(30), "secured edge: no liveliness token seen by the host"
@@ -142,11 +142,11 @@ def edge(pki, tmp_path_factory):
 def fleet(pki, tmp_path_factory):
     """A secured router, an edge that is its client, and the host's EdgeClient through it."""
     toml = edge_toml(tmp_path_factory, FLEET_DEVICE, pki.dir / "edge-client-tls.json5")
-    with process("host.cli", "router", "--config", str(pki.dir / "router-tls.json5"),
+    with process("prc_control.host.cli", "router", "--config", str(pki.dir / "router-tls.json5"),
                  "--quiet") as router, \
             open_when_up(lambda: zconfig(pki, "host", connect=pki.router), router,
                          "secured router") as session, \
-            process("edge.cli", "run", "--config", toml):
+            process("prc_control.edge.cli", "run", "--config", toml):
         client = EdgeClient(session, FLEET_DEVICE)
         assert client.wait_alive(60), "fleet edge: no liveliness token seen through the router"
         yield client
@@ -221,7 +221,7 @@ def test_certs_tool_writes_keys_privately_and_renders_absolute_paths(pki):
 
 
 def test_render_for_another_machine_prefix_and_endpoint(pki, tmp_path):
-    from host.tools_security import render_configs
+    from prc_control.host.tools.security import render_configs
 
     written = render_configs("/etc/prc-edge/certs", tmp_path, "tls/192.0.2.10:7447", "lab/a")
     cfg = make_config(str(written["edge-tls.json5"]))
@@ -241,7 +241,8 @@ def test_secured_edge_refuses_to_start_on_a_plain_tcp_endpoint(pki, tmp_path):
     toml = tmp_path / "edge.toml"
     toml.write_text(EDGE_CONFIG.format(name=DEVICE, config=pki.dir / "edge-tls.json5")
                     .replace("listen = []", 'listen = ["tcp/127.0.0.1:7447"]'))
-    proc = subprocess.run([sys.executable, "-m", "edge.cli", "run", "--config", str(toml)],
+    proc = subprocess.run([sys.executable, "-m", "prc_control.edge.cli", "run", "--config",
+                           str(toml)],
                           capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert proc.returncode != 0
     assert "cannot open a session (listen ['tcp/127.0.0.1:7447']" in proc.stderr

@@ -10,7 +10,7 @@ pytestmark = pytest.mark.soak
 
 
 def test_full_fuzz_run_of_100k_payloads(edge):  # noqa: F811
-    from host import fuzz
+    from prc_control.host.bench import fuzz
 
     client, session, *_ = edge
     client.command("arm")

@@ -34,7 +34,7 @@ def _wait_state(client, want, timeout_s: float = 60.0) -> dict:
 ])
 def test_interrupting_a_driving_command_stops_the_device(tmp_path, argv, sig):
     with _running_edge(tmp_path) as (client, _session, port, _edge):
-        host = subprocess.Popen([sys.executable, "-m", "host.cli", *argv, "--connect",
+        host = subprocess.Popen([sys.executable, "-m", "prc_control.host.cli", *argv, "--connect",
                                  f"tcp/127.0.0.1:{port}", "--device", "t1"],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                 cwd=ROOT)
@@ -73,7 +73,7 @@ def test_a_reference_beyond_the_device_limits_is_refused_before_anything_is_sent
 
 
 def test_a_reported_fault_names_the_rejections_that_grew():
-    from host.motion import grown_rejections
+    from prc_control.host.net.motion import grown_rejections
 
     before = {"rejections": {"range": 1, "buffer": 0, "type": 2}}
     now = {"rejections": {"range": 5, "buffer": 0, "type": 2, "internal": 1}}
@@ -90,7 +90,7 @@ def test_prc_host_start_drives_what_it_starts(tmp_path, sig, want):
     with _running_edge(tmp_path) as (client, _session, port, _edge):
         client.command("arm")
         client.send_reference(0, np.full(8000, 30.0), end=8000)  # 4 s of wall time
-        host = subprocess.Popen([sys.executable, "-m", "host.cli", "start", "t1",
+        host = subprocess.Popen([sys.executable, "-m", "prc_control.host.cli", "start", "t1",
                                  "--connect", f"tcp/127.0.0.1:{port}"],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                 cwd=ROOT)

@@ -6,11 +6,11 @@ import argparse
 import json
 from pathlib import Path
 
-from shared import methods as M
+from prc_control.shared import methods as M
 
 
 def _bench_step(args: argparse.Namespace) -> int:
-    from edge.bench import step
+    from prc_control.edge.bench import step
 
     if args.batch < 1 or args.batches < 1:
         raise SystemExit(f"prc-edge bench step: --batch {args.batch} and --batches "
@@ -34,13 +34,13 @@ def _bench_step(args: argparse.Namespace) -> int:
 
 
 def _bench_cost(args: argparse.Namespace) -> int:
-    from edge.bench import cost
+    from prc_control.edge.bench import cost
 
     return cost.cli_main(args)
 
 
 def _bench_loop(args: argparse.Namespace) -> int:
-    from edge.bench.loop import bench_loop
+    from prc_control.edge.bench.loop import bench_loop
 
     if not args.seconds > 0:
         raise SystemExit(f"prc-edge bench loop: --seconds {args.seconds}: must be > 0")

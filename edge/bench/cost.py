@@ -33,13 +33,13 @@ import numba
 import numpy as np
 from numba import njit
 
-from edge.control.controller import ControllerConfig, allocate
-from edge.control.esn import esn_weights
-from edge.control.kernel import C_DELTA, S_PIN, controller_step, tuple_args
-from edge.control.reference import ReferenceController
-from edge.control.rls import CNT_UPDATES
-from edge.runtime.clock import clock_ns
-from shared import methods as M
+from prc_control.edge.control.controller import ControllerConfig, allocate
+from prc_control.edge.control.esn import esn_weights
+from prc_control.edge.control.kernel import C_DELTA, S_PIN, controller_step, tuple_args
+from prc_control.edge.control.reference import ReferenceController
+from prc_control.edge.control.rls import CNT_UPDATES
+from prc_control.edge.runtime.clock import clock_ns
+from prc_control.shared import methods as M
 
 PERIOD_NS = 5_000_000  #: the hardware control period, 5 ms
 DELTA = 50

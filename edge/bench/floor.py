@@ -16,8 +16,8 @@ import math
 import sys
 import time
 
-from edge.runtime.rt import setup_realtime
-from edge.runtime.timing import Histogram
+from prc_control.edge.runtime.rt import setup_realtime
+from prc_control.edge.runtime.timing import Histogram
 
 MIN_SLEEP_S = 1e-4  # as edge.runtime.loop
 

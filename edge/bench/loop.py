@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from edge.plants.profile import profile_for_rate
-from shared.config import load_config
+from prc_control.edge.plants.profile import profile_for_rate
+from prc_control.shared.config import load_config
 
 
 def rss_mb() -> float:
@@ -27,7 +27,7 @@ def measure_floor(cfg: dict, seconds: float) -> dict:
             str(lp["priority"] if realtime else 0), str(lp["cpu"] if realtime else -1),
             "1" if realtime and lp["lock_memory"] else "0",
             str(lp["cpu_latency_us"] if realtime else -1)]
-    out = subprocess.run([sys.executable, "-m", "edge.bench.floor", *args],
+    out = subprocess.run([sys.executable, "-m", "prc_control.edge.bench.floor", *args],
                          capture_output=True, text=True, timeout=seconds * 3 + 60)
     if out.returncode != 0:
         raise RuntimeError(f"floor measurement failed: {out.stdout}{out.stderr[-500:]}")
@@ -44,7 +44,7 @@ def bench_loop(seconds: float, rate_hz: float | None = None, config: str | None 
     floor (the same pacing with an empty cycle, ``edge.bench.floor``) is measured right
     after, for the same duration, and reported under ``"floor"``.
     """
-    from edge.runtime.app import EdgeApp
+    from prc_control.edge.runtime.app import EdgeApp
 
     cfg = load_config(config)
     cfg["zenoh"]["enabled"] = bool(zenoh)

@@ -14,9 +14,9 @@ import time
 import numpy as np
 from numba import njit
 
-from edge.control.controller import ControllerConfig, allocate
-from edge.control.kernel import C_DELTA, controller_step, tuple_args
-from edge.plants.nonlinear_map import nonlinear_map_step
+from prc_control.edge.control.controller import ControllerConfig, allocate
+from prc_control.edge.control.kernel import C_DELTA, controller_step, tuple_args
+from prc_control.edge.plants.nonlinear_map import nonlinear_map_step
 
 
 @njit(cache=True, nogil=True)

@@ -13,10 +13,10 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
-from edge.control import kernel as K
-from edge.control.esn import esn_weights
-from edge.control.linalg import ALIGN_BYTES, aligned_zeros
-from edge.control.rls import (
+from prc_control.edge.control import kernel as K
+from prc_control.edge.control.esn import esn_weights
+from prc_control.edge.control.linalg import ALIGN_BYTES, aligned_zeros
+from prc_control.edge.control.rls import (
     COUNTER_NAMES,
     TRACE_RESCALE,
     TRACE_RESET,
@@ -25,7 +25,7 @@ from edge.control.rls import (
     rls_reset,
     rls_trace,
 )
-from shared import methods as M
+from prc_control.shared import methods as M
 
 METHODS = K.METHOD_NAMES
 TRACE_POLICIES = {"rescale": TRACE_RESCALE, "reset": TRACE_RESET}

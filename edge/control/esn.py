@@ -26,7 +26,7 @@ import math
 import numpy as np
 from numba import njit
 
-from edge.control.linalg import accumulate_rows
+from prc_control.edge.control.linalg import accumulate_rows
 
 
 def esn_weights(size: int, spectral_radius: float, input_scaling: float,

@@ -32,10 +32,10 @@ import math
 import numpy as np
 from numba import njit
 
-from edge.control.esn import esn_update, esn_update2
-from edge.control.prc import prc_update
-from edge.control.rls import rls_update
-from shared import methods as M
+from prc_control.edge.control.esn import esn_update, esn_update2
+from prc_control.edge.control.prc import prc_update
+from prc_control.edge.control.rls import rls_update
+from prc_control.shared import methods as M
 
 # prc_update inlined into the step (the same Python function, compiled in place): a call
 # that receives array views costs ~60 ns of reference counting, 4 % of the prc step.

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from edge.control.controller import ControllerConfig
+from prc_control.edge.control.controller import ControllerConfig
 
 
 class ReferenceRLS:

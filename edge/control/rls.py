@@ -56,7 +56,7 @@ import math
 import numpy as np
 from numba import njit
 
-from edge.control.linalg import accumulate_rows
+from prc_control.edge.control.linalg import accumulate_rows
 
 # Indices into the int64 counter array a caller can read.
 CNT_UPDATES = 0  # accepted updates

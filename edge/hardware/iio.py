@@ -35,7 +35,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from edge.hardware.base import R_ANGLE, R_P_ACT, R_P_IN, R_P_OUT, Hardware, HardwareError
+from prc_control.edge.hardware.base import (
+    R_ANGLE,
+    R_P_ACT,
+    R_P_IN,
+    R_P_OUT,
+    Hardware,
+    HardwareError,
+)
 
 INPUTS = ("bend_angle", "reservoir_pressure")
 OUTPUTS = ("actuator_valve", "reservoir_valve")

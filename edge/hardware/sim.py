@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from edge.hardware.base import (
+from prc_control.edge.hardware.base import (
     R_ANGLE,
     R_P_ACT,
     R_P_IN,
@@ -43,9 +43,9 @@ from edge.hardware.base import (
     HardwareError,
     Lifecycle,
 )
-from edge.plants import BendingActuator, DualPamReservoir, ProfileError, load_profile
-from edge.plants.actuator import PN_PATM, SP_PABS, actuator_step
-from edge.plants.reservoir import reservoir_step
+from prc_control.edge.plants import BendingActuator, DualPamReservoir, ProfileError, load_profile
+from prc_control.edge.plants.actuator import PN_PATM, SP_PABS, actuator_step
+from prc_control.edge.plants.reservoir import reservoir_step
 
 FAULT_KINDS = {"nan_angle": math.nan, "angle_high": 1000.0, "stuck_angle": math.nan,
                "nan_pressure": math.nan, "delay": 20.0, "stall": 5.0}

@@ -23,7 +23,7 @@ import math
 import numpy as np
 from numba import njit
 
-from edge.plants.profile import Profile, load_profile
+from prc_control.edge.plants.profile import Profile, load_profile
 
 # ---- prm: pneumatic parameters (shared with the reservoir) ------------------------------
 PN_H, PN_NSUB, PN_PERIOD, PN_PATM, PN_PSUP, PN_RT, PN_CRHO, PN_B = 0, 1, 2, 3, 4, 5, 6, 7

@@ -245,8 +245,8 @@ def load_profile(path: str | Path | None = None) -> Profile:
         value out of range or inconsistent values; the message names file and key.
     """
     if path is None:
-        res = resources.files("edge.plants").joinpath(DEFAULT_PROFILE_NAME)
-        source = f"edge.plants/{DEFAULT_PROFILE_NAME}"
+        res = resources.files("prc_control.edge.plants").joinpath(DEFAULT_PROFILE_NAME)
+        source = f"prc_control.edge.plants/{DEFAULT_PROFILE_NAME}"
         text = res.read_text(encoding="utf-8")
     else:
         source = str(path)
@@ -264,12 +264,11 @@ def load_profile(path: str | Path | None = None) -> Profile:
 def profile_for_rate(rate_hz: float) -> str:
     """A copy of the default plant profile with ``timing.period_s = 1 / rate_hz`` (and as
     many integration sub-steps as keep each at <= 0.5 ms)."""
-    import importlib.resources
     import math
     import re
     import tempfile
 
-    text = importlib.resources.files("edge.plants").joinpath("default_profile.toml").read_text()
+    text = resources.files("prc_control.edge.plants").joinpath(DEFAULT_PROFILE_NAME).read_text()
     text = re.sub(r"(?m)^period_s\s*=\s*[0-9.eE+-]+", f"period_s = {1.0 / rate_hz!r}", text)
     # At least the profile's 10 sub-steps, and none longer than its 0.5 ms.
     substeps = max(10, math.ceil(1.0 / rate_hz / 5e-4 - 1e-9))

@@ -27,7 +27,7 @@ import math
 import numpy as np
 from numba import njit
 
-from edge.plants.actuator import (
+from prc_control.edge.plants.actuator import (
     MAX_PLAYS,
     N_PN,
     N_SP,
@@ -46,7 +46,7 @@ from edge.plants.actuator import (
     rng_normal,
     rng_seed,
 )
-from edge.plants.profile import Profile, load_profile
+from prc_control.edge.plants.profile import Profile, load_profile
 
 # ---- prm: reservoir-specific parameters (after the shared pneumatic block) ----------------
 PR_VTOT, PR_VMIN, PR_CA, PR_PRE_ABS, PR_NPLAY, PR_GAMMA, PR_THERM_E, PR_MR = (

@@ -16,15 +16,15 @@ import sys
 import threading
 from pathlib import Path
 
-from edge.control.controller import Controller
-from edge.hardware import make_hardware
-from edge.runtime.commands import Commands, admit_at_start, controller_config
-from edge.runtime.loop import ControlLoop
-from edge.runtime.reference_buffer import ReferenceBuffer, parse_local_source
-from edge.runtime.rt import scheduling_policy, setup_realtime
-from edge.runtime.sdnotify import Notifier
-from edge.runtime.supervisor import State, Supervisor
-from edge.runtime.telemetry import Recorder, TelemetryRing
+from prc_control.edge.control.controller import Controller
+from prc_control.edge.hardware import make_hardware
+from prc_control.edge.runtime.commands import Commands, admit_at_start, controller_config
+from prc_control.edge.runtime.loop import ControlLoop
+from prc_control.edge.runtime.reference_buffer import ReferenceBuffer, parse_local_source
+from prc_control.edge.runtime.rt import scheduling_policy, setup_realtime
+from prc_control.edge.runtime.sdnotify import Notifier
+from prc_control.edge.runtime.supervisor import State, Supervisor
+from prc_control.edge.runtime.telemetry import Recorder, TelemetryRing
 
 
 def process_age_s() -> float:
@@ -91,7 +91,7 @@ class EdgeApp:
         self.notifier = Notifier()
         self.bridge = None
         if cfg["zenoh"]["enabled"]:
-            from edge.runtime.bridge import ZenohBridge
+            from prc_control.edge.runtime.bridge import ZenohBridge
 
             self.commands = Commands(cfg, self.loop, self.hw, lambda: self.bridge.status())
             self.bridge = ZenohBridge(cfg, self.loop, self.commands, ts)
@@ -110,10 +110,10 @@ class EdgeApp:
         """Compile or load every kernel before READY, off the real hardware: the loop's
         cycle on a scratch loop (simulated plant, never the device), which then serves as
         the shadow loop when prewarm is on."""
-        from edge.control.rls import rls_trace
-        from edge.runtime.clock import spin_until
-        from edge.runtime.control_cycle import max_abs
-        from shared import protocol as P
+        from prc_control.edge.control.rls import rls_trace
+        from prc_control.edge.runtime.clock import spin_until
+        from prc_control.edge.runtime.control_cycle import max_abs
+        from prc_control.shared import protocol as P
 
         max_abs(self.loop.window)  # for the divergence message
         rls_trace(self.loop.ctrl.arrays["P"], self.loop.ctrl.arrays["hp"])  # for status
@@ -178,8 +178,8 @@ class EdgeApp:
         """A running loop on its own simulated hardware, for compiling and cache warming."""
         import copy
 
-        from edge.hardware.sim import SimHardware
-        from edge.runtime.reference_buffer import SineSource
+        from prc_control.edge.hardware.sim import SimHardware
+        from prc_control.edge.runtime.reference_buffer import SineSource
 
         cfg = copy.deepcopy(self.cfg)
         cfg["hardware"]["sim"]["faults"] = []

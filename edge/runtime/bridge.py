@@ -27,14 +27,14 @@ import time
 
 import numpy as np
 
-from edge.runtime.commands import CommandError, Commands, Pending
-from edge.runtime.supervisor import Fault, State
-from edge.runtime.telemetry import FIELDS
-from edge.runtime.timing import Histogram
-from shared import protocol as P
-from shared.text import brief
-from shared.version import version
-from shared.zenoh_config import DEFAULT_EDGE_ENDPOINT, make_config
+from prc_control.edge.runtime.commands import CommandError, Commands, Pending
+from prc_control.edge.runtime.supervisor import Fault, State
+from prc_control.edge.runtime.telemetry import FIELDS
+from prc_control.edge.runtime.timing import Histogram
+from prc_control.shared import protocol as P
+from prc_control.shared.text import brief
+from prc_control.shared.version import version
+from prc_control.shared.zenoh_config import DEFAULT_EDGE_ENDPOINT, make_config
 
 INBOX_MAX = 4096               #: reference payloads held between two drains, at most
 INBOX_MAX_BYTES = 8 * 2 ** 20  #: ... and their bytes, at most
@@ -99,7 +99,7 @@ class ZenohBridge:
     def open(self) -> None:
         import zenoh
 
-        from shared.endpoints import check_free
+        from prc_control.shared.endpoints import check_free
 
         listen = self.z["listen"] or ([] if self.z["config_file"] else [DEFAULT_EDGE_ENDPOINT])
         for endpoint in listen:

@@ -24,8 +24,8 @@ import time
 
 import numpy as np
 
-from edge.control.controller import Controller, ControllerConfig
-from shared import methods as M
+from prc_control.edge.control.controller import Controller, ControllerConfig
+from prc_control.shared import methods as M
 
 #: RLS covariance plus ESN matrix of one controller, at most (the build needs about twice).
 MAX_CONTROLLER_BYTES = 64 * 2 ** 20
@@ -179,7 +179,7 @@ def _child_weights(config: ControllerConfig):
     fd, path = tempfile.mkstemp(suffix=".npz")
     os.close(fd)
     try:
-        args = [sys.executable, "-m", "edge.runtime.builder", str(config.esn_size),
+        args = [sys.executable, "-m", "prc_control.edge.runtime.builder", str(config.esn_size),
                 repr(config.esn_spectral_radius), repr(config.esn_input_scaling),
                 str(config.esn_seed), path]
         proc = subprocess.run(args, capture_output=True, text=True, timeout=600)
@@ -193,7 +193,7 @@ def _child_weights(config: ControllerConfig):
 
 def _draw(size: int, spectral_radius: float, input_scaling: float, seed: int,
           path: str) -> None:
-    from edge.control.esn import esn_weights
+    from prc_control.edge.control.esn import esn_weights
 
     rng = np.random.RandomState(1234567 * (seed + 1))  # as controller.allocate_arena
     w_r_t, w_in = esn_weights(size, spectral_radius, input_scaling, rng)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from shared.config import ConfigError, load_config
+from prc_control.shared.config import ConfigError, load_config
 
 RUN_HELP = """\
 Run the control loop with the configuration FILE (TOML; see deploy/edge.toml, every key
@@ -33,8 +33,8 @@ def _load(path: str, tool: str):
 
 
 def _run(args: argparse.Namespace) -> int:
-    from edge.hardware import HardwareError
-    from edge.runtime.app import EdgeApp
+    from prc_control.edge.hardware import HardwareError
+    from prc_control.edge.runtime.app import EdgeApp
 
     cfg = _load(args.config, "prc-edge run")
     if args.time_scale is not None:
@@ -56,8 +56,8 @@ def _run(args: argparse.Namespace) -> int:
 def _endpoints(cfg: dict, args: argparse.Namespace) -> None:
     """--listen / --connect into the configuration, checked; a listen port in use is one
     line before anything starts."""
-    from shared.endpoints import check_endpoints, check_free
-    from shared.zenoh_config import DEFAULT_EDGE_ENDPOINT
+    from prc_control.shared.endpoints import check_endpoints, check_free
+    from prc_control.shared.zenoh_config import DEFAULT_EDGE_ENDPOINT
 
     z = cfg["zenoh"]
     try:
@@ -82,7 +82,7 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def _vent(args: argparse.Namespace) -> int:
-    from edge.hardware import HardwareError, make_hardware
+    from prc_control.edge.hardware import HardwareError, make_hardware
 
     cfg = _load(args.config, "prc-edge vent")
     hw = make_hardware(cfg, 1.0 / cfg["loop"]["rate_hz"])

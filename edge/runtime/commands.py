@@ -27,12 +27,12 @@ import sys
 import tempfile
 import time
 
-from edge.control.controller import Controller, ControllerConfig
-from edge.control.kernel import C_KD, C_KP, S_EPREV, S_K, S_PRIME, S_UBAR
-from edge.runtime.builder import Builder, BuildRefused, admit, check_footprint
-from edge.runtime.supervisor import L_SAFE_KPA, State, Supervisor
-from shared.config import cross_checks, merge
-from shared.text import name_list
+from prc_control.edge.control.controller import Controller, ControllerConfig
+from prc_control.edge.control.kernel import C_KD, C_KP, S_EPREV, S_K, S_PRIME, S_UBAR
+from prc_control.edge.runtime.builder import Builder, BuildRefused, admit, check_footprint
+from prc_control.edge.runtime.supervisor import L_SAFE_KPA, State, Supervisor
+from prc_control.shared.config import cross_checks, merge
+from prc_control.shared.text import name_list
 
 RUNTIME_SECTIONS = ("controller", "supervisor")
 
@@ -284,7 +284,7 @@ class Commands:
             raise CommandError("bench: already running")
         out = tempfile.NamedTemporaryFile(suffix=".json", delete=False)
         out.close()
-        cmd = [sys.executable, "-m", "edge.cli", "bench", "cost", "--json", out.name]
+        cmd = [sys.executable, "-m", "prc_control.edge.cli", "bench", "cost", "--json", out.name]
         if args.get("quick", True):
             cmd.append("--quick")
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,

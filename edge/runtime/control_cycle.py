@@ -17,7 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
-from edge.control.kernel import (
+from prc_control.edge.control.kernel import (
     A_FST,
     A_W,
     N_CNT,
@@ -28,10 +28,10 @@ from edge.control.kernel import (
     _view1,
     arena_step,
 )
-from edge.control.rls import CNT_REJECT_DEN, CNT_REJECT_NONFINITE
-from edge.hardware.base import R_ANGLE, R_P_OUT
-from edge.runtime.reference_buffer import _window, available, finished
-from edge.runtime.supervisor import (
+from prc_control.edge.control.rls import CNT_REJECT_DEN, CNT_REJECT_NONFINITE
+from prc_control.edge.hardware.base import R_ANGLE, R_P_OUT
+from prc_control.edge.runtime.reference_buffer import _window, available, finished
+from prc_control.edge.runtime.supervisor import (
     L_SAFE_KPA,
     L_UNDERRUN,
     SENSOR_OK,
@@ -39,7 +39,7 @@ from edge.runtime.supervisor import (
     State,
     sensor_check,
 )
-from edge.runtime.telemetry import fill_row
+from prc_control.edge.runtime.telemetry import fill_row
 
 # control_cycle results (a sensor_check BAD_* code is returned as SENSOR_BASE + code).
 IDLE = 0        # not RUNNING: outputs safe

@@ -15,10 +15,10 @@ import time
 
 import numpy as np
 
-from edge.control.controller import Controller
-from edge.hardware.base import R_ANGLE, R_P_OUT, Hardware, HardwareError
-from edge.runtime.clock import spin_until
-from edge.runtime.control_cycle import (
+from prc_control.edge.control.controller import Controller
+from prc_control.edge.hardware.base import R_ANGLE, R_P_OUT, Hardware, HardwareError
+from prc_control.edge.runtime.clock import spin_until
+from prc_control.edge.runtime.control_cycle import (
     DIVERGED,
     FINISHED,
     HOLD,
@@ -32,11 +32,11 @@ from edge.runtime.control_cycle import (
     control_cycle,
     max_abs,
 )
-from edge.runtime.reference_buffer import ReferenceBuffer
-from edge.runtime.supervisor import L_SAFE_KPA, Fault, State, Supervisor
-from edge.runtime.telemetry import FIELDS, F, TelemetryRing
-from edge.runtime.timing import Histogram
-from shared import methods as M
+from prc_control.edge.runtime.reference_buffer import ReferenceBuffer
+from prc_control.edge.runtime.supervisor import L_SAFE_KPA, Fault, State, Supervisor
+from prc_control.edge.runtime.telemetry import FIELDS, F, TelemetryRing
+from prc_control.edge.runtime.timing import Histogram
+from prc_control.shared import methods as M
 
 F_STATE, F_FAULT, F_CMD = F["state"], F["fault"], F["command_kpa"]
 F_P_IN, F_COMPUTE = F["p_in_cmd_kpa"], F["compute_us"]

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from shared.telemetry import FIELDS, N_FIELDS, F  # noqa: F401 - the wire's columns
+from prc_control.shared.telemetry import FIELDS, N_FIELDS, F  # noqa: F401 - the wire's columns
 
 MAGIC = b"PRCTEL1\n"
 HEADER_BYTES = 4096

@@ -31,7 +31,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from edge.plants import BendingActuator, DualPamReservoir
+from prc_control.edge.plants import BendingActuator, DualPamReservoir
 
 TOP_KPA = 400.0
 ACTUATOR_THRESHOLDS_DEG = (0.01, 0.05)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from host.simulate import characterize as chz
+from prc_control.host.simulate import characterize as chz
 
 DESCRIPTION = """\
 Characterise the simulated plants with the packaged profile (the one every control

@@ -11,11 +11,11 @@ import math
 import numpy as np
 from numba import njit
 
-from edge.control.kernel import C_DELTA, S_PIN, controller_step
-from edge.plants.actuator import SA_THETA, actuator_step
-from edge.plants.nonlinear_map import nonlinear_map_step
-from edge.plants.reservoir import reservoir_step
-from shared import methods as M
+from prc_control.edge.control.kernel import C_DELTA, S_PIN, controller_step
+from prc_control.edge.plants.actuator import SA_THETA, actuator_step
+from prc_control.edge.plants.nonlinear_map import nonlinear_map_step
+from prc_control.edge.plants.reservoir import reservoir_step
+from prc_control.shared import methods as M
 
 
 @njit(cache=True, nogil=True)
@@ -107,7 +107,7 @@ def run_pneumatic_python(controller, actuator, reservoir, ref_padded: np.ndarray
 def run_nonlinear_map_arrays(arrays: dict[str, np.ndarray], ref_padded: np.ndarray,
                              noise: np.ndarray, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
     """Convenience wrapper: allocate outputs, run, return ``(y, ubar)``."""
-    from edge.control.kernel import tuple_args
+    from prc_control.edge.control.kernel import tuple_args
 
     y = np.empty(n_steps)
     u = np.empty(n_steps)

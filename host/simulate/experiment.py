@@ -14,13 +14,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from edge.control.controller import Controller, ControllerConfig, allocate
-from edge.control.kernel import tuple_args
-from edge.plants import BendingActuator, DualPamReservoir, load_profile
-from host.progress import Progress, run_parallel
-from host.simulate.closed_loop import run_pneumatic, run_pneumatic_python
-from shared import methods as M
-from shared import references as refs
+from prc_control.edge.control.controller import Controller, ControllerConfig, allocate
+from prc_control.edge.control.kernel import tuple_args
+from prc_control.edge.plants import BendingActuator, DualPamReservoir, load_profile
+from prc_control.host.progress import Progress, run_parallel
+from prc_control.host.simulate.closed_loop import run_pneumatic, run_pneumatic_python
+from prc_control.shared import methods as M
+from prc_control.shared import references as refs
 
 PERIOD_S = 5e-3
 DURATION_S = 60.0

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from host.cliutil import split_choices
-from host.simulate import experiment as ex
+from prc_control.host.cliutil import split_choices
+from prc_control.host.simulate import experiment as ex
 
 DESCRIPTION = """\
 Run the paper's experiment (Section 5) against the simulated bending actuator and
@@ -117,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
 
 def write_figures(result: dict, out: Path, prefix: str) -> None:
     """One PNG and one CSV per reference: mean +- std over seeds of the measured angle."""
-    from host.plots import band_figure, write_traces_csv
+    from prc_control.host.report.plots import band_figure, write_traces_csv
 
     for name, traces in result["traces"].items():
         ref = result["reference_arrays"][name]

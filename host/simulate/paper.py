@@ -21,12 +21,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from edge.control.controller import ControllerConfig, allocate
-from edge.control.esn import esn_weights
-from host.progress import Progress, run_parallel
-from host.simulate.closed_loop import run_nonlinear_map_arrays
-from shared import methods as M
-from shared import references as refs
+from prc_control.edge.control.controller import ControllerConfig, allocate
+from prc_control.edge.control.esn import esn_weights
+from prc_control.host.progress import Progress, run_parallel
+from prc_control.host.simulate.closed_loop import run_nonlinear_map_arrays
+from prc_control.shared import methods as M
+from prc_control.shared import references as refs
 
 N_STEPS = 8400
 AFTER_STEP = 2000

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from host.cliutil import split_choices
-from host.simulate import paper
+from prc_control.host.cliutil import split_choices
+from prc_control.host.simulate import paper
 
 DESCRIPTION = """\
 Reproduce the paper's simulation study (Section 4): the nonlinear map
@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def write_figures(result: dict, out: Path) -> None:
-    from host.plots import band_figure, write_traces_csv
+    from prc_control.host.report.plots import band_figure, write_traces_csv
 
     for case, traces in result["traces"].items():
         ref = result["references"][case]

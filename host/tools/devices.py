@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from host.tools import common as C
+from prc_control.host.net import common as C
 
 DESCRIPTION = """\
 List the devices that are alive right now and their state.

@@ -21,9 +21,9 @@ import time
 
 import numpy as np
 
-from host.tools import common as C
-from shared import protocol as P
-from shared.telemetry import FIELDS, F
+from prc_control.host.net import common as C
+from prc_control.shared import protocol as P
+from prc_control.shared.telemetry import FIELDS, F
 
 DESCRIPTION = """\
 Start N simulated edges in one process: telemetry batches in the edge's real format
@@ -188,7 +188,7 @@ def serve(session, prefix: str, n: int, rate_hz: float, batch: int, seconds: flo
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
-    from shared.zenoh_config import make_config
+    from prc_control.shared.zenoh_config import make_config
 
     if not 1 <= args.devices <= 1000 or not 0 < args.rate <= 10_000 or args.batch < 1:
         raise SystemExit("fake-edges: need 1 <= --devices <= 1000, 0 < --rate <= 10000, "

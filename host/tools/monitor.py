@@ -9,8 +9,8 @@ import sys
 import time
 from dataclasses import dataclass, field
 
-from host.tools import common as C
-from shared import protocol as P
+from prc_control.host.net import common as C
+from prc_control.shared import protocol as P
 
 DESCRIPTION = """\
 A live view per device, refreshed about 5 times a second: state and fault, the reference

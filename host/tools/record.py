@@ -20,9 +20,9 @@ import socket
 import sys
 import time
 
-from host.provenance import metadata
-from host.tools import common as C
-from shared import protocol as P
+from prc_control.host.net import common as C
+from prc_control.host.net.provenance import metadata
+from prc_control.shared import protocol as P
 
 DESCRIPTION = """\
 Record telemetry into an MCAP file: every batch of <prefix>/*/telemetry (or of one

@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from host.tools import common as C
+from prc_control.host.net import common as C
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7448"
 
@@ -29,7 +29,7 @@ EXAMPLES = f"""\
 
 def make_router_config(config_file: str, listen: list[str] | None):
     """The router's zenoh configuration (mode forced to router)."""
-    from shared.zenoh_config import make_config
+    from prc_control.shared.zenoh_config import make_config
 
     if not config_file and not listen:
         listen = [DEFAULT_LISTEN]

@@ -15,7 +15,7 @@ import math
 import random
 import struct
 
-from shared import protocol as P
+from prc_control.shared import protocol as P
 
 MAX_BYTES = P.MAX_MESSAGE_BYTES
 DEPTH = getattr(P, "MAX_DEPTH", 8)

@@ -13,13 +13,13 @@ import sys
 import tempfile
 from pathlib import Path
 
-from host.client import CommandFailed, EdgeClient, open_session
-from host.net_cli import add_connection_args
+from prc_control.host.net.cli import add_connection_args
+from prc_control.host.net.client import CommandFailed, EdgeClient, open_session
 
 
 def _local(quick: bool) -> dict:
     out = Path(tempfile.mkdtemp()) / "cost.json"
-    cmd = [sys.executable, "-m", "edge.cli", "bench", "cost", "--json", str(out)]
+    cmd = [sys.executable, "-m", "prc_control.edge.cli", "bench", "cost", "--json", str(out)]
     if quick:
         cmd.append("--quick")
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)

@@ -12,8 +12,8 @@ import json
 import sys
 import tomllib
 
-from host.tools import common as C
-from shared import protocol as P
+from prc_control.host.net import common as C
+from prc_control.shared import protocol as P
 
 SIMPLE = {"arm": "VENTED -> ARMED: a fresh controller, the reference buffer cleared",
           "start": "ARMED -> RUNNING: outputs driven from the buffered reference; stays "
@@ -56,7 +56,7 @@ def hint(device: str, cmd: str, st: dict | None) -> str:
 
 def run_on(client, cmd: str, args: dict, label: str) -> tuple[bool, str]:
     """``(ok, line)`` of one command on one device."""
-    from host.client import CommandFailed
+    from prc_control.host.net.client import CommandFailed
 
     device = client.keys.device
     try:
@@ -105,7 +105,7 @@ def parse_changes(pairs: list[str]) -> dict:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from host.client import EdgeClient
+    from prc_control.host.net.client import EdgeClient
 
     cmd, label, payload = args.edge_cmd, args.command, {}
     if args.command == "gains":
@@ -140,7 +140,7 @@ def _start_and_drive(clients) -> int:
     them, and if this host dies or loses its network their edges stop (DRIVER_LOST)."""
     import time
 
-    from host.motion import stopping
+    from prc_control.host.net.motion import stopping
 
     ok_all = True
     with stopping(clients, "prc-host start"):

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shared import methods as M
+from prc_control.shared import methods as M
 
 COLORS = {m.name: m.color for m in M.TABLE}
 LABELS = {m.name: m.label for m in M.TABLE}

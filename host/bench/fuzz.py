@@ -31,10 +31,16 @@ import time
 
 import msgpack
 
-from host import fuzz_trees as T
-from host.client import CommandFailed
-from host.fuzz_wire import ESN_SCHEMA_MAX, Sender, Watch, allowed_overruns, expensive
-from shared import protocol as P
+from prc_control.host.bench import fuzz_trees as T
+from prc_control.host.bench.fuzz_wire import (
+    ESN_SCHEMA_MAX,
+    Sender,
+    Watch,
+    allowed_overruns,
+    expensive,
+)
+from prc_control.host.net.client import CommandFailed
+from prc_control.shared import protocol as P
 
 PHASES = ("floor", "mutations", "trees", "worst", "oversize", "flood", "expensive")
 ATTACK = PHASES[1:6]
@@ -315,8 +321,8 @@ def _run_cli(args) -> int:
     import json
     import sys
 
-    from host.client import EdgeClient, open_session
-    from host.cliutil import split_choices
+    from prc_control.host.cliutil import split_choices
+    from prc_control.host.net.client import EdgeClient, open_session
 
     phases = split_choices(args.phases, "--phases", PHASES, "prc-host bench fuzz")
     session = open_session(args.zenoh_config, args.connect)
@@ -349,7 +355,7 @@ def markdown(report: dict, command: str) -> str:
     import platform
     from importlib.metadata import version
 
-    from edge.bench.cost import cpu_name
+    from prc_control.edge.bench.cost import cpu_name
 
     stamp = (f"{datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC, "
              f"{platform.node()} ({cpu_name()}, {_cores()} cores), prc-control "
@@ -389,7 +395,7 @@ def _cores() -> int:
 def add_parser(bench_sub) -> None:
     import argparse
 
-    from host.net_cli import add_connection_args
+    from prc_control.host.net.cli import add_connection_args
 
     p = bench_sub.add_parser("fuzz", help="hostile payloads and costly commands at a "
                              "running edge", description=__doc__,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from host import bench_cost, bench_latency, bench_stop, fuzz, soak
+from prc_control.host.bench import cost, fuzz, latency, recorder, soak, stop
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
@@ -12,9 +12,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
     bench = sub.add_parser("bench", help="network, recorder and edge benchmarks",
                            description="Benchmarks that print figures (JSON).")
     bench_sub = bench.add_subparsers(dest="bench", metavar="KIND", required=True)
-    bench_latency.add_parser(bench_sub)
-    bench_cost.add_parser(bench_sub)
+    latency.add_parser(bench_sub)
+    cost.add_parser(bench_sub)
     fuzz.add_parser(bench_sub)
-    bench_stop.add_parser(bench_sub)
+    stop.add_parser(bench_sub)
     soak.add_parsers(bench_sub)
+    recorder.add_parser(bench_sub)
     return bench_sub

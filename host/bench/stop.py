@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shared import protocol as P
+from prc_control.shared import protocol as P
 
 EDGE_CONFIG = """\
 [device]
@@ -36,7 +36,7 @@ WAYS = {"sigint": signal.SIGINT, "sigkill": signal.SIGKILL, "sigstop": signal.SI
 
 def one_try(client, session, port: int, sig: int, rows: list) -> dict:
     """One host started, run, signalled; the stop time and how the device ended."""
-    host = subprocess.Popen([sys.executable, "-m", "host.cli", "send", "--reference",
+    host = subprocess.Popen([sys.executable, "-m", "prc_control.host.cli", "send", "--reference",
                              "sine:freq=0.2,min=10,max=50", "--duration", "600", "--connect",
                              f"tcp/127.0.0.1:{port}", "--device", client.keys.device],
                             stdout=subprocess.DEVNULL,
@@ -71,13 +71,13 @@ def one_try(client, session, port: int, sig: int, rows: list) -> dict:
 
 
 def run(tries: int, ways, progress=None) -> dict:
-    from host.client import EdgeClient, open_session
-    from host.net_cli import free_port
+    from prc_control.host.net.cli import free_port
+    from prc_control.host.net.client import EdgeClient, open_session
 
     port = free_port()
     tmp = Path(tempfile.mkdtemp(prefix="prc-bench-stop-"))
     (tmp / "edge.toml").write_text(EDGE_CONFIG.format(port=port))
-    edge = subprocess.Popen([sys.executable, "-m", "edge.cli", "run", "--config",
+    edge = subprocess.Popen([sys.executable, "-m", "prc_control.edge.cli", "run", "--config",
                              str(tmp / "edge.toml")], stdout=subprocess.DEVNULL,
                             stderr=open(tmp / "edge.log", "w"), start_new_session=True)
     session = open_session(connect=[f"tcp/127.0.0.1:{port}"])

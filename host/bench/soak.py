@@ -32,9 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
-from host.client import EdgeClient, open_session
-from host.net_cli import free_port
-from shared import protocol as P
+from prc_control.host.net.cli import free_port
+from prc_control.host.net.client import EdgeClient, open_session
+from prc_control.shared import protocol as P
 
 EDGE = """\
 [device]
@@ -67,7 +67,7 @@ def start_edges(n: int, tmp: Path, time_scale: float = 1.0, realtime: bool = Fal
         cfg.write_text(EDGE.format(name=name, port=port, time_scale=time_scale, seed=i,
                                    realtime=str(realtime).lower(), spin=spin, phase=phase,
                                    prewarm=str(prewarm).lower(), max_overruns=max_overruns))
-        cmd = [sys.executable, "-m", "edge.cli", "run", "--config", str(cfg)]
+        cmd = [sys.executable, "-m", "prc_control.edge.cli", "run", "--config", str(cfg)]
         if reference:
             cmd += ["--reference", reference]
         edges.append((name, port, subprocess.Popen(cmd, stdout=subprocess.DEVNULL,

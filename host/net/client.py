@@ -6,8 +6,8 @@ import time
 
 import numpy as np
 
-from shared import protocol as P
-from shared.zenoh_config import DEFAULT_EDGE_ENDPOINT, HOST_LEASE_MS, make_config
+from prc_control.shared import protocol as P
+from prc_control.shared.zenoh_config import DEFAULT_EDGE_ENDPOINT, HOST_LEASE_MS, make_config
 
 DEFAULT_CONNECT = [DEFAULT_EDGE_ENDPOINT]
 
@@ -21,7 +21,7 @@ def open_session(config_file: str = "", connect: list[str] | None = None,
     """Open a zenoh session for a host tool (a loopback peer of the edge by default)."""
     import zenoh
 
-    from shared.endpoints import check_endpoints
+    from prc_control.shared.endpoints import check_endpoints
 
     if not config_file and not connect and not listen:
         connect = DEFAULT_CONNECT

@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from host.tools import common as C
-from shared import protocol as P
+from prc_control.host.net import common as C
+from prc_control.shared import protocol as P
 
 DESCRIPTION = """\
 Turn a recording of `prc-host record` into

@@ -13,18 +13,18 @@ from pathlib import Path
 
 import numpy as np
 
-from host.client import CommandFailed, EdgeClient, open_session
-from host.motion import check_reference, grown_rejections, stopping
-from host.simulate import experiment as ex
-from shared import references as R
-from shared.endpoints import free_port
-from shared.extras import require
+from prc_control.host.net.client import CommandFailed, EdgeClient, open_session
+from prc_control.host.net.motion import check_reference, grown_rejections, stopping
+from prc_control.host.simulate import experiment as ex
+from prc_control.shared import references as R
+from prc_control.shared.endpoints import free_port
+from prc_control.shared.extras import require
 
 
 def add_connection_args(p: argparse.ArgumentParser, device: bool = True) -> None:
     """The zenoh arguments of every tool (``host.tools.common.add_zenoh_args``), and
     ``--device`` unless ``device`` is false."""
-    from host.tools.common import add_zenoh_args
+    from prc_control.host.net.common import add_zenoh_args
 
     add_zenoh_args(p)
     if device:
@@ -37,7 +37,7 @@ def make_reference(spec: str, duration_s: float, period_s: float = 5e-3) -> np.n
     kind, _, rest = spec.partition(":")
     n = int(round(duration_s / period_s))
     if kind == "csv":
-        from edge.runtime.reference_buffer import load_csv_reference
+        from prc_control.edge.runtime.reference_buffer import load_csv_reference
 
         return load_csv_reference(rest)
     params: dict[str, float | str] = {}
@@ -141,9 +141,9 @@ def _drive(client, args: argparse.Namespace, ref, before: dict) -> None:
 
 # ---- experiment -------------------------------------------------------------------------
 def _experiment(args: argparse.Namespace) -> int:
-    from host import net_experiment
-    from host.cliutil import split_choices
-    from host.simulate.experiment_cli import write_figures
+    from prc_control.host.cliutil import split_choices
+    from prc_control.host.net import experiment as net_experiment
+    from prc_control.host.simulate.experiment_cli import write_figures
 
     refs = split_choices(args.references, "--references", ex.REFERENCES, "prc-host experiment")
     methods = split_choices(args.methods, "--methods", ex.METHODS, "prc-host experiment")
@@ -218,7 +218,8 @@ def _demo(args: argparse.Namespace) -> int:
     cfg.write_text(DEMO_CONFIG.format(time_scale=args.time_scale, port=port))
     print(f"[demo] starting a simulated edge (time_scale {args.time_scale:g}) on "
           f"tcp/127.0.0.1:{port}", file=sys.stderr)
-    edge = subprocess.Popen([sys.executable, "-m", "edge.cli", "run", "--config", str(cfg)],
+    edge = subprocess.Popen([sys.executable, "-m", "prc_control.edge.cli", "run", "--config",
+                             str(cfg)],
                             stdout=subprocess.DEVNULL, stderr=open(tmp / "edge.log", "w"),
                             env={**os.environ}, start_new_session=True)  # stopped by us
     t0 = time.perf_counter()

@@ -10,7 +10,7 @@ from __future__ import annotations
 import datetime
 import platform
 
-from shared.version import version
+from prc_control.shared.version import version
 
 
 def provenance(client) -> dict:
@@ -30,7 +30,7 @@ def metadata(session, prefix: str, device: str) -> dict[str, str]:
     """A device's provenance as MCAP metadata (strings); what failed, if it failed."""
     import json
 
-    from host.client import EdgeClient
+    from prc_control.host.net.client import EdgeClient
 
     try:
         origin = provenance(EdgeClient(session, device, prefix))

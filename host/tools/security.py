@@ -21,7 +21,7 @@ import json
 import os
 from pathlib import Path
 
-SECURE_DIR = Path(__file__).resolve().parents[1] / "deploy" / "zenoh" / "secure"
+SECURE_DIR = Path(__file__).resolve().parents[2] / "deploy" / "zenoh" / "secure"
 TEMPLATES = ("edge-tls.json5", "host-tls.json5", "logger-tls.json5", "router-tls.json5",
              "edge-client-tls.json5")
 DEFAULT_NAMES = ("edge", "host", "logger", "router")
@@ -202,7 +202,7 @@ def add_certificate(out: str | Path, name: str, hosts=DEFAULT_HOSTS, days: int =
     """Sign one more certificate (common name ``name``) with the CA already in ``out``
     (``ca.pem``, ``ca-key.pem``): another identity, or a renewal. Returns its two files."""
     x509, _, serialization, _, _, _ = _crypto()
-    from shared.protocol import check_chunk
+    from prc_control.shared.protocol import check_chunk
 
     check_chunk(name, "certificate name")
     out = Path(out)
@@ -225,7 +225,7 @@ def render_config(template: str | Path, certs_dir: str | Path, endpoint: str = D
                   prefix: str = "prc", router_endpoint: str = DEFAULT_ROUTER_ENDPOINT) -> str:
     """A template's text with its ``certs/...`` paths made absolute under ``certs_dir``,
     the edge's and the router's endpoints replaced and its ACL key prefix by ``prefix``."""
-    from shared.protocol import check_chunk
+    from prc_control.shared.protocol import check_chunk
 
     for part in prefix.split("/"):
         check_chunk(part, "prefix chunk")

@@ -11,8 +11,8 @@ import sys
 import tempfile
 import time
 
-from host.tools import common as C
-from shared.endpoints import free_port
+from prc_control.host.net import common as C
+from prc_control.shared.endpoints import free_port
 
 DESCRIPTION = """\
 Start N simulated edges in a separate process (host/tools/fake_edges.py: telemetry in the
@@ -38,16 +38,17 @@ def _readline(proc: subprocess.Popen, timeout_s: float) -> str:
 def bench_recorder(devices: int, seconds: float, rate_hz: float = 200.0, batch: int = 10,
                    out_path: str = "", log=print) -> dict:
     """Run the benchmark; return the figures (see the module's DESCRIPTION)."""
-    from host.client import open_session
-    from host.tools.export import read_recording
-    from host.tools.record import TelemetryRecorder
+    from prc_control.host.net.client import open_session
+    from prc_control.host.report.export import read_recording
+    from prc_control.host.tools.record import TelemetryRecorder
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     tmpdir = None
     if not out_path:
         tmpdir = tempfile.TemporaryDirectory(prefix="prc-bench-")
         out_path = os.path.join(tmpdir.name, "bench.mcap")
-    cmd = [sys.executable, "-m", "host.tools.fake_edges", "--devices", str(devices), "--rate",
+    cmd = [sys.executable, "-m", "prc_control.host.tools.fake_edges", "--devices", str(devices),
+           "--rate",
            str(rate_hz), "--batch", str(batch), "--seconds", str(seconds), "--listen", endpoint,
            "--wait-go"]
     proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
@@ -128,13 +129,8 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_parser(sub) -> None:
-    bench = sub.choices.get("bench")
-    if bench is None:
-        bench = sub.add_parser("bench", help="benchmarks of the host tools")
-        bsub = bench.add_subparsers(dest="bench", metavar="BENCH", required=True)
-    else:  # another module made the group already
-        bsub = next(a for a in bench._actions if isinstance(a, argparse._SubParsersAction))
+def add_parser(bsub: argparse._SubParsersAction) -> None:
+    """Register ``prc-host bench recorder`` in the ``bench`` group."""
     p = bsub.add_parser("recorder", help="recorder throughput against simulated edges",
                         **C.parser_kwargs(DESCRIPTION, EXAMPLES))
     p.add_argument("--devices", type=int, default=16, metavar="N", help="devices (default 16)")

@@ -33,9 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-from host.client import EdgeClient, open_session
-from host.net_cli import free_port
-from shared.protocol import decode_telemetry
+from prc_control.host.net.cli import free_port
+from prc_control.host.net.client import EdgeClient, open_session
+from prc_control.shared.protocol import decode_telemetry
 
 CONFIG = """\
 [device]
@@ -63,14 +63,14 @@ def _pct(x: np.ndarray) -> dict:
 
 def measure(seconds: float, rate_hz: float, lead: int = 2, wake: bool = True) -> dict:
     """Run the measurement; return the figures in milliseconds."""
-    from edge.plants.profile import profile_for_rate
+    from prc_control.edge.plants.profile import profile_for_rate
 
     port = free_port()
     tmp = Path(tempfile.mkdtemp(prefix="prc-lat-"))
     profile = profile_for_rate(rate_hz) if rate_hz != 200.0 else ""
     (tmp / "edge.toml").write_text(CONFIG.format(rate=rate_hz, port=port, profile=profile,
                                                     wake=str(wake).lower()))
-    edge = subprocess.Popen([sys.executable, "-m", "edge.cli", "run", "--config",
+    edge = subprocess.Popen([sys.executable, "-m", "prc_control.edge.cli", "run", "--config",
                              str(tmp / "edge.toml")], stdout=subprocess.DEVNULL,
                             stderr=open(tmp / "edge.log", "w"))
     session = open_session(connect=[f"tcp/127.0.0.1:{port}"])

@@ -12,10 +12,10 @@ import time
 
 import numpy as np
 
-from host.client import CommandFailed, EdgeClient
-from host.simulate import experiment as ex
-from shared import protocol as P
-from shared.references import windowed  # noqa: F401 - same hold-last rule as the edge
+from prc_control.host.net.client import CommandFailed, EdgeClient
+from prc_control.host.simulate import experiment as ex
+from prc_control.shared import protocol as P
+from prc_control.shared.references import windowed  # noqa: F401 - same hold-last rule as the edge
 
 SETTLE_S = 3.0  # simulated seconds vented between runs
 
@@ -84,7 +84,7 @@ def run_one(client: EdgeClient, tel: TelemetryCollector, method: str, ref: np.nd
         if progress:
             progress(consumed, n)
         if st["state"] == "FAULT":
-            from host.motion import grown_rejections
+            from prc_control.host.net.motion import grown_rejections
 
             raise CommandFailed(f"{method}: edge faulted during the run: {st['fault']}: "
                                 f"{st['fault_detail']}{grown_rejections(before, st)}; "
@@ -112,7 +112,7 @@ def run_experiment(client: EdgeClient, session, references: list[str], methods: 
     ``provenance``. The PD gains are ``kp``/``kd``, by default the device's own."""
     import sys
 
-    from host.provenance import provenance
+    from prc_control.host.net.provenance import provenance
 
     origin = provenance(client)
     kp = origin["config"]["controller"]["kp"] if kp is None else kp
@@ -126,7 +126,7 @@ def run_experiment(client: EdgeClient, session, references: list[str], methods: 
     table: dict = {}
     traces: dict = {}
     refs = {r: ex.REFERENCES[r].make(n) for r in references}
-    from host.motion import check_reference
+    from prc_control.host.net.motion import check_reference
 
     for r, samples in refs.items():  # every run's reference, before any moves
         check_reference(client, samples, f"prc-host experiment: {r}")

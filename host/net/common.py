@@ -8,8 +8,8 @@ import threading
 import time
 from dataclasses import dataclass
 
-from shared import protocol as P
-from shared.zenoh_config import DEFAULT_EDGE_ENDPOINT
+from prc_control.shared import protocol as P
+from prc_control.shared.zenoh_config import DEFAULT_EDGE_ENDPOINT
 
 DEFAULT_CONNECT = DEFAULT_EDGE_ENDPOINT
 
@@ -35,7 +35,7 @@ def parser_kwargs(description: str, examples: str) -> dict:
 
 def open_from_args(args: argparse.Namespace, mode: str = "peer"):
     """A zenoh session from ``--connect`` / ``--zenoh-config`` (SystemExit when it fails)."""
-    from host.client import open_session
+    from prc_control.host.net.client import open_session
 
     try:
         return open_session(args.zenoh_config, args.connect, mode=mode)
