@@ -7,6 +7,8 @@ scipy lazily: it is a host-side signal).
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
@@ -25,8 +27,22 @@ def step(n_steps: int, at_step: int = 1000, low: float = 0.0, high: float = 1.0)
 def cosine_from_min(n_steps: int, period_steps: float, low: float, high: float) -> np.ndarray:
     """``mid - amp * cos(2 pi k / period)``: starts at ``low`` (paper Fig. 6: 0..20, 400 steps)."""
     k = np.arange(n_steps, dtype=np.float64)
+    return cosine_into(k, k, 0, period_steps, low, high)
+
+
+def cosine_into(out: np.ndarray, k_base: np.ndarray, k0: int, period_steps: float,
+                low: float, high: float) -> np.ndarray:
+    """Samples ``k0 + k_base`` of ``cosine_from_min`` written into ``out``, allocating
+    nothing (the edge's local sine source calls it every chunk). ``out`` may be
+    ``k_base`` itself."""
     mid, amp = 0.5 * (low + high), 0.5 * (high - low)
-    return mid - amp * np.cos(2.0 * np.pi * k / period_steps)
+    np.add(k_base, float(k0), out=out)
+    np.multiply(out, 2.0 * np.pi, out=out)
+    np.divide(out, period_steps, out=out)
+    np.cos(out, out=out)
+    np.multiply(out, amp, out=out)
+    np.subtract(mid, out, out=out)
+    return out
 
 
 def sine_deg(n_steps: int, freq_hz: float, min_deg: float, max_deg: float,
@@ -94,6 +110,127 @@ def _lorenz_solution(n_steps: int, dt: float) -> np.ndarray:
     sol = solve_ivp(rhs, (0.0, n_steps * dt), LORENZ_X0, t_eval=t_eval)
     sol.y.setflags(write=False)
     return sol.y
+
+
+def load_csv(path: str) -> np.ndarray:
+    """A reference in deg from a file, one sample per control period: one value per line,
+    or the first column; a header line is skipped. Errors name the file and line."""
+    try:
+        with open(path) as fh:
+            lines = fh.read().splitlines()
+    except OSError as exc:
+        raise ValueError(f"reference file {path}: {exc.strerror}") from None
+    values = []
+    for n, line in enumerate(lines, 1):
+        cell = line.split(",")[0].strip()
+        if not cell:
+            continue
+        try:
+            v = float(cell)
+        except ValueError:
+            if n == 1:
+                continue  # header
+            raise ValueError(f"reference file {path}, line {n}: {cell!r} is not a number") from None
+        if not math.isfinite(v):
+            raise ValueError(f"reference file {path}, line {n}: {cell!r} is not finite")
+        values.append(v)
+    if not values:
+        raise ValueError(f"reference file {path}: no samples")
+    return np.array(values)
+
+
+# ---- reference specs: one grammar for the host's --reference and the edge's source -----
+#: Kinds of ``KIND:key=value,...``, their keys and defaults (deg, Hz, s). Every kind also
+#: takes ``duration=S``; ``csv:PATH`` (or a bare ``PATH.csv``) reads a file.
+SPEC_KEYS: dict[str, dict[str, float | str]] = {
+    "sine": {"freq": 0.1, "min": 10.0, "max": 50.0},
+    "step": {"at": 5.0, "low": 10.0, "high": 40.0},
+    "lorenz": {"component": "z", "min": 10.0, "max": 50.0},
+    "complex": {"min": 10.0, "max": 50.0},
+}
+SPEC_HELP = ("sine:freq=HZ,min=DEG,max=DEG | step:at=S,low=DEG,high=DEG | "
+             "lorenz:component=x|y|z,min=DEG,max=DEG | complex:min=DEG,max=DEG | csv:PATH; "
+             "each also takes duration=S")
+
+
+@dataclass(frozen=True)
+class Spec:
+    """A parsed reference spec: ``kind``, every key of the kind (defaults filled in), the
+    file of a csv spec, and ``duration_s`` if the spec gave one."""
+
+    kind: str
+    params: dict = field(default_factory=dict)
+    path: str = ""
+    duration_s: float | None = None
+
+
+def parse_spec(spec: str, where: str = "--reference") -> Spec:
+    """Parse and check ``spec``; errors are one line naming ``where`` and the spec."""
+    kind, _, rest = spec.partition(":")
+    if kind == "csv" or (not rest and spec.endswith(".csv")):
+        path = rest if kind == "csv" else spec
+        if not path:
+            raise ValueError(f"{where} {spec!r}: csv needs a file, csv:PATH")
+        return Spec("csv", path=path)
+    if kind not in SPEC_KEYS:
+        raise ValueError(f"{where} {spec!r}: unknown kind {kind!r}; expected {SPEC_HELP}")
+    known = SPEC_KEYS[kind]
+    params = dict(known)
+    duration = None
+    for item in filter(None, (i.strip() for i in rest.split(","))):
+        key, eq, value = (x.strip() for x in item.partition("="))
+        if not eq:
+            raise ValueError(f"{where} {spec!r}: {item!r} is not KEY=VALUE")
+        if key != "duration" and key not in known:
+            raise ValueError(f"{where} {spec!r}: unknown key {key!r}; {kind} takes "
+                             f"{', '.join([*known, 'duration'])}")
+        if key == "component":
+            if value not in ("x", "y", "z"):
+                raise ValueError(f"{where} {spec!r}: component={value!r} must be x, y or z")
+            params[key] = value
+            continue
+        try:
+            number = float(value)
+        except ValueError:
+            number = math.nan
+        if not math.isfinite(number):
+            raise ValueError(f"{where} {spec!r}: {key}={value!r} is not a finite number")
+        if key == "duration":
+            duration = number
+        else:
+            params[key] = number
+    _check_spec(kind, params, duration, f"{where} {spec!r}")
+    return Spec(kind, params, duration_s=duration)
+
+
+def _check_spec(kind: str, p: dict, duration: float | None, where: str) -> None:
+    if duration is not None and not duration > 0:
+        raise ValueError(f"{where}: duration={duration:g} must be > 0 s")
+    if kind == "sine" and not p["freq"] > 0:
+        raise ValueError(f"{where}: freq={p['freq']:g} must be > 0 Hz")
+    lo, hi = ("low", "high") if kind == "step" else ("min", "max")
+    if kind != "step" and not p[lo] < p[hi]:
+        raise ValueError(f"{where}: need {lo} < {hi}, got {p[lo]:g} and {p[hi]:g}")
+    if kind == "step" and not p["at"] >= 0:
+        raise ValueError(f"{where}: at={p['at']:g} must be >= 0 s")
+
+
+def make(spec: Spec, n_steps: int, period_s: float) -> np.ndarray:
+    """``n_steps`` samples (one per ``period_s``) of a parsed spec; a csv spec gives its
+    file whatever ``n_steps``. The Lorenz reference needs scipy."""
+    p = spec.params
+    if spec.kind == "csv":
+        return load_csv(spec.path)
+    if spec.kind == "sine":
+        return sine_deg(n_steps, p["freq"], p["min"], p["max"], period_s)
+    if spec.kind == "step":
+        return step(n_steps, int(round(p["at"] / period_s)), p["low"], p["high"])
+    if spec.kind == "lorenz":
+        from prc_control.shared.extras import require
+
+        require("a lorenz reference", ("scipy",))
+        return lorenz63(n_steps, period_s, p["component"], p["min"], p["max"])
+    return complex_deg(n_steps, p["min"], p["max"], period_s)
 
 
 def windowed(ref: np.ndarray, lookahead: int) -> np.ndarray:

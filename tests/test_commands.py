@@ -15,9 +15,9 @@ import pytest
 
 from prc_control.edge.runtime.app import EdgeApp
 from prc_control.edge.runtime.commands import CommandError, Commands, Pending
+from prc_control.edge.runtime.config import load_config
 from prc_control.edge.runtime.supervisor import State
 from prc_control.edge.runtime.telemetry import F
-from prc_control.shared.config import load_config
 
 BASE = load_config(None)
 SINE = "sine:freq=0.5,min=10,max=50"

@@ -115,7 +115,7 @@ def test_compiled_paper_loop_equals_reference_loop(method, case):
 
 
 def test_python_wrapper_and_compiled_loop_take_identical_steps():
-    config = ControllerConfig(method="esn", lookahead=5, u_min=-math.inf, u_max=math.inf,
+    config = ControllerConfig(method="esn", lookahead=5, u_min_kpa=-math.inf, u_max_kpa=math.inf,
                               kp=1e-4, kd=1e-6)
     n = 2000
     ref = refs.cosine_from_min(n, 400.0, 0.0, 20.0)

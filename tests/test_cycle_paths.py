@@ -12,9 +12,9 @@ from prc_control.edge.control.controller import Controller, ControllerConfig
 from prc_control.edge.control.linalg import aligned_copy
 from prc_control.edge.hardware.sim import SimHardware
 from prc_control.edge.runtime.app import EdgeApp
+from prc_control.edge.runtime.config import load_config
 from prc_control.edge.runtime.supervisor import State
 from prc_control.edge.runtime.telemetry import F
-from prc_control.shared.config import load_config
 
 BASE = load_config(None)
 TIMING = [F[name] for name in ("lateness_us", "compute_us", "t_wall_s")]

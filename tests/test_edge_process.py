@@ -295,7 +295,7 @@ def test_compiled_spin_reads_the_clock_of_perf_counter_and_waits_without_the_gil
 def test_the_embedded_defaults_are_the_shipped_configuration():
     # `prc-edge run` without --config runs on the defaults; deploy/edge.toml documents them
     # (and fills in an example board's IIO channel map, unused by the sim backend).
-    from prc_control.shared.config import load_config
+    from prc_control.edge.runtime.config import load_config
 
     embedded, shipped = load_config(None), load_config(ROOT / "deploy" / "edge.toml")
     del embedded["hardware"]["iio"], shipped["hardware"]["iio"]

@@ -25,7 +25,7 @@ from prc_control.edge.hardware import (
     make_hardware,
 )
 from prc_control.edge.hardware.iio import IioHardware
-from prc_control.shared.config import defaults
+from prc_control.edge.runtime.config import defaults
 
 # Calibrations: bend 0.05 deg/count - 10 deg, pressure 0.2 kPa/count - 5 kPa,
 # actuator valve 0.1 kPa/count (0..4095), reservoir valve 0.25 kPa/count + 20 kPa (100..4000).

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+from prc_control.edge.runtime.config import cross_checks, defaults
 from prc_control.edge.runtime.loop import first_deadline
-from prc_control.shared.config import cross_checks, defaults
 
 
 def test_free_running_loop_starts_one_period_after_now():

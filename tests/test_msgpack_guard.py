@@ -95,7 +95,7 @@ def test_error_texts_stay_short_whatever_the_value():
 
 
 def test_config_errors_do_not_recurse_or_grow():
-    from prc_control.shared.config import defaults, merge
+    from prc_control.edge.runtime.config import defaults, merge
 
     deep: list = []
     for _ in range(3000):

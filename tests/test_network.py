@@ -183,7 +183,7 @@ def test_send_streams_a_reference(edge):
                    "--reference", "step:at=2,low=10,high=30", "--duration", "8")
     assert "sent 1600 samples to t1" in proc.stdout
     bad = run_cli("prc-host", "send", "--reference", "square:freq=1", check=False)
-    assert bad.returncode != 0 and "kind must be sine" in bad.stderr
+    assert bad.returncode != 0 and "unknown kind 'square'; expected sine:" in bad.stderr
 
 
 def test_fuzzed_payloads_are_rejected_by_cause_and_change_nothing(edge):

@@ -10,9 +10,9 @@ import pytest
 
 from prc_control.edge.control.controller import Controller
 from prc_control.edge.runtime.app import EdgeApp
+from prc_control.edge.runtime.config import load_config
 from prc_control.edge.runtime.supervisor import Fault, State
 from prc_control.edge.runtime.telemetry import F
-from prc_control.shared.config import load_config
 
 BASE = load_config(None)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from prc_control.edge.plants.profile import profile_for_rate
-from prc_control.shared.config import load_config
+from prc_control.edge.runtime.config import load_config
 
 
 def rss_mb() -> float:

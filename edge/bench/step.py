@@ -67,7 +67,7 @@ def run(cases=DEFAULT_CASES, batch: int = 1000, batches: int = 200) -> list[dict
     """Benchmark each ``(label, ControllerConfig kwargs)``; return one row per case."""
     rows = []
     for label, kwargs in cases:
-        config = ControllerConfig(u_min=-math.inf, u_max=math.inf, **kwargs)
+        config = ControllerConfig(u_min_kpa=-math.inf, u_max_kpa=math.inf, **kwargs)
         r = bench_step(config, batch, batches)
         rows.append({"method": label, "n": config.state_size, "delta": config.lookahead, **r})
     return rows

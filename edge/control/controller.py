@@ -9,7 +9,7 @@ process) and read-outs for telemetry.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
@@ -31,37 +31,52 @@ METHODS = K.METHOD_NAMES
 TRACE_POLICIES = {"rescale": TRACE_RESCALE, "reset": TRACE_RESET}
 
 
+def _param(default, lo=None, hi=None, *, choices=None, doc: str = "", config: bool = True):
+    """One controller parameter: its default, the range a configuration file may set
+    (``lo``..``hi`` or ``choices``) and its meaning. ``config=False``: not a key of the
+    edge's configuration (derived from another section, or fixed by the numerics)."""
+    return field(default=default, metadata={"lo": lo, "hi": hi, "choices": choices,
+                                            "doc": doc, "config": config})
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
-    """Hyperparameters of the online-learning controller.
+    """Hyperparameters of the online-learning controller: the one definition of each.
 
-    Defaults are the paper's experiment settings (Section 5) except the method.
-    Units are those of the actuator: angles in deg, pressures in kPa.
+    The edge's ``[controller]`` configuration section is derived from these fields (the
+    same names, defaults and documented ranges; ``edge/runtime/config.py``). Defaults are
+    the paper's experiment settings (Section 5) except the method. Units are those of the
+    actuator: angles in deg, pressures in kPa.
     """
 
-    method: str = "prc"            #: one of pd, linear, esn, prc, esn2
-    lookahead: int = 50            #: delta, steps of future reference in the regressor
-    taps: int = 5                  #: n_u, filtered reservoir pressures in the PRC state
-    esn_size: int = 50             #: N, ESN units (esn, esn2)
-    esn_leak: float = 0.8          #: gamma, leak rate
-    esn_spectral_radius: float = 0.8
-    esn_input_scaling: float = 1.0
-    esn_seed: int = 0              #: the legacy RandomState seed is 1234567 * (seed + 1)
-    kp: float = 1e-2               #: K_P, kPa/deg
-    kd: float = 1e-4               #: K_D, kPa s/deg
-    period_s: float = 5e-3         #: tau, control period
-    u_min: float = 0.0             #: f_sat lower bound, kPa
-    u_max: float = 400.0           #: f_sat upper bound, kPa
-    forgetting: float = 1.0 - 1e-6  #: lambda
-    alpha: float = 1.0             #: P_0 = I / alpha
-    den_min: float = 1e-12         #: smallest accepted RLS denominator
-    trace_max: float = 1e6         #: bound on trace(P); math.inf disables it
-    trace_policy: str = "rescale"  #: rescale or reset when trace(P) exceeds trace_max
-    eps: float = 0.01              #: PRC pressure low-pass coefficient
-    k_in_kpa_per_deg: float = 7.0  #: K_in, reservoir drive P_in = K_in * y^d_{k+delta}
-    p_in_min_kpa: float = 0.0
-    p_in_max_kpa: float = 400.0
-    learning: bool = True          #: False freezes the readout (no RLS updates)
+    method: str = _param("prc", choices=M.NAMES, doc="controller method")
+    lookahead: int = _param(50, 1, 1000, doc="delta, steps of future reference in the regressor")
+    taps: int = _param(5, 1, 1000, doc="n_u, filtered reservoir pressures in the PRC state")
+    esn_size: int = _param(50, 1, 5000, doc="N, ESN units (esn, esn2)")
+    esn_leak: float = _param(0.8, 1e-9, 1.0, doc="gamma, leak rate")
+    esn_spectral_radius: float = _param(0.8, 1e-9, 9.99, doc="spectral radius of W_r")
+    esn_input_scaling: float = _param(0.02, -1e6, 1e6, doc="w_in scale, per deg of reference")
+    esn_seed: int = _param(0, 0, 2 ** 31 - 1,
+                           doc="ESN weights from RandomState(1234567 * (seed + 1))")
+    kp: float = _param(1e-2, 0.0, 1e6, doc="K_P, kPa/deg")
+    kd: float = _param(1e-4, 0.0, 1e6, doc="K_D, kPa s/deg")
+    period_s: float = _param(5e-3, doc="tau, control period (the edge: 1 / loop.rate_hz)",
+                             config=False)
+    u_min_kpa: float = _param(0.0, -1e4, 1e4, doc="f_sat lower bound")
+    u_max_kpa: float = _param(400.0, -1e4, 1e4, doc="f_sat upper bound")
+    forgetting: float = _param(1.0 - 1e-6, 1e-9, 1.0, doc="lambda, RLS forgetting factor")
+    alpha: float = _param(1.0, 1e-12, 1e12, doc="P_0 = I / alpha")
+    den_min: float = _param(1e-12, doc="smallest accepted RLS denominator", config=False)
+    trace_max: float = _param(1e6, 1e-12, math.inf, doc="bound on trace(P); inf disables")
+    trace_policy: str = _param("rescale", choices=("rescale", "reset"),
+                               doc="when trace(P) exceeds trace_max")
+    eps: float = _param(0.01, 1e-9, 1.0, doc="PRC pressure low-pass coefficient")
+    k_in_kpa_per_deg: float = _param(7.0, -1e4, 1e4,
+                                     doc="K_in, reservoir drive P_in = K_in * y^d_{k+delta}")
+    p_in_min_kpa: float = _param(0.0, doc="reservoir drive lower bound", config=False)
+    p_in_max_kpa: float = _param(400.0, doc="reservoir drive upper bound", config=False)
+    learning: bool = _param(True, doc="False freezes the readout (no RLS updates)",
+                            config=False)
 
     def __post_init__(self) -> None:
         errors = self.problems()
@@ -89,8 +104,9 @@ class ControllerConfig:
                 out.append(f"{name}={v}: must be finite and >= 0")
         if not (math.isfinite(self.period_s) and 1e-5 <= self.period_s <= 1.0):
             out.append(f"period_s={self.period_s}: must be in [1e-5, 1] s")
-        if not self.u_min < self.u_max or math.isnan(self.u_min) or math.isnan(self.u_max):
-            out.append(f"u_min={self.u_min}, u_max={self.u_max}: need u_min < u_max")
+        lo, hi = self.u_min_kpa, self.u_max_kpa
+        if not lo < hi or math.isnan(lo) or math.isnan(hi):
+            out.append(f"u_min_kpa={lo}, u_max_kpa={hi}: need u_min_kpa < u_max_kpa")
         if not 0.0 < self.forgetting <= 1.0:
             out.append(f"forgetting={self.forgetting}: must be in (0, 1]")
         if not (math.isfinite(self.alpha) and self.alpha > 0.0):
@@ -138,8 +154,8 @@ def pack_cfg(config: ControllerConfig) -> np.ndarray:
     cfg[K.C_KP] = config.kp
     cfg[K.C_KD] = config.kd
     cfg[K.C_TAU] = config.period_s
-    cfg[K.C_UMIN] = config.u_min
-    cfg[K.C_UMAX] = config.u_max
+    cfg[K.C_UMIN] = config.u_min_kpa
+    cfg[K.C_UMAX] = config.u_max_kpa
     cfg[K.C_LAM] = config.forgetting
     cfg[K.C_ALPHA] = config.alpha
     cfg[K.C_DENMIN] = config.den_min

@@ -108,7 +108,7 @@ class ReferenceController:
         u_fb = c.kp * e + c.kd * (e - e_prev) / c.period_s
         u_prev = self.u_bar[-1] if self.u_bar else 0.0
         u = u_prev + u_ff - self.u_ff_prev + u_fb
-        u_bar = float(np.clip(u, c.u_min, c.u_max))
+        u_bar = float(np.clip(u, c.u_min_kpa, c.u_max_kpa))
         self.u_bar.append(u_bar)
         self.u_ff_prev = u_ff
         self.e_prev = e

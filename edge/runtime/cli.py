@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from prc_control.shared.config import ConfigError, load_config
+from prc_control.edge.runtime.config import ConfigError, load_config
 
 RUN_HELP = """\
 Run the control loop with the configuration FILE (TOML; see deploy/edge.toml, every key
@@ -15,6 +15,8 @@ channel map. Without a network bridge the reference comes from a local source:
 
   --reference sine:freq=0.1,min=10,max=50[,duration=60]   (deg, Hz, s)
   --reference csv:PATH    one sample per control period (deg), first column
+  --reference step:at=5,low=10,high=40,duration=30   (any kind of prc-host send;
+                          all but an endless sine need duration=S)
 
 With a local reference the loop arms and starts at once and exits when a finite
 reference ends. Faults (sensor NaN / out of range / stuck, reference underrun, RLS

@@ -30,24 +30,17 @@ import time
 from prc_control.edge.control.controller import Controller, ControllerConfig
 from prc_control.edge.control.kernel import C_KD, C_KP, S_EPREV, S_K, S_PRIME, S_UBAR
 from prc_control.edge.runtime.builder import Builder, BuildRefused, admit, check_footprint
+from prc_control.edge.runtime.config import cross_checks, merge
 from prc_control.edge.runtime.supervisor import L_SAFE_KPA, State, Supervisor
-from prc_control.shared.config import cross_checks, merge
 from prc_control.shared.text import name_list
 
 RUNTIME_SECTIONS = ("controller", "supervisor")
 
 
 def controller_config(cfg: dict) -> ControllerConfig:
-    """The controller of an edge configuration."""
-    c = cfg["controller"]
-    return ControllerConfig(
-        method=c["method"], lookahead=c["lookahead"], taps=c["taps"], esn_size=c["esn_size"],
-        esn_leak=c["esn_leak"], esn_spectral_radius=c["esn_spectral_radius"],
-        esn_input_scaling=c["esn_input_scaling"], esn_seed=c["esn_seed"], kp=c["kp"],
-        kd=c["kd"], period_s=1.0 / cfg["loop"]["rate_hz"], u_min=c["u_min_kpa"],
-        u_max=c["u_max_kpa"], forgetting=c["forgetting"], alpha=c["alpha"],
-        trace_max=c["trace_max"], trace_policy=c["trace_policy"], eps=c["eps"],
-        k_in_kpa_per_deg=c["k_in_kpa_per_deg"])
+    """The controller of an edge configuration (its ``[controller]`` keys are
+    ``ControllerConfig``'s fields; the period is the loop's)."""
+    return ControllerConfig(period_s=1.0 / cfg["loop"]["rate_hz"], **cfg["controller"])
 
 
 class CommandError(Exception):

@@ -14,6 +14,8 @@ import math
 import numpy as np
 from numba import njit
 
+from prc_control.shared import references as R
+
 
 @njit(cache=True, nogil=True)
 def _window(values, index, k, n, end, out) -> bool:
@@ -119,70 +121,33 @@ class ReferenceBuffer:
         return finished(self.end, k)
 
 
-def parse_local_source(spec: str, period_s: float):
-    """A local reference source from ``sine:freq=0.1,min=10,max=50[,duration=60]`` or
-    ``csv:PATH`` (one value per line, or the first column; a header line is skipped).
+def parse_local_source(spec: str, period_s: float, where: str = "--reference"):
+    """A local reference source from a spec of ``shared.references`` (the host's
+    ``--reference`` grammar): a sine without ``duration`` runs forever; any other kind
+    needs ``duration=S`` (a csv file is as long as it is).
 
     Returns an object with ``fill(buffer, k)`` that keeps the buffer topped up without
     allocating per call after construction.
     """
-    kind, _, rest = spec.partition(":")
-    if kind == "sine":
-        params = {}
-        for item in filter(None, rest.split(",")):
-            key, _, value = item.partition("=")
-            try:
-                params[key.strip()] = float(value)
-            except ValueError:
-                raise ValueError(f"--reference {spec!r}: {item!r} is not KEY=NUMBER") from None
-        unknown = set(params) - {"freq", "min", "max", "duration"}
-        if unknown:
-            raise ValueError(f"--reference {spec!r}: unknown key(s) {', '.join(sorted(unknown))}"
-                             f"; use freq, min, max, duration")
-        freq, lo, hi = params.get("freq", 0.1), params.get("min", 10.0), params.get("max", 50.0)
-        if not (freq > 0 and math.isfinite(freq)) or not lo < hi:
-            raise ValueError(f"--reference {spec!r}: need freq > 0 and min < max")
-        duration = params.get("duration")
-        end = int(round(duration / period_s)) if duration else -1
-        return SineSource(freq, lo, hi, period_s, end)
-    if kind == "csv" or spec.endswith(".csv"):
-        path = rest if kind == "csv" else spec
-        return ArraySource(load_csv_reference(path))
-    raise ValueError(f"--reference {spec!r}: expected sine:freq=..,min=..,max=.. or csv:PATH")
-
-
-def load_csv_reference(path: str) -> np.ndarray:
-    """Load a reference in deg, one sample per control period, with clear errors."""
-    try:
-        lines = open(path).read().splitlines()  # noqa: SIM115 - small file, read once
-    except OSError as exc:
-        raise ValueError(f"reference file {path}: {exc.strerror}") from None
-    values = []
-    for n, line in enumerate(lines, 1):
-        cell = line.split(",")[0].strip()
-        if not cell:
-            continue
-        try:
-            v = float(cell)
-        except ValueError:
-            if n == 1:
-                continue  # header
-            raise ValueError(f"reference file {path}, line {n}: {cell!r} is not a number") from None
-        if not math.isfinite(v):
-            raise ValueError(f"reference file {path}, line {n}: {cell!r} is not finite")
-        values.append(v)
-    if not values:
-        raise ValueError(f"reference file {path}: no samples")
-    return np.array(values)
+    parsed = R.parse_spec(spec, where)
+    p = parsed.params
+    if parsed.kind == "sine":
+        end = -1 if parsed.duration_s is None else int(round(parsed.duration_s / period_s))
+        return SineSource(p["freq"], p["min"], p["max"], period_s, end)
+    if parsed.kind != "csv" and parsed.duration_s is None:
+        raise ValueError(f"{where} {spec!r}: a {parsed.kind} reference needs duration=S")
+    n = 0 if parsed.duration_s is None else int(round(parsed.duration_s / period_s))
+    return ArraySource(R.make(parsed, n, period_s))
 
 
 class SineSource:
-    """``mid - amp cos(2 pi f t)``: starts at its minimum, like the experiment's sines."""
+    """An endless (or ``end``-long) ``shared.references.sine_deg``, made chunk by chunk:
+    the same samples as the host would send."""
 
     def __init__(self, freq_hz: float, lo: float, hi: float, period_s: float, end: int,
                  chunk: int = 256) -> None:
-        self.omega = 2.0 * math.pi * freq_hz * period_s
-        self.mid, self.amp = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        self.period_steps = 1.0 / (freq_hz * period_s)
+        self.lo, self.hi = lo, hi
         self.end = end
         self.next = 0
         self._k = np.arange(chunk, dtype=np.float64)
@@ -192,11 +157,7 @@ class SineSource:
         if self.end >= 0:
             buf.set_end(self.end)
         while self.next - k < buf.capacity // 2 and (self.end < 0 or self.next < self.end):
-            np.add(self._k, float(self.next), out=self._chunk)
-            np.multiply(self._chunk, self.omega, out=self._chunk)
-            np.cos(self._chunk, out=self._chunk)
-            np.multiply(self._chunk, -self.amp, out=self._chunk)
-            np.add(self._chunk, self.mid, out=self._chunk)
+            R.cosine_into(self._chunk, self._k, self.next, self.period_steps, self.lo, self.hi)
             n = self._chunk.shape[0] if self.end < 0 else min(self._chunk.shape[0],
                                                                 self.end - self.next)
             buf.put(self.next, self._chunk[:n])

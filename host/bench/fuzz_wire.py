@@ -18,9 +18,9 @@ import time
 import msgpack
 import numpy as np
 
+from prc_control.edge.runtime.config import SCHEMA
 from prc_control.host.net.client import CommandFailed
 from prc_control.shared import protocol as P
-from prc_control.shared.config import SCHEMA
 
 ESN_SCHEMA_MAX = int(SCHEMA["controller"]["esn_size"].hi)
 CONTROLLER_BYTES = 64 * 2 ** 20  #: one controller's P and W_r at most (docs/protocol.md §10)

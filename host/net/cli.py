@@ -18,7 +18,6 @@ from prc_control.host.net.motion import check_reference, grown_rejections, stopp
 from prc_control.host.simulate import experiment as ex
 from prc_control.shared import references as R
 from prc_control.shared.endpoints import free_port
-from prc_control.shared.extras import require
 
 
 def add_connection_args(p: argparse.ArgumentParser, device: bool = True) -> None:
@@ -32,42 +31,12 @@ def add_connection_args(p: argparse.ArgumentParser, device: bool = True) -> None
 
 
 def make_reference(spec: str, duration_s: float, period_s: float = 5e-3) -> np.ndarray:
-    """``sine:freq=,min=,max=`` | ``step:at=,low=,high=`` | ``lorenz:component=,min=,max=``
-    | ``complex[:min=,max=]`` | ``csv:PATH`` (deg, one sample per period)."""
-    kind, _, rest = spec.partition(":")
-    n = int(round(duration_s / period_s))
-    if kind == "csv":
-        from prc_control.edge.runtime.reference_buffer import load_csv_reference
-
-        return load_csv_reference(rest)
-    params: dict[str, float | str] = {}
-    for item in filter(None, rest.split(",")):
-        key, _, value = item.partition("=")
-        try:
-            params[key.strip()] = float(value)
-        except ValueError:
-            params[key.strip()] = value.strip()
-    allowed = {"sine": {"freq", "min", "max"}, "step": {"at", "low", "high"},
-               "lorenz": {"component", "min", "max"}, "complex": {"min", "max"}}
-    if kind not in allowed:
-        raise ValueError(f"--reference {spec!r}: kind must be sine, step, lorenz, complex "
-                         f"or csv")
-    unknown = set(params) - allowed[kind]
-    if unknown:
-        raise ValueError(f"--reference {spec!r}: unknown key(s) {', '.join(sorted(unknown))}; "
-                         f"{kind} takes {', '.join(sorted(allowed[kind]))}")
-    if kind == "sine":
-        return R.sine_deg(n, float(params.get("freq", 0.1)), float(params.get("min", 10.0)),
-                          float(params.get("max", 50.0)), period_s)
-    if kind == "step":
-        at = int(round(float(params.get("at", 5.0)) / period_s))
-        return R.step(n, at, float(params.get("low", 10.0)), float(params.get("high", 40.0)))
-    if kind == "lorenz":
-        require("--reference lorenz", ("scipy",))
-        return R.lorenz63(n, period_s, str(params.get("component", "z")),
-                          float(params.get("min", 10.0)), float(params.get("max", 50.0)))
-    return R.complex_deg(n, float(params.get("min", 10.0)), float(params.get("max", 50.0)),
-                         period_s)
+    """The samples of a ``--reference`` spec (``shared.references.SPEC_HELP``; deg, one
+    per period), ``duration_s`` long unless the spec gives its own ``duration``."""
+    parsed = R.parse_spec(spec, "--reference")
+    if parsed.duration_s is not None:
+        duration_s = parsed.duration_s
+    return R.make(parsed, int(round(duration_s / period_s)), period_s)
 
 
 # ---- send -------------------------------------------------------------------------------
@@ -79,6 +48,8 @@ the reference has run out (the edge then vents by itself and stays ARMED).
 References (deg, one sample per 5 ms period):
   sine:freq=0.1,min=10,max=50     step:at=5,low=10,high=40     complex:min=10,max=50
   lorenz:component=z,min=10,max=50     csv:PATH (first column)
+Each also takes duration=S (instead of --duration). The edge's own source
+(reference.source, prc-edge run --reference) reads the same grammar.
 """
 
 

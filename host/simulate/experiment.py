@@ -29,7 +29,7 @@ METHODS = M.DISPLAY
 #: ESN input weights are scaled so the 10-50 deg reference gives pre-activations of order 1
 #: (chosen: the paper gives no ESN setting for the hardware; with scaling 1 a reference in
 #: degrees would saturate every tanh unit).
-ESN_INPUT_SCALING = 1.0 / 50.0
+ESN_INPUT_SCALING = ControllerConfig().esn_input_scaling  # per deg: the edge default
 
 
 @dataclass(frozen=True)

@@ -64,7 +64,7 @@ def controller_config(case: PaperCase, method: str) -> ControllerConfig:
     return ControllerConfig(
         method=method, lookahead=LOOKAHEAD, esn_size=50, esn_leak=0.8,
         esn_spectral_radius=0.8, esn_input_scaling=1.0, kp=case.kp, kd=case.kd,
-        period_s=5e-3, u_min=-math.inf, u_max=math.inf, forgetting=1.0 - 1e-6, alpha=1.0,
+        period_s=5e-3, u_min_kpa=-math.inf, u_max_kpa=math.inf, forgetting=1.0 - 1e-6, alpha=1.0,
         trace_max=math.inf)
 
 

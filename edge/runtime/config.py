@@ -1,5 +1,8 @@
 """Edge configuration: schema, defaults and strict validation of a TOML file.
 
+The edge's own (the host sees it through ``get_config``); its ``[controller]`` section is
+derived from ``ControllerConfig``.
+
 Every key has a type, a default and a range (or a set of choices). ``load_config`` rejects
 unknown keys, wrong types and out-of-range values with one message per problem naming the
 file, the dotted key and the reason, and returns a plain nested dict with every default
@@ -10,11 +13,11 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from prc_control.shared import methods as M
+from prc_control.edge.control.controller import ControllerConfig
 from prc_control.shared.text import MAX_SHOWN, brief
 
 MAX_PROBLEMS = 10  #: problems listed in one error; the rest are counted
@@ -42,6 +45,17 @@ class Key:
 
 
 INF = math.inf
+_KINDS = {"int": int, "float": float, "str": str, "bool": bool}
+
+
+def controller_section() -> dict[str, Key]:
+    """The ``[controller]`` keys: the fields of ``ControllerConfig`` that a configuration
+    may set, with their names, defaults and ranges (defined there, once)."""
+    return {f.name: Key(_KINDS[f.type], f.default, f.metadata["lo"], f.metadata["hi"],
+                        f.metadata["choices"], f.metadata["doc"])
+            for f in fields(ControllerConfig) if f.metadata["config"]}
+
+
 CHANNEL = {
     "device": Key(str, "", doc="IIO device directory name, e.g. iio:device0"),
     "channel": Key(str, "", doc="sysfs attribute, e.g. in_voltage0_raw or out_voltage0_raw"),
@@ -74,26 +88,7 @@ SCHEMA: dict[str, Any] = {
         "max_consecutive_overruns": Key(int, 20, 0, 1_000_000,
                                         doc="fault after this many overrun cycles in a row; 0 off"),
     },
-    "controller": {
-        "method": Key(str, "prc", choices=M.NAMES),
-        "lookahead": Key(int, 50, 1, 1000, doc="delta, steps"),
-        "taps": Key(int, 5, 1, 1000, doc="n_u"),
-        "esn_size": Key(int, 50, 1, 5000),
-        "esn_leak": Key(float, 0.8, 1e-9, 1.0),
-        "esn_spectral_radius": Key(float, 0.8, 1e-9, 9.99),
-        "esn_input_scaling": Key(float, 0.02, -1e6, 1e6, doc="per deg of reference"),
-        "esn_seed": Key(int, 0, 0, 2 ** 31 - 1),
-        "kp": Key(float, 1e-2, 0.0, 1e6, doc="K_P, kPa/deg"),
-        "kd": Key(float, 1e-4, 0.0, 1e6, doc="K_D, kPa s/deg"),
-        "u_min_kpa": Key(float, 0.0, -1e4, 1e4),
-        "u_max_kpa": Key(float, 400.0, -1e4, 1e4),
-        "forgetting": Key(float, 1.0 - 1e-6, 1e-9, 1.0, doc="lambda"),
-        "alpha": Key(float, 1.0, 1e-12, 1e12, doc="P_0 = I / alpha"),
-        "trace_max": Key(float, 1e6, 1e-12, INF, doc="bound on trace(P); inf disables"),
-        "trace_policy": Key(str, "rescale", choices=("rescale", "reset")),
-        "eps": Key(float, 0.01, 1e-9, 1.0, doc="PRC pressure filter"),
-        "k_in_kpa_per_deg": Key(float, 7.0, -1e4, 1e4, doc="K_in"),
-    },
+    "controller": controller_section(),
     "supervisor": {
         "reference_timeout_s": Key(float, 0.5, 0.0, 60.0, doc="underrun longer than this faults"),
         "angle_min_deg": Key(float, -10.0, -360.0, 360.0),
@@ -109,7 +104,8 @@ SCHEMA: dict[str, Any] = {
     },
     "reference": {
         "buffer_samples": Key(int, 8192, 64, 10_000_000, doc="ring of reference samples"),
-        "source": Key(str, "", doc="local source: sine:freq=..,min=..,max=.. or csv:PATH"),
+        "source": Key(str, "", doc="local source, the host's --reference grammar: "
+                                   "sine:freq=..,min=..,max=.., step:.., csv:PATH, ..."),
     },
     "telemetry": {
         "ring_records": Key(int, 65536, 256, 100_000_000),
