@@ -12,7 +12,7 @@ export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba-cache/$(SRC_HASH)
 export OPENBLAS_NUM_THREADS ?= 1
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: demo test lint soak bench clean debian-deps
+.PHONY: demo test lint soak bench results clean debian-deps
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -49,6 +49,16 @@ soak: $(STAMP_TEST)
 
 bench: $(STAMP_RUN)
 	$(BIN)/prc-edge bench step
+
+# Every benchmark into results/ (about 6 min), then docs/results.md from their JSON.
+results: $(STAMP_RUN)
+	mkdir -p results
+	$(BIN)/prc-host simulate paper --json results/paper.json
+	$(BIN)/prc-host simulate experiment --json results/experiment.json
+	$(BIN)/prc-edge bench cost --json results/cost.json
+	$(BIN)/prc-edge bench loop --seconds 60 --floor --json results/loop.json
+	$(BIN)/prc-host bench latency --seconds 20 --json results/latency.json
+	$(BIN)/prc-host results results --out docs/results.md
 
 lint: $(STAMP_TEST)
 	$(BIN)/ruff check .

@@ -8,8 +8,8 @@ from __future__ import annotations
 import os
 
 # One BLAS thread before numpy loads: idle OpenBLAS threads spin on the cores that the
-# compiled loops need (measured: 30 % slower study), and a control process must not share
-# its cores with a BLAS pool.
+# compiled loops need (a slower study), and a control process must not share its cores
+# with a BLAS pool.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -40,6 +40,7 @@ Host-side tools of the online-learning reservoir-computing controller
   devices           live devices (liveliness) and their state
   record            record telemetry into a crash-safe MCAP file
   export            an MCAP recording to CSV and NumPy .npz
+  results           docs/results.md from the benchmarks' JSON files (make results)
   monitor           live terminal view of every device (--once: one snapshot)
   router            a zenoh router for a fleet of edges and host tools
   certs             throwaway CA and certificates for a secured (TLS + ACL) deployment

@@ -14,8 +14,8 @@ def run_parallel(work: Callable[..., None], jobs: list[tuple], workers: int,
 
     Plain threads pull jobs from a shared iterator; the main thread only polls the count
     every 0.1 s. (A ``ThreadPoolExecutor.map`` whose main thread wakes on every result
-    made the study ~30 % slower: each wake-up competes for the GIL with the workers'
-    returns from the compiled, GIL-free runs.) The first error stops every worker and
+    slows the study: each wake-up competes for the GIL with the workers' returns from
+    the compiled, GIL-free runs.) The first error stops every worker and
     is raised here.
     """
     todo = iter(jobs)

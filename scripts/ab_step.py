@@ -58,7 +58,10 @@ def _prepare(pkg: str, method: str, n: int) -> tuple:
     cost = importlib.import_module(pkg + ".bench.cost")
     controller = importlib.import_module(pkg + ".control.controller")
     kernel = importlib.import_module(pkg + ".control.kernel")
-    args = kernel.tuple_args(controller.allocate(cost.case_config(method, n)))
+    if hasattr(kernel, "tuple_args"):  # revisions before the one form of state (arena)
+        args = kernel.tuple_args(controller.allocate(cost.case_config(method, n)))
+    else:
+        args = controller.allocate_arena(cost.case_config(method, n))[:2]
     ref, noise = cost._loop_inputs()
     plant = np.zeros(4)
     cost.timed_steps(*args, ref, noise, plant, 0, np.zeros(2000, np.int64))  # compile, warm

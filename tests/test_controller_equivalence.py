@@ -7,7 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from prc_control.edge.control.controller import Controller, ControllerConfig, allocate
+from prc_control.edge.control.controller import (
+    Controller,
+    ControllerConfig,
+    allocate_arena,
+)
 from prc_control.edge.control.esn import esn_weights
 from prc_control.edge.control.reference import ReferenceController
 from prc_control.edge.plants.nonlinear_map import nonlinear_map_step
@@ -100,7 +104,7 @@ def test_compiled_paper_loop_equals_reference_loop(method, case):
     config = paper.controller_config(c, method)
     w_r_t, w_in, w_r = _weights(method, 50, 7)
     noise = np.random.RandomState(99).normal(0.0, 0.1, n - 1)
-    y_kernel, u_kernel = run_nonlinear_map_arrays(allocate(config, w_r_t, w_in),
+    y_kernel, u_kernel = run_nonlinear_map_arrays(*allocate_arena(config, w_r_t, w_in)[:2],
                                                   refs.windowed(ref, 5), noise, n)
     rc = ReferenceController(config, w_r, w_in)
     padded = refs.windowed(ref, 5)
@@ -120,7 +124,8 @@ def test_python_wrapper_and_compiled_loop_take_identical_steps():
     n = 2000
     ref = refs.cosine_from_min(n, 400.0, 0.0, 20.0)
     noise = np.random.RandomState(1).normal(0.0, 0.1, n - 1)
-    _, u_loop = run_nonlinear_map_arrays(allocate(config), refs.windowed(ref, 5), noise, n)
+    _, u_loop = run_nonlinear_map_arrays(*allocate_arena(config)[:2], refs.windowed(ref, 5),
+                                         noise, n)
     ctrl = Controller(config)
     padded = refs.windowed(ref, 5)
     y, u_step = 0.0, np.empty(n)

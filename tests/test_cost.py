@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from prc_control.edge.bench import cost
-from prc_control.edge.control.controller import Controller, allocate
-from prc_control.edge.control.kernel import N_CFG, N_CNT, N_FST, tuple_args
+from prc_control.edge.control.controller import Controller, allocate, allocate_arena
+from prc_control.edge.control.kernel import N_CFG, N_CNT, N_FST
 from prc_control.edge.control.rls import padded_size
 
 KEYS = {"method": str, "n": int, "delta": int, "median_ns": float, "p99_ns": float,
@@ -42,12 +42,12 @@ def test_flops_and_state_bytes_follow_the_array_sizes(method, n):
 @pytest.mark.parametrize("method,n", [("prc", 5), ("esn", 40), ("esn2", 40), ("pd", 0)])
 def test_the_timed_loop_takes_the_steps_controller_step_takes(method, n):
     config = cost.case_config(method, n)
-    a = allocate(config)
+    arena, ints, a = allocate_arena(config)
     ref, noise = cost._loop_inputs()
     plant = np.array([0.0, 0.0, 0.0, 100.0])
     steps = 400
     t_ns = np.zeros(steps, np.int64)
-    cost.timed_steps(*tuple_args(a), ref, noise, plant, 0, t_ns)
+    cost.timed_steps(arena, ints, ref, noise, plant, 0, t_ns)
     assert np.all(t_ns > 0)
 
     ctrl = Controller(config)

@@ -25,7 +25,7 @@ def test_arena_step_is_bitwise_the_step_on_separate_arrays(method):
     config = ControllerConfig(method=method, lookahead=20, esn_size=30)
     c = Controller(config)
     separate = {name: aligned_copy(a, a.dtype) for name, a in c.arrays.items()}
-    args = K.tuple_args(separate)
+    args = tuple(separate[name] for name in K.STATE_ORDER)
     rng = np.random.default_rng(3)
     for k in range(300):
         window = 30.0 + 10.0 * np.sin(0.01 * (k + np.arange(21)))

@@ -66,10 +66,10 @@ def test_python_plant_objects_give_the_compiled_loop_result(method):
         np.testing.assert_array_equal(compiled[key], python[key])
 
 
-def test_readme_own_plant_example_is_this_file_and_runs():
+def test_the_documented_own_plant_example_is_this_file_and_runs():
     example = (ROOT / "examples" / "own_plant.py").read_text()
-    readme = (ROOT / "README.md").read_text()
-    assert example.strip() in readme
+    doc = (ROOT / "docs" / "controller.md").read_text()
+    assert example.strip() in doc
     proc = subprocess.run([sys.executable, str(ROOT / "examples" / "own_plant.py")],
                           capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr

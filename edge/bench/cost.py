@@ -33,9 +33,9 @@ import numba
 import numpy as np
 from numba import njit
 
-from prc_control.edge.control.controller import ControllerConfig, allocate
+from prc_control.edge.control.controller import ControllerConfig, allocate_arena
 from prc_control.edge.control.esn import esn_weights
-from prc_control.edge.control.kernel import C_DELTA, S_PIN, controller_step, tuple_args
+from prc_control.edge.control.kernel import A_CFG, A_FST, C_DELTA, S_PIN, _view1, arena_step
 from prc_control.edge.control.reference import ReferenceController
 from prc_control.edge.control.rls import CNT_UPDATES
 from prc_control.edge.runtime.clock import clock_ns
@@ -68,14 +68,14 @@ _plant_advance = njit(cache=True, nogil=True)(plant_advance)
 
 
 @njit(cache=True, nogil=True)
-def timed_steps(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre, ref, noise,
-                plant, k0, t_ns):
+def timed_steps(arena, ints, ref, noise, plant, k0, t_ns):
     """Run ``t_ns.shape[0]`` closed-loop steps from step ``k0``; write ns per step.
 
     ``ref`` is one period of the reference plus delta + 1 samples; ``noise`` is unit
     Gaussian noise, scaled to 0.2 deg (angle) and 0.3 kPa (pressure).
     """
-    delta = int(cfg[C_DELTA])
+    delta = int(_view1(arena, ints, A_CFG)[C_DELTA])
+    fst = _view1(arena, ints, A_FST)
     m = ref.shape[0] - delta - 1
     nn = noise.shape[0] - 1
     for i in range(t_ns.shape[0]):
@@ -85,8 +85,7 @@ def timed_steps(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
         y_meas = plant[1] + 0.2 * noise[k % nn]
         p_meas = plant[3] + 0.3 * noise[k % nn + 1]
         t0 = clock_ns()
-        u = controller_step(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
-                            window, y_meas, p_meas)
+        u = arena_step(arena, ints, window, y_meas, p_meas)
         t_ns[i] = clock_ns() - t0
         _plant_advance(plant, u, fst[S_PIN])
 
@@ -174,8 +173,8 @@ class _Case:
     def __init__(self, config: ControllerConfig, weights: tuple | None, steps: int,
                  warmup: int) -> None:
         self.config, self.weights = config, weights or (None, None)
-        self.arrays = allocate(config, *self.weights)
-        self.args = tuple_args(self.arrays)
+        self.arena, self.ints, self.arrays = allocate_arena(config, *self.weights)
+        self.args = (self.arena, self.ints)
         self.ref, self.noise = _loop_inputs()
         self.plant = np.array([0.0, 0.0, 0.0, 100.0])
         timed_steps(*self.args, self.ref, self.noise, self.plant, 0,
@@ -195,7 +194,7 @@ class _Case:
         config, (w_r_t, w_in), t_ns = self.config, self.weights, self.t_ns
         updates = int(self.arrays["cnt"][CNT_UPDATES]) - self.updates0
         fst, args = self.arrays["fst"], self.args
-        py = _python_loop(lambda win, y, p: controller_step(*args, win, y, p), self.ref,
+        py = _python_loop(lambda win, y, p: arena_step(*args, win, y, p), self.ref,
                           self.noise, self.plant, self.k, python_steps, lambda: fst[S_PIN])
         w_r = None if w_r_t is None else np.ascontiguousarray(w_r_t.T)
         rc = ReferenceController(config, w_r, w_in)

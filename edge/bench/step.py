@@ -14,30 +14,28 @@ import time
 import numpy as np
 from numba import njit
 
-from prc_control.edge.control.controller import ControllerConfig, allocate
-from prc_control.edge.control.kernel import C_DELTA, controller_step, tuple_args
+from prc_control.edge.control.controller import ControllerConfig, allocate_arena
+from prc_control.edge.control.kernel import A_CFG, C_DELTA, _view1, arena_step
 from prc_control.edge.plants.nonlinear_map import nonlinear_map_step
 
 
 @njit(cache=True, nogil=True)
-def _steps(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre, ref, noise,
-           y0, k0, n):
+def _steps(arena, ints, ref, noise, y0, k0, n):
     """``n`` closed-loop steps from step ``k0`` and output ``y0``; return the last output."""
-    delta = int(cfg[C_DELTA])
+    delta = int(_view1(arena, ints, A_CFG)[C_DELTA])
     m = ref.shape[0] - delta - 1
     y = y0
     for i in range(n):
         k = (k0 + i) % m
-        u = controller_step(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
-                            ref[k:k + delta + 1], y + noise[k], 100.0 + 10.0 * math.sin(0.01 * k))
+        u = arena_step(arena, ints, ref[k:k + delta + 1], y + noise[k],
+                       100.0 + 10.0 * math.sin(0.01 * k))
         y = nonlinear_map_step(y, u * 0.05)
     return y
 
 
 def bench_step(config: ControllerConfig, batch: int = 1000, batches: int = 200) -> dict:
     """Return ``{"min_ns", "median_ns", "steps"}`` per controller step for ``config``."""
-    arrays = allocate(config)
-    args = tuple_args(arrays)
+    args = allocate_arena(config)[:2]
     n_ref = 4000
     k = np.arange(n_ref + config.lookahead + 1)
     ref = 10.0 - 10.0 * np.cos(np.pi * k / 200.0)

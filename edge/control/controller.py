@@ -245,7 +245,6 @@ class Controller:
                  w_in: np.ndarray | None = None) -> None:
         self.config = config
         self.arena, self.ints, self.arrays = allocate_arena(config, w_r_t, w_in)
-        self._args = K.tuple_args(self.arrays)
         self._fst = self.arrays["fst"]
         self._cnt = self.arrays["cnt"]
 
@@ -255,7 +254,7 @@ class Controller:
 
         ``ref_window`` is ``[y^d_k, ..., y^d_{k+delta}]`` (float64, length delta + 1).
         """
-        return K.controller_step(*self._args, ref_window, y_meas_deg, p_out_kpa)
+        return K.arena_step(self.arena, self.ints, ref_window, y_meas_deg, p_out_kpa)
 
     @property
     def steps(self) -> int:

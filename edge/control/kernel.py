@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
 
 from prc_control.edge.control.esn import esn_update, esn_update2
@@ -38,7 +37,7 @@ from prc_control.edge.control.rls import rls_update
 from prc_control.shared import methods as M
 
 # prc_update inlined into the step (the same Python function, compiled in place): a call
-# that receives array views costs ~60 ns of reference counting, 4 % of the prc step.
+# that receives array views pays reference counting on each, every step.
 _prc_update = njit(nogil=True, inline="always")(prc_update.py_func)
 
 # Methods.
@@ -184,13 +183,13 @@ def controller_step(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, 
     return ubar
 
 
-def tuple_args(arrays: dict[str, np.ndarray]) -> tuple:
-    """Order a dict of state arrays as ``controller_step`` expects them."""
-    return tuple(arrays[name] for name in STATE_ORDER)
-
-
+#: ``controller_step``'s state arguments, in order (the names of ``controller.allocate``).
 STATE_ORDER = ("cfg", "fst", "cnt", "w", "P", "hp", "work", "xh", "x2", "yh", "uh", "w_r_t",
                "w_in", "pre")
+
+# The step compiled in place into ``arena_step``: array views handed across a compiled
+# call cost reference counting on every step.
+_controller_step = njit(nogil=True, inline="always")(controller_step.py_func)
 
 # The float64 state arrays in arena order (``controller.allocate_arena``); the 2-D ones.
 ARENA_ORDER = ("cfg", "fst", "w", "P", "hp", "work", "xh", "x2", "yh", "uh", "w_r_t",
@@ -215,10 +214,11 @@ def _view2(arena, ints, i):
 
 @njit(cache=True, nogil=True)
 def arena_step(arena, ints, ref_win, y_meas, p_out_kpa):
-    """``controller_step`` on the state of ``controller.allocate_arena`` (views carved
-    here, in ``ARENA_ORDER``: nothing is copied)."""
+    """``controller_step`` on the one form of controller state everywhere: the ``arena``
+    and ``ints`` of ``controller.allocate_arena`` (views carved here, in ``ARENA_ORDER``:
+    nothing is copied). The edge's cycle, the simulations and the benchmarks all call it."""
     cnt = ints[:N_CNT]
-    return controller_step(_view1(arena, ints, A_CFG), _view1(arena, ints, A_FST), cnt,
+    return _controller_step(_view1(arena, ints, A_CFG), _view1(arena, ints, A_FST), cnt,
                            _view1(arena, ints, A_W), _view2(arena, ints, A_P),
                            _view1(arena, ints, A_HP), _view2(arena, ints, A_WORK),
                            _view2(arena, ints, A_XH), _view1(arena, ints, A_X2),

@@ -7,7 +7,7 @@ from numba import njit
 
 #: Byte alignment of controller state arrays: a cache line, and a whole number of AVX-512
 #: vectors. numpy's own allocations are only 16-byte aligned, and a P whose rows start off
-#: a 32-byte boundary made the whole step 10-20 % slower (``docs/cost.md``).
+#: a 32-byte boundary made the whole step slower (the comparison is in ``docs/cost.md``).
 ALIGN_BYTES = 64
 
 

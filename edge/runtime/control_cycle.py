@@ -4,10 +4,12 @@
 sensor read and the valve write that runs every period, and the telemetry row, is one
 compiled call here, so
 that the common cycle costs one dispatch instead of some hundred interpreted operations
-(which also find cold caches after each sleep: a 5 ms sleep made the interpreted cycle
-take 3-4x its back-to-back time on this VM). The rare outcomes (a fault, the end of the
-reference, a diverged readout) come back as a code for the loop to handle in Python, where
-the messages are written; the numbers they need are already in the state arrays.
+(each of which also finds cold caches after the loop's sleep). Its arguments are a few
+arrays whose slots are named (``LV_*``, ``RM_*``, the telemetry columns): one argument
+more to a compiled call is one more object to unbox every cycle. The rare outcomes (a
+fault, the end of the reference, a diverged readout) come back as a code for the loop to
+handle in Python, where the messages are written; the numbers they need are already in
+the state arrays.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from numba import njit
 from prc_control.edge.control.kernel import (
     A_FST,
     A_W,
+    CNT_BAD_INPUT,
     N_CNT,
     S_PIN,
     S_UBAR,
@@ -28,9 +31,22 @@ from prc_control.edge.control.kernel import (
     _view1,
     arena_step,
 )
-from prc_control.edge.control.rls import CNT_REJECT_DEN, CNT_REJECT_NONFINITE
+from prc_control.edge.control.rls import (
+    CNT_REJECT_DEN,
+    CNT_REJECT_NONFINITE,
+    CNT_TRACE_RESCALE,
+    CNT_TRACE_RESET,
+    CNT_UPDATES,
+)
 from prc_control.edge.hardware.base import R_ANGLE, R_P_OUT
-from prc_control.edge.runtime.reference_buffer import _window, available, finished
+from prc_control.edge.runtime.reference_buffer import (
+    RM_CONSUMED,
+    RM_END,
+    RM_HIGHEST,
+    _window,
+    available,
+    finished,
+)
 from prc_control.edge.runtime.supervisor import (
     L_SAFE_KPA,
     L_UNDERRUN,
@@ -39,7 +55,7 @@ from prc_control.edge.runtime.supervisor import (
     State,
     sensor_check,
 )
-from prc_control.edge.runtime.telemetry import fill_row
+from prc_control.shared.telemetry import F
 
 # control_cycle results (a sensor_check BAD_* code is returned as SENSOR_BASE + code).
 IDLE = 0        # not RUNNING: outputs safe
@@ -50,9 +66,27 @@ UNDERRUN = 4    # reference missing for longer than the timeout
 DIVERGED = 5    # stepped (out set), but the readout is non-finite, too large or an update rejected
 SENSOR_BASE = 16
 
-# lv (float64), the loop's own values: the outputs to write, what the divergence check
-# carries between cycles, then the reference window [y^d_k .. y^d_{k+delta}].
-LV_OUT_ACT, LV_OUT_RES, LV_RLS_BAD, LV_WINDOW = 0, 1, 2, 3
+# lv (float64), the loop's values by name. Written by the cycle: the outputs to write and
+# what the divergence check carries between cycles. Set by the loop: the state machine,
+# the method's use of P_out, the weight bound (when they change), the cycle's clock values
+# (every cycle) and the last reference chunk received (by the bridge). Then the reference
+# window [y^d_k .. y^d_{k+delta}].
+LV_OUT_ACT, LV_OUT_RES, LV_RLS_BAD = 0, 1, 2
+LV_STATE, LV_FAULT, LV_USES_PRESSURE, LV_WEIGHT_LIMIT = 3, 4, 5, 6
+LV_CYCLE, LV_T_S, LV_LATENESS_US, LV_OVERRUNS, LV_T_WALL_S = 7, 8, 9, 10, 11
+LV_RX_INDEX, LV_RX_WALL_S = 12, 13
+LV_WINDOW = 14
+
+# Telemetry columns the cycle fills (the wire contract's names, shared/telemetry.py).
+T_CYCLE, T_T, T_REF_INDEX, T_REF, T_ANGLE = (F[n] for n in (
+    "cycle", "t_s", "ref_index", "ref_deg", "angle_deg"))
+T_UFF, T_UFB, T_CMD, T_P_IN, T_P_OUT = (F[n] for n in (
+    "u_ff_kpa", "u_fb_kpa", "command_kpa", "p_in_cmd_kpa", "p_out_kpa"))
+T_STATE, T_FAULT, T_UPDATES, T_REJECTED, T_TRACE, T_BAD = (F[n] for n in (
+    "state", "fault", "rls_updates", "rls_rejected", "rls_trace_events", "bad_input"))
+T_LATENESS, T_COMPUTE, T_OVERRUNS, T_LEVEL = (F[n] for n in (
+    "lateness_us", "compute_us", "overruns", "ref_level"))
+T_WALL, T_RX_INDEX, T_RX_WALL = (F[n] for n in ("t_wall_s", "ref_rx_index", "ref_rx_wall_s"))
 
 RUNNING, ARMED = int(State.RUNNING), int(State.ARMED)
 
@@ -69,28 +103,49 @@ def max_abs(w: np.ndarray) -> float:
 
 
 @njit(cache=True)
-def control_cycle(checks, state, fault, uses_pressure, readings, ref_values, ref_index,
-                  ref_end, ref_highest, k_ref, lv, weight_limit, arena, ints, row, cycle,
-                  t_s, lateness_us, overruns, t_wall_s, rx_index, rx_wall_s) -> int:
+def control_cycle(checks, lv, ref_meta, readings, ref_values, ref_index, arena, ints,
+                  row) -> int:
     """Sensor checks (ARMED, RUNNING), then, RUNNING, one controller step on the window
-    ``[k_ref, k_ref + delta]`` of the reference ring (controller state as
-    ``controller.allocate_arena`` lays it out); ``lv[:2]`` = the actuator and reservoir
-    commands to write (kPa); the cycle's telemetry ``row`` filled (its compute time is
-    left for the loop). Returns one of the codes above.
+    ``[k, k + delta]`` of the reference ring, ``k = ref_meta[RM_CONSUMED]`` (controller
+    state as ``controller.allocate_arena`` lays it out); ``lv[:2]`` = the actuator and
+    reservoir commands to write (kPa); the cycle's telemetry ``row`` filled (its compute
+    time is left for the loop). Returns one of the codes above.
 
     Runs with the GIL held: the bridge thread puts reference chunks into the same ring.
     """
     angle, p_out = readings[R_ANGLE], readings[R_P_OUT]
     window = lv[LV_WINDOW:]
-    code = _decide(checks, state, uses_pressure, angle, p_out, ref_values, ref_index, ref_end,
-                   k_ref, lv, window, weight_limit, arena, ints)
+    k_ref = ref_meta[RM_CONSUMED]
+    code = _decide(checks, int(lv[LV_STATE]), lv[LV_USES_PRESSURE] != 0.0, angle, p_out,
+                   ref_values, ref_index, ref_meta[RM_END], k_ref, lv, window,
+                   lv[LV_WEIGHT_LIMIT], arena, ints)
     if code == STEPPED or code == DIVERGED:
         k_ref += 1
-    level = available(ref_highest, k_ref)
     fst = _view1(arena, ints, A_FST)
-    fill_row(row, cycle, t_s, k_ref, window[0], angle, fst[S_UFF], fst[S_UFB],
-             lv[LV_OUT_ACT], lv[LV_OUT_RES], p_out, state, fault, ints[:N_CNT], lateness_us,
-             math.nan, overruns, level, t_wall_s, rx_index, rx_wall_s)
+    cnt = ints[:N_CNT]
+    row[T_CYCLE] = lv[LV_CYCLE]
+    row[T_T] = lv[LV_T_S]
+    row[T_REF_INDEX] = k_ref
+    row[T_REF] = window[0]
+    row[T_ANGLE] = angle
+    row[T_UFF] = fst[S_UFF]
+    row[T_UFB] = fst[S_UFB]
+    row[T_CMD] = lv[LV_OUT_ACT]
+    row[T_P_IN] = lv[LV_OUT_RES]
+    row[T_P_OUT] = p_out
+    row[T_STATE] = lv[LV_STATE]
+    row[T_FAULT] = lv[LV_FAULT]
+    row[T_UPDATES] = cnt[CNT_UPDATES]
+    row[T_REJECTED] = cnt[CNT_REJECT_DEN] + cnt[CNT_REJECT_NONFINITE]
+    row[T_TRACE] = cnt[CNT_TRACE_RESCALE] + cnt[CNT_TRACE_RESET]
+    row[T_BAD] = cnt[CNT_BAD_INPUT]
+    row[T_LATENESS] = lv[LV_LATENESS_US]
+    row[T_COMPUTE] = math.nan
+    row[T_OVERRUNS] = lv[LV_OVERRUNS]
+    row[T_LEVEL] = available(ref_meta[RM_HIGHEST], k_ref)
+    row[T_WALL] = lv[LV_T_WALL_S]
+    row[T_RX_INDEX] = lv[LV_RX_INDEX]
+    row[T_RX_WALL] = lv[LV_RX_WALL_S]
     return code
 
 

@@ -22,9 +22,20 @@ from prc_control.edge.runtime.control_cycle import (
     DIVERGED,
     FINISHED,
     HOLD,
+    LV_CYCLE,
+    LV_FAULT,
+    LV_LATENESS_US,
     LV_OUT_ACT,
     LV_OUT_RES,
+    LV_OVERRUNS,
     LV_RLS_BAD,
+    LV_RX_INDEX,
+    LV_RX_WALL_S,
+    LV_STATE,
+    LV_T_S,
+    LV_T_WALL_S,
+    LV_USES_PRESSURE,
+    LV_WEIGHT_LIMIT,
     LV_WINDOW,
     SENSOR_BASE,
     STEPPED,
@@ -72,9 +83,9 @@ class ControlLoop:
         self.spin_s = cfg["loop"]["spin_us"] * 1e-6
         self.phase_s = cfg["loop"]["phase_us"] * 1e-6  # < 0: free-running
         self.rls_policy = cfg["supervisor"]["rls_policy"]
-        self.weight_limit = float(cfg["supervisor"]["rls_weight_limit"])
-        # The compiled cycle's values (control_cycle.LV_*): views for Python.
+        # The compiled cycle's values by name (control_cycle.LV_*), and views for Python.
         self._lv = np.zeros(LV_WINDOW + cfg["controller"]["lookahead"] + 1)
+        self.weight_limit = float(cfg["supervisor"]["rls_weight_limit"])
         self._out = self._lv[LV_OUT_ACT:LV_OUT_RES + 1]  # [actuator, reservoir] kPa
         self.window = self._lv[LV_WINDOW:]
         self.ctrl = make_controller()
@@ -98,10 +109,21 @@ class ControlLoop:
         self.waiter = None
         self._warm_ewma = 0.0
         self.prewarm_lead_s = 0.0
-        assert len(FIELDS) == 23, "fill_row writes 23 fields"
+        assert len(FIELDS) == 23, "control_cycle writes 23 fields"
         self.ref_rx_index = -1.0     # start index of the last reference chunk received
         self.ref_rx_wall_s = math.nan  # CLOCK_MONOTONIC time it was received (bridge)
         self.t_start = time.perf_counter()
+
+    # Values the compiled cycle reads, kept in its named array.
+    weight_limit = property(lambda self: float(self._lv[LV_WEIGHT_LIMIT]),
+                            lambda self, v: self._lv.__setitem__(LV_WEIGHT_LIMIT, v),
+                            doc="largest |w| before the readout counts as diverged")
+    ref_rx_index = property(lambda self: float(self._lv[LV_RX_INDEX]),
+                            lambda self, v: self._lv.__setitem__(LV_RX_INDEX, v),
+                            doc="start index of the last reference chunk received")
+    ref_rx_wall_s = property(lambda self: float(self._lv[LV_RX_WALL_S]),
+                             lambda self, v: self._lv.__setitem__(LV_RX_WALL_S, v),
+                             doc="CLOCK_MONOTONIC time the bridge received it")
 
     @property
     def ctrl(self) -> Controller:
@@ -112,6 +134,7 @@ class ControlLoop:
     def ctrl(self, controller: Controller) -> None:
         self._ctrl = controller
         self._uses_pressure = M.get(controller.config.method).physical
+        self._lv[LV_USES_PRESSURE] = 1.0 if self._uses_pressure else 0.0
         self._lv[LV_RLS_BAD] = 0.0  # the divergence check counts this readout's rejections
 
     @property
@@ -160,11 +183,16 @@ class ControlLoop:
         ref.consumed = self.k_ref
         row = tel.next_row()
         ctrl = self._ctrl
-        code = control_cycle(sup.checks, int(sup.state), int(sup.fault), self._uses_pressure,
-                             r, ref.values, ref.index, ref.end, ref.highest, self.k_ref,
-                             self._lv, self.weight_limit, ctrl.arena, ctrl.ints, row,
-                             self.cycles, self.cycles * self.period_s, lateness_us,
-                             self.overruns, t_wall_s, self.ref_rx_index, self.ref_rx_wall_s)
+        lv = self._lv
+        lv[LV_STATE] = sup.state
+        lv[LV_FAULT] = sup.fault
+        lv[LV_CYCLE] = self.cycles
+        lv[LV_T_S] = self.cycles * self.period_s
+        lv[LV_LATENESS_US] = lateness_us
+        lv[LV_OVERRUNS] = self.overruns
+        lv[LV_T_WALL_S] = t_wall_s
+        code = control_cycle(sup.checks, lv, ref.meta, r, ref.values, ref.index, ctrl.arena,
+                             ctrl.ints, row)
         if code == STEPPED:
             self.k_ref += 1
         elif code > HOLD:
@@ -224,8 +252,9 @@ class ControlLoop:
         """Run one cycle of a *shadow* loop just before each deadline.
 
         After the thread sleeps, the first call of each compiled kernel and each Python
-        code path finds cold caches and branch predictors (measured on this VM: a 2.9 us
-        controller step takes ~40 us after a 5 ms sleep, even after spinning). The shadow
+        code path finds cold caches and branch predictors, and takes many times its
+        back-to-back time even after spinning (`prc-edge bench loop` with
+        `loop.prewarm` false and true shows it on a given machine). The shadow
         is a second, independent loop (its own simulated plant, controller, supervisor,
         buffers) running the same code on a constant reference: running its cycle in the
         spin tail warms exactly the paths the real cycle takes, off the sensor-to-valve

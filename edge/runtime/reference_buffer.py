@@ -49,6 +49,10 @@ def _put(values, index, start, samples, lowest) -> int:
     return written
 
 
+# ``ReferenceBuffer.meta`` (int64): what the compiled cycle reads of the ring.
+RM_END, RM_HIGHEST, RM_CONSUMED = 0, 1, 2
+
+
 @njit(cache=True, nogil=True)
 def available(highest: int, k: int) -> int:
     """Samples available from index ``k`` on, given the highest index received."""
@@ -75,16 +79,32 @@ class ReferenceBuffer:
         self.values = np.empty(self.capacity)
         self.values.fill(0.0)  # resident now, not on first use
         self.index = np.full(self.capacity, -1, dtype=np.int64)
-        self.end = -1           # one past the last sample, -1 while open-ended
-        self.highest = -1       # highest index received
-        self.consumed = 0       # the loop's current index: lower samples are no longer needed
+        self.meta = np.array([-1, -1, 0], dtype=np.int64)  # RM_*: end, highest, consumed
         self.rejected = 0       # samples refused (non-finite, or beyond the ring's reach)
+
+    @property
+    def end(self) -> int:
+        """One past the last sample; -1 while open-ended."""
+        return int(self.meta[RM_END])
+
+    @property
+    def highest(self) -> int:
+        """The highest index received; -1 before any."""
+        return int(self.meta[RM_HIGHEST])
+
+    @property
+    def consumed(self) -> int:
+        """The loop's current index: lower samples are no longer needed."""
+        return int(self.meta[RM_CONSUMED])
+
+    @consumed.setter
+    def consumed(self, k: int) -> None:
+        self.meta[RM_CONSUMED] = k
 
     def clear(self) -> None:
         self.index[:] = -1
-        self.end = -1
-        self.highest = -1
-        self.consumed = 0
+        self.meta[RM_END] = self.meta[RM_HIGHEST] = -1
+        self.meta[RM_CONSUMED] = 0
 
     def put(self, start: int, samples: np.ndarray) -> int:
         """Store ``samples`` as indices ``start, start+1, ...``; return how many were stored.
@@ -100,13 +120,13 @@ class ReferenceBuffer:
         if written < 0:
             self.rejected += n
             return 0
-        if n:
-            self.highest = max(self.highest, start + n - 1)
+        if n and start + n - 1 > self.meta[RM_HIGHEST]:
+            self.meta[RM_HIGHEST] = start + n - 1
         return written
 
     def set_end(self, end: int) -> None:
         """The reference has ``end`` samples (indices ``0 .. end-1``)."""
-        self.end = int(end)
+        self.meta[RM_END] = int(end)
 
     def window(self, k: int, out: np.ndarray) -> bool:
         """Fill ``out`` with samples ``k .. k+len(out)-1``; False if any is missing."""

@@ -18,42 +18,11 @@ import threading
 from pathlib import Path
 
 import numpy as np
-from numba import njit
 
 from prc_control.shared.telemetry import FIELDS, N_FIELDS, F  # noqa: F401 - the wire's columns
 
 MAGIC = b"PRCTEL1\n"
 HEADER_BYTES = 4096
-
-
-@njit(cache=True, nogil=True)
-def fill_row(row, cycle, t_s, k_ref, ref_deg, angle_deg, u_ff, u_fb, cmd, p_in, p_out, state,
-             fault, cnt, lateness_us, compute_us, overruns, level, t_wall_s, rx_index,
-             rx_wall_s) -> None:
-    """One telemetry row (field order of ``edge.runtime.telemetry.FIELDS``)."""
-    row[0] = cycle
-    row[1] = t_s
-    row[2] = k_ref
-    row[3] = ref_deg
-    row[4] = angle_deg
-    row[5] = u_ff
-    row[6] = u_fb
-    row[7] = cmd
-    row[8] = p_in
-    row[9] = p_out
-    row[10] = state
-    row[11] = fault
-    row[12] = cnt[0]
-    row[13] = cnt[1] + cnt[2]
-    row[14] = cnt[3] + cnt[4]
-    row[15] = cnt[5]
-    row[16] = lateness_us
-    row[17] = compute_us
-    row[18] = overruns
-    row[19] = level
-    row[20] = t_wall_s
-    row[21] = rx_index
-    row[22] = rx_wall_s
 
 
 class TelemetryRing:

@@ -11,7 +11,7 @@ import math
 import numpy as np
 from numba import njit
 
-from prc_control.edge.control.kernel import C_DELTA, S_PIN, controller_step
+from prc_control.edge.control.kernel import A_CFG, A_FST, C_DELTA, S_PIN, _view1, arena_step
 from prc_control.edge.plants.actuator import SA_THETA, actuator_step
 from prc_control.edge.plants.nonlinear_map import nonlinear_map_step
 from prc_control.edge.plants.reservoir import reservoir_step
@@ -19,14 +19,13 @@ from prc_control.shared import methods as M
 
 
 @njit(cache=True, nogil=True)
-def run_nonlinear_map(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
-                      ref_padded, noise, y_out, u_out):
+def run_nonlinear_map(arena, ints, ref_padded, noise, y_out, u_out):
     """Run the paper's Section 4 loop for ``y_out.shape[0]`` steps.
 
     Parameters
     ----------
-    cfg ... pre : arrays
-        Controller state (``edge.control.controller.allocate``).
+    arena, ints : arrays
+        Controller state (``edge.control.controller.allocate_arena``).
     ref_padded : (n + delta,) float64
         Reference, held at its last value past the end (``shared.references.windowed``).
     noise : (n - 1,) float64
@@ -36,21 +35,19 @@ def run_nonlinear_map(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in
         Written: noise-free output ``y_k`` and applied input ``ubar_k``.
     """
     n = y_out.shape[0]
-    delta = int(cfg[C_DELTA])
+    delta = int(_view1(arena, ints, A_CFG)[C_DELTA])
     y = 0.0
     for k in range(n):
         y_out[k] = y
         y_meas = y if k == 0 else y + noise[k - 1]
-        u = controller_step(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
-                            ref_padded[k:k + delta + 1], y_meas, math.nan)
+        u = arena_step(arena, ints, ref_padded[k:k + delta + 1], y_meas, math.nan)
         u_out[k] = u
         y = nonlinear_map_step(y, u)
 
 
 @njit(cache=True, nogil=True)
-def run_pneumatic(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
-                  a_prm, a_st, a_rng, r_prm, r_st, r_rng, drive_reservoir, ref_padded,
-                  angle_meas_out, angle_out, u_out, p_out_out):
+def run_pneumatic(arena, ints, a_prm, a_st, a_rng, r_prm, r_st, r_rng, drive_reservoir,
+                  ref_padded, angle_meas_out, angle_out, u_out, p_out_out):
     """The experiment loop of Section 5 against the compiled actuator and reservoir.
 
     Per period k: the controller reads the measured angle and ``P_out`` of the end of the
@@ -63,15 +60,15 @@ def run_pneumatic(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pr
     command ``ubar_k`` (kPa) and measured ``P_out_k`` (kPa, NaN when not driven).
     """
     n = angle_out.shape[0]
-    delta = int(cfg[C_DELTA])
+    delta = int(_view1(arena, ints, A_CFG)[C_DELTA])
+    fst = _view1(arena, ints, A_FST)
     y_meas = actuator_step(a_prm, a_st, a_rng, 0.0)
     p_out = reservoir_step(r_prm, r_st, r_rng, 0.0) if drive_reservoir else math.nan
     for k in range(n):
         angle_meas_out[k] = y_meas
         angle_out[k] = a_st[SA_THETA]
         p_out_out[k] = p_out
-        u = controller_step(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
-                            ref_padded[k:k + delta + 1], y_meas, p_out)
+        u = arena_step(arena, ints, ref_padded[k:k + delta + 1], y_meas, p_out)
         u_out[k] = u
         y_meas = actuator_step(a_prm, a_st, a_rng, u)
         if drive_reservoir:
@@ -104,12 +101,10 @@ def run_pneumatic_python(controller, actuator, reservoir, ref_padded: np.ndarray
     return out
 
 
-def run_nonlinear_map_arrays(arrays: dict[str, np.ndarray], ref_padded: np.ndarray,
+def run_nonlinear_map_arrays(arena: np.ndarray, ints: np.ndarray, ref_padded: np.ndarray,
                              noise: np.ndarray, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
     """Convenience wrapper: allocate outputs, run, return ``(y, ubar)``."""
-    from prc_control.edge.control.kernel import tuple_args
-
     y = np.empty(n_steps)
     u = np.empty(n_steps)
-    run_nonlinear_map(*tuple_args(arrays), ref_padded, noise, y, u)
+    run_nonlinear_map(arena, ints, ref_padded, noise, y, u)
     return y, u

@@ -14,8 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from prc_control.edge.control.controller import Controller, ControllerConfig, allocate
-from prc_control.edge.control.kernel import tuple_args
+from prc_control.edge.control.controller import Controller, ControllerConfig, allocate_arena
 from prc_control.edge.plants import BendingActuator, DualPamReservoir, load_profile
 from prc_control.host.progress import Progress, run_parallel
 from prc_control.host.simulate.closed_loop import run_pneumatic, run_pneumatic_python
@@ -90,7 +89,7 @@ def run_one(method: str, seed: int, ref: np.ndarray, plants: PlantFactory | None
     actuator = BendingActuator(profile, seed=a_seed)
     reservoir = DualPamReservoir(profile, seed=r_seed)
     out = {k: np.empty(n) for k in ("angle_meas_deg", "angle_deg", "u_kpa", "p_out_kpa")}
-    run_pneumatic(*tuple_args(allocate(config)), *actuator.kernel_args(),
+    run_pneumatic(*allocate_arena(config)[:2], *actuator.kernel_args(),
                   *reservoir.kernel_args(), M.get(method).physical, padded, out["angle_meas_deg"],
                   out["angle_deg"], out["u_kpa"], out["p_out_kpa"])
     return out

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from prc_control.edge.control.controller import ControllerConfig, allocate
+from prc_control.edge.control.controller import ControllerConfig, allocate_arena
 from prc_control.edge.control.esn import esn_weights
 from prc_control.host.progress import Progress, run_parallel
 from prc_control.host.simulate.closed_loop import run_nonlinear_map_arrays
@@ -75,11 +75,11 @@ def run_one(case: PaperCase, method: str, seed: int, ref: np.ndarray,
     rng = np.random.RandomState(1234567 * (seed + 1))
     if M.uses_esn(method):
         w_r_t, w_in = esn_weights(50, 0.8, 1.0, rng)
-        arrays = allocate(config, w_r_t, w_in)
+        arena, ints, _ = allocate_arena(config, w_r_t, w_in)
     else:
-        arrays = allocate(config)
+        arena, ints, _ = allocate_arena(config)
     noise = rng.normal(0.0, NOISE_STD, n_steps - 1)
-    y, _ = run_nonlinear_map_arrays(arrays, refs.windowed(ref, LOOKAHEAD), noise, n_steps)
+    y, _ = run_nonlinear_map_arrays(arena, ints, refs.windowed(ref, LOOKAHEAD), noise, n_steps)
     return y
 
 

@@ -1,0 +1,154 @@
+"""``prc-host results``: the measured tables of ``docs/results.md``, from benchmark JSON.
+
+Every table is rendered from the JSON files the benchmarks write (``make results`` runs
+them into one folder), stamped with the date, machine and version they were made on, and
+never edited by hand. A missing file leaves its section out and says so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+from datetime import UTC, datetime
+from pathlib import Path
+
+from prc_control.shared.version import version
+
+#: The files ``make results`` writes, the command that wrote each, and its section.
+SOURCES = {
+    "paper.json": ("prc-host simulate paper --json", "The paper's simulation study (Section 4)"),
+    "experiment.json": ("prc-host simulate experiment --json",
+                        "The experiment (Section 5) on the simulated actuator"),
+    "cost.json": ("prc-edge bench cost --json", "Controller step cost: ESN vs PRC"),
+    "loop.json": ("prc-edge bench loop --seconds 60 --floor --json",
+                  "The real-time loop (200 Hz, PRC+PD, simulated hardware)"),
+    "latency.json": ("prc-host bench latency --seconds 20 --json",
+                     "Reference-to-effect latency over zenoh on loopback"),
+}
+
+
+def _f(v, spec: str = ".3g") -> str:
+    return "-" if v is None else format(v, spec)
+
+
+def _paper(doc: dict) -> list[str]:
+    lines = [f"{doc['seeds']} seeds x {doc['steps']} steps; RMSE of the noise-free output, "
+             "mean +- std over seeds; last column: fraction of seeds with |e| > 20 ever.", "",
+             "| case | method | RMSE all | RMSE k >= 2000 | median k >= 2000 | abs(e) > 20 |",
+             "|---|---|---:|---:|---:|---:|"]
+    for case, per in doc["cases"].items():
+        for m, r in per.items():
+            a, b = r["all"], r["after_2000"]
+            lines.append(f"| {case} | {m} | {_f(a['mean'], '.4g')} +- {_f(a['std'], '.2g')} "
+                         f"| {_f(b['mean'], '.4g')} +- {_f(b['std'], '.2g')} "
+                         f"| {_f(b['median'], '.4g')} | {r['transient_fraction']:.2f} |")
+    return lines
+
+
+def _experiment(doc: dict) -> list[str]:
+    refs = doc["references"]
+    methods = list(next(iter(refs.values())))
+    spread = doc["seeds"] > 1
+    lines = [f"{doc['seeds']} seed(s) x {doc['steps']} steps; RMSE of the measured angle "
+             f"after 10 s (deg){', mean +- std over seeds' if spread else ''}.", "",
+             "| reference | " + " | ".join(methods) + " |", "|---|" + "---:|" * len(methods)]
+    for r, per in refs.items():
+        cells = [f"{per[m]['rmse_mean']:.3f}" + (f" +- {per[m]['rmse_std']:.3f}" if spread
+                                                 else "") for m in methods]
+        lines.append(f"| {r} | " + " | ".join(cells) + " |")
+    if "prc_vs_linear_reduction" in doc:
+        lines += ["", f"PRC+PD against Linear+PD: mean RMSE reduction "
+                      f"{100 * doc['prc_vs_linear_reduction']:.1f} % (the paper: > 37 %)."]
+    return lines
+
+
+def _cost(doc: dict) -> list[str]:
+    lines = ["Every step timed in compiled code, learning active; delta 50, n_u 5.", "",
+             "| method | n | median ns | p99 ns | from Python ns | numpy ns | speed-up | "
+             "% of 5 ms | state KiB |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in doc["results"]:
+        lines.append(f"| {r['method']} | {r['n']} | {r['median_ns']:.0f} | {r['p99_ns']:.0f} "
+                     f"| {r['python_median_ns']:.0f} | {r['numpy_median_ns']:.0f} "
+                     f"| {r['speedup']:.1f}x | {100 * r['period_fraction']:.3f} "
+                     f"| {r['state_bytes'] / 1024:.1f} |")
+    return lines
+
+
+def _loop(doc: dict) -> list[str]:
+    lat, comp = doc["lateness_us"], doc["compute_us"]
+    rows = [("cycles", doc["cycles"]), ("overruns", doc["overruns"]),
+            ("lateness p50 / p99 / p99.9 / max (us)",
+             f"{lat['p50']:.1f} / {lat['p99']:.1f} / {lat['p999']:.1f} / {lat['max']:.0f}"),
+            ("compute p50 / p99 (us)", f"{comp['p50']:.1f} / {comp['p99']:.1f}"),
+            ("RSS (MB)", f"{doc['rss_mb']:.0f}"), ("time to READY (s)", f"{doc['ready_s']:.2f}"),
+            ("scheduling", doc.get("scheduling", "-"))]
+    floor = doc.get("floor")
+    if isinstance(floor, dict):
+        p99 = _f(floor.get("lateness_us", {}).get("p99"))
+        rows.append(("the machine's floor: overruns, lateness p99 (us)",
+                     f"{floor.get('overruns', '-')}, {p99}"))
+    return ["| figure | value |", "|---|---|"] + [f"| {k} | {v} |" for k, v in rows]
+
+
+def _latency(doc: dict) -> list[str]:
+    lines = [f"{doc['samples']} samples at {doc['rate_hz']:g} Hz.", "",
+             "| path | p50 ms | p99 ms | max ms |", "|---|---:|---:|---:|"]
+    for key, name in (("inbound_ms", "put -> taken by the loop"),
+                      ("outbound_ms", "cycle start -> telemetry at the host"),
+                      ("reference_to_effect_ms", "reference to effect")):
+        s = doc[key]
+        lines.append(f"| {name} | {s['p50']:.2f} | {s['p99']:.2f} | {s['max']:.2f} |")
+    return lines
+
+
+RENDER = {"paper.json": _paper, "experiment.json": _experiment, "cost.json": _cost,
+          "loop.json": _loop, "latency.json": _latency}
+
+
+def render(folder: Path) -> str:
+    """The whole ``docs/results.md`` from the JSON files in ``folder``."""
+    stamp = (f"Generated by `prc-host results {folder}` on {datetime.now(UTC):%Y-%m-%d %H:%M} "
+             f"UTC; prc-control {version()}; {platform.node()}, {platform.machine()}, "
+             f"{os.cpu_count()} CPUs, {platform.processor() or platform.system()}.")
+    out = ["# Results", "", stamp, "",
+           "Regenerate with `make results` (runs every benchmark into `results/`, then this "
+           "command); timed figures depend on the machine and its load at the time.", ""]
+    for name, (command, title) in SOURCES.items():
+        path = folder / name
+        out += [f"## {title}", ""]
+        if not path.exists():
+            out += [f"(not measured: `{path}` is missing; `{command} {path}` writes it)", ""]
+            continue
+        stamp_file = datetime.fromtimestamp(path.stat().st_mtime, UTC)
+        out += [f"`{command} {path}`, {stamp_file:%Y-%m-%d %H:%M} UTC.", ""]
+        out += RENDER[name](json.loads(path.read_text())) + [""]
+    return "\n".join(out)
+
+
+def run(args: argparse.Namespace) -> int:
+    folder = Path(args.folder)
+    if not folder.is_dir():
+        raise SystemExit(f"prc-host results: {folder}: not a folder of benchmark JSON files")
+    try:
+        text = render(folder)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise SystemExit(f"prc-host results: a file in {folder} is not the JSON its "
+                         f"benchmark writes ({type(exc).__name__}: {exc})") from None
+    if args.out:
+        Path(args.out).write_text(text)
+        print(f"wrote {args.out}")
+    else:
+        print(text)
+    return 0
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("results", help="docs/results.md from the benchmarks' JSON files",
+                       description=__doc__ + "\nFiles read from FOLDER: "
+                       + ", ".join(SOURCES) + ".",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("folder", metavar="FOLDER", help="where the benchmark JSON files are")
+    p.add_argument("--out", metavar="FILE.md", help="write here (default: print)")
+    p.set_defaults(func=run)
