@@ -187,9 +187,10 @@ def controller_step(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, 
 STATE_ORDER = ("cfg", "fst", "cnt", "w", "P", "hp", "work", "xh", "x2", "yh", "uh", "w_r_t",
                "w_in", "pre")
 
-# The step compiled in place into ``arena_step``: array views handed across a compiled
-# call cost reference counting on every step.
-_controller_step = njit(nogil=True, inline="always")(controller_step.py_func)
+# The step compiled in place into its callers (``arena_step``, the simulations' and the
+# benchmarks' loops): array views handed across a compiled call cost reference counting
+# on every step.
+step_inline = njit(nogil=True, inline="always")(controller_step.py_func)
 
 # The float64 state arrays in arena order (``controller.allocate_arena``); the 2-D ones.
 ARENA_ORDER = ("cfg", "fst", "w", "P", "hp", "work", "xh", "x2", "yh", "uh", "w_r_t",
@@ -212,16 +213,24 @@ def _view2(arena, ints, i):
     return arena[o:o + rows * cols].reshape((rows, cols))
 
 
+@njit(cache=True, nogil=True, inline="always")
+def state_views(arena, ints):
+    """The state arrays of ``controller_step`` (``STATE_ORDER``), carved from the one form
+    of controller state, the ``arena`` and ``ints`` of ``controller.allocate_arena``
+    (views, in ``ARENA_ORDER``: nothing is copied). A compiled loop carves them once,
+    before its steps."""
+    return (_view1(arena, ints, A_CFG), _view1(arena, ints, A_FST), ints[:N_CNT],
+            _view1(arena, ints, A_W), _view2(arena, ints, A_P), _view1(arena, ints, A_HP),
+            _view2(arena, ints, A_WORK), _view2(arena, ints, A_XH), _view1(arena, ints, A_X2),
+            _view1(arena, ints, A_YH), _view1(arena, ints, A_UH), _view2(arena, ints, A_WRT),
+            _view1(arena, ints, A_WIN), _view1(arena, ints, A_PRE))
+
+
 @njit(cache=True, nogil=True)
 def arena_step(arena, ints, ref_win, y_meas, p_out_kpa):
     """``controller_step`` on the one form of controller state everywhere: the ``arena``
-    and ``ints`` of ``controller.allocate_arena`` (views carved here, in ``ARENA_ORDER``:
-    nothing is copied). The edge's cycle, the simulations and the benchmarks all call it."""
-    cnt = ints[:N_CNT]
-    return _controller_step(_view1(arena, ints, A_CFG), _view1(arena, ints, A_FST), cnt,
-                           _view1(arena, ints, A_W), _view2(arena, ints, A_P),
-                           _view1(arena, ints, A_HP), _view2(arena, ints, A_WORK),
-                           _view2(arena, ints, A_XH), _view1(arena, ints, A_X2),
-                           _view1(arena, ints, A_YH), _view1(arena, ints, A_UH),
-                           _view2(arena, ints, A_WRT), _view1(arena, ints, A_WIN),
-                           _view1(arena, ints, A_PRE), ref_win, y_meas, p_out_kpa)
+    and ``ints`` of ``controller.allocate_arena``. The edge's cycle and ``Controller``
+    call it; compiled loops carve ``state_views`` once and call ``step_inline``."""
+    cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre = state_views(arena, ints)
+    return step_inline(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
+                       ref_win, y_meas, p_out_kpa)

@@ -11,7 +11,7 @@ import math
 import numpy as np
 from numba import njit
 
-from prc_control.edge.control.kernel import A_CFG, A_FST, C_DELTA, S_PIN, _view1, arena_step
+from prc_control.edge.control.kernel import C_DELTA, S_PIN, state_views, step_inline
 from prc_control.edge.plants.actuator import SA_THETA, actuator_step
 from prc_control.edge.plants.nonlinear_map import nonlinear_map_step
 from prc_control.edge.plants.reservoir import reservoir_step
@@ -35,12 +35,14 @@ def run_nonlinear_map(arena, ints, ref_padded, noise, y_out, u_out):
         Written: noise-free output ``y_k`` and applied input ``ubar_k``.
     """
     n = y_out.shape[0]
-    delta = int(_view1(arena, ints, A_CFG)[C_DELTA])
+    cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre = state_views(arena, ints)
+    delta = int(cfg[C_DELTA])
     y = 0.0
     for k in range(n):
         y_out[k] = y
         y_meas = y if k == 0 else y + noise[k - 1]
-        u = arena_step(arena, ints, ref_padded[k:k + delta + 1], y_meas, math.nan)
+        u = step_inline(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
+                        ref_padded[k:k + delta + 1], y_meas, math.nan)
         u_out[k] = u
         y = nonlinear_map_step(y, u)
 
@@ -60,15 +62,16 @@ def run_pneumatic(arena, ints, a_prm, a_st, a_rng, r_prm, r_st, r_rng, drive_res
     command ``ubar_k`` (kPa) and measured ``P_out_k`` (kPa, NaN when not driven).
     """
     n = angle_out.shape[0]
-    delta = int(_view1(arena, ints, A_CFG)[C_DELTA])
-    fst = _view1(arena, ints, A_FST)
+    cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre = state_views(arena, ints)
+    delta = int(cfg[C_DELTA])
     y_meas = actuator_step(a_prm, a_st, a_rng, 0.0)
     p_out = reservoir_step(r_prm, r_st, r_rng, 0.0) if drive_reservoir else math.nan
     for k in range(n):
         angle_meas_out[k] = y_meas
         angle_out[k] = a_st[SA_THETA]
         p_out_out[k] = p_out
-        u = arena_step(arena, ints, ref_padded[k:k + delta + 1], y_meas, p_out)
+        u = step_inline(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
+                        ref_padded[k:k + delta + 1], y_meas, p_out)
         u_out[k] = u
         y_meas = actuator_step(a_prm, a_st, a_rng, u)
         if drive_reservoir:
