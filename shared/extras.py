@@ -10,7 +10,8 @@ from __future__ import annotations
 import importlib
 
 #: The extra of ``pyproject.toml`` that installs each optional module.
-EXTRA_OF = {"scipy": "host", "matplotlib": "host", "mcap": "host", "cryptography": "host"}
+EXTRA_OF = {"scipy": "host", "matplotlib": "host", "mcap": "host", "cryptography": "host",
+            "foxglove": "host"}
 
 
 def missing(modules) -> list[str]:

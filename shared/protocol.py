@@ -95,6 +95,16 @@ class Keys:
         return self._k("command")
 
     @property
+    def events(self) -> str:
+        """What happened on the edge: state changes, faults, commands, rejections."""
+        return self._k("events")
+
+    @property
+    def annotation(self) -> str:
+        """Run annotations published by a driving host (run id, method, reference)."""
+        return self._k("annotation")
+
+    @property
     def alive(self) -> str:
         return self._k("alive")
 
@@ -348,3 +358,40 @@ def encode_status(status: dict) -> bytes:
 
 def decode_status(payload: bytes) -> dict:
     return _unpack(payload, "status", HOST_LIMITS, prescan=False)
+
+
+# ---- events and run annotations ---------------------------------------------------------
+#: The kinds of event an edge publishes on ``<prefix>/<device>/events`` (docs/protocol.md 6.1).
+EVENT_KINDS = ("state", "fault", "command", "rejection")
+
+
+def encode_event(event: dict) -> bytes:
+    return _pack(event)
+
+
+def decode_event(payload: bytes) -> dict:
+    """An event map; ``ProtocolError`` without ``seq``, ``kind`` or ``cycle``."""
+    msg = _unpack(payload, "event", HOST_LIMITS, prescan=False)
+    for key in ("seq", "cycle"):
+        if not isinstance(msg.get(key), int) or isinstance(msg.get(key), bool):
+            raise ProtocolError("type" if key in msg else "missing_field",
+                                f"event.{key}: expected an integer")
+    if msg.get("kind") not in EVENT_KINDS:
+        raise ProtocolError("range", f"event.kind {msg.get('kind')!r}: choose from "
+                                     f"{', '.join(EVENT_KINDS)}")
+    return msg
+
+
+def encode_annotation(run_id: str, method: str, reference: str, **extra) -> bytes:
+    """A host's note that a run segment begins: ``run_id``, ``method``, ``reference``."""
+    return _pack({"run_id": str(run_id), "method": str(method), "reference": str(reference),
+                  **extra})
+
+
+def decode_annotation(payload: bytes) -> dict:
+    msg = _unpack(payload, "annotation", HOST_LIMITS, prescan=False)
+    for key in ("run_id", "method", "reference"):
+        if not isinstance(msg.get(key), str):
+            raise ProtocolError("type" if key in msg else "missing_field",
+                                f"annotation.{key}: expected a string")
+    return msg

@@ -14,7 +14,8 @@ BLOCK = """
 import importlib.abc, sys
 class Block(importlib.abc.MetaPathFinder):
     def find_spec(self, name, path=None, target=None):
-        if name.split(".")[0] in ("scipy", "matplotlib", "mcap", "cryptography"):
+        if name.split(".")[0] in ("scipy", "matplotlib", "mcap", "cryptography",
+                                      "foxglove"):
             raise ModuleNotFoundError(f"No module named {{name!r}}")
 sys.meta_path.insert(0, Block())
 from {mod} import main
@@ -28,7 +29,7 @@ sys.exit(main({argv!r}))
     ("prc_control.host.cli", ["simulate", "experiment", "--seeds", "1"], "scipy"),
     ("prc_control.host.cli", ["simulate", "characterize", "--out", "x"], "matplotlib"),
     ("prc_control.host.cli", ["experiment", "--connect", "tcp/127.0.0.1:9"], "scipy"),
-    ("prc_control.host.cli", ["record", "--out", "x.mcap"], "mcap"),
+    ("prc_control.host.cli", ["record", "--out", "x.mcap"], "foxglove"),
     ("prc_control.host.cli", ["export", "x.mcap", "--csv", "x.csv"], "mcap"),
     ("prc_control.host.cli", ["certs", "--out", "x"], "cryptography"),
     ("prc_control.edge.cli", ["bench", "cost", "--quick", "--out", "x"], "matplotlib"),

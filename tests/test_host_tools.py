@@ -17,7 +17,6 @@ import sys
 import time
 from pathlib import Path
 
-import msgpack
 import numpy as np
 import pytest
 
@@ -147,35 +146,39 @@ def test_record_then_export_csv_and_npz(tmp_path):
     with open(out, "rb") as fh:  # a finished file: summary, index, statistics
         reader = make_reader(fh)
         summary = reader.get_summary()
-        assert {c.topic for c in summary.channels.values()} == {"prc/fake-00/telemetry",
-                                                                "prc/fake-01/telemetry"}
-        assert {c.message_encoding for c in summary.channels.values()} == {"msgpack"}
-        n_messages = summary.statistics.message_count
+        assert {c.topic for c in summary.channels.values()} == {
+            f"/fake-0{i}/{k}" for i in (0, 1) for k in ("telemetry", "status")}
+        assert {c.message_encoding for c in summary.channels.values()} == {"json"}
+        assert {s.name for s in summary.schemas.values()} == {"prc.Telemetry", "prc.Status"}
+        n_messages = sum(n for i, n in summary.statistics.channel_message_counts.items()
+                         if summary.channels[i].topic.endswith("/telemetry"))
     seqs: dict[str, list[int]] = {}
-    n_rows = 0
+    cycles: dict[str, list[int]] = {}
     for ch, m in _read_mcap(out):
-        msg = msgpack.unpackb(m.data)  # the payload exactly as the edge sends it
-        assert msg["v"] == 1 and m.sequence == msg["seq"]
-        rows = np.frombuffer(msg["rows"], "<f8").reshape(msg["n"], len(msg["fields"]))
-        assert m.publish_time == int(rows[-1, msg["fields"].index("t_s")] * 1e9)
+        if not ch.topic.endswith("/telemetry"):
+            continue
+        msg = json.loads(m.data)  # one message per control cycle
         assert t0 <= m.log_time <= time.time_ns()
-        seqs.setdefault(ch.metadata["device"], []).append(msg["seq"])
-        n_rows += msg["n"]
-    assert sum(map(len, seqs.values())) == n_messages >= 60  # 2 x 20 batches/s x 2 s
-    for s in seqs.values():
-        assert np.all(np.diff(s) == 1)
+        dev = ch.metadata["device"]
+        if not seqs.get(dev) or seqs[dev][-1] != msg["seq"]:
+            seqs.setdefault(dev, []).append(msg["seq"])
+        cycles.setdefault(dev, []).append(msg["cycle"])
+    assert sum(map(len, cycles.values())) == n_messages >= 600  # 2 x 200 rows/s x 2 s
+    for dev, s in seqs.items():
+        assert np.all(np.diff(s) == 1) and np.all(np.diff(cycles[dev]) == 1)
 
     csv, npz = tmp_path / "run.csv", tmp_path / "run.npz"
     proc = prc_host("export", str(out), "--csv", str(csv), "--npz", str(npz))
     assert proc.returncode == 0, proc.stderr
     lines = csv.read_text().splitlines()
     header = lines[0].split(",")
-    assert header[:4] == ["device", "seq", "recv_time_s", "cycle"] and "angle_deg" in header
-    assert len(lines) - 1 == n_rows
+    assert header[:4] == ["device", "seq", "log_time_s", "cycle"] and "angle_deg" in header
+    assert header[-2:] == ["method", "run_id"]
+    assert len(lines) - 1 == n_messages
     data = np.load(npz)
     assert sorted(data.files) == ["fake-00", "fake-01"]
     a = data["fake-00"]
-    assert a.shape[0] == 10 * len(seqs["fake-00"]) and np.all(np.diff(a["cycle"]) == 1)
+    assert a.shape[0] == len(cycles["fake-00"]) and np.all(np.diff(a["cycle"]) == 1)
     assert a["seq"].dtype == np.int64 and np.isfinite(a["angle_deg"]).all()
 
 
@@ -195,15 +198,15 @@ def test_a_killed_recorder_leaves_a_readable_file(tmp_path):
         finally:
             proc.kill()
     assert proc.returncode == -signal.SIGKILL
-    messages = _read_mcap(out)
-    assert len(messages) >= 10
+    messages = [(c, m) for c, m in _read_mcap(out) if c.topic.endswith("/telemetry")]
+    assert len(messages) >= 100
     for _ch, m in messages:
-        assert msgpack.unpackb(m.data)["v"] == 1
+        assert "cycle" in json.loads(m.data)
     csv = tmp_path / "killed.csv"
     proc = prc_host("export", str(out), "--csv", str(csv))
     assert proc.returncode == 0, proc.stderr
     assert "ends early" in proc.stderr  # no footer: read up to the last whole chunk
-    assert len(csv.read_text().splitlines()) - 1 == 10 * len(messages)
+    assert len(csv.read_text().splitlines()) - 1 == len(messages)
 
 
 def test_recorder_counts_lost_batches_from_seq_gaps(tmp_path):
@@ -217,7 +220,8 @@ def test_recorder_counts_lost_batches_from_seq_gaps(tmp_path):
     ep = f"tcp/127.0.0.1:{free_port()}"
     with zenoh.open(make_config("", "peer", [ep], None)) as edge, \
             zenoh.open(make_config("", "peer", None, [ep])) as host:
-        rec = TelemetryRecorder(host, str(tmp_path / "gaps.mcap"), device="dev-1")
+        rec = TelemetryRecorder(host, str(tmp_path / "gaps.mcap"), device="dev-1",
+                                raw_msgpack=True)
         pub = edge.declare_publisher("prc/dev-1/telemetry")
         end = time.monotonic() + 5
         while not pub.matching_status.matching and time.monotonic() < end:
@@ -236,7 +240,10 @@ def test_recorder_counts_lost_batches_from_seq_gaps(tmp_path):
         rec.close()
     s = rec.summary()["dev-1"]
     assert (s["batches"], s["lost"], s["restarts"], s["rows"]) == (7, 2, 1, 21)
-    assert rec.invalid == 1 and len(_read_mcap(tmp_path / "gaps.mcap")) == 8
+    topics = [ch.topic for ch, _m in _read_mcap(tmp_path / "gaps.mcap")]
+    # Every batch as received (the invalid one too), and one JSON message per valid row.
+    assert rec.invalid == 1 and topics.count("/dev-1/telemetry_msgpack") == 8
+    assert topics.count("/dev-1/telemetry") == 21
 
 
 def _client_config(tmp_path: Path, name: str, port: int) -> Path:

@@ -28,9 +28,10 @@ import time
 import numpy as np
 
 from prc_control.edge.runtime.commands import CommandError, Commands, Pending
+from prc_control.edge.runtime.events import EdgeEvents
 from prc_control.edge.runtime.supervisor import Fault, State
 from prc_control.edge.runtime.telemetry import FIELDS
-from prc_control.edge.runtime.timing import Histogram
+from prc_control.edge.runtime.timing import Histogram, finite_or_minus_one, rss_mb
 from prc_control.shared import protocol as P
 from prc_control.shared.text import brief
 from prc_control.shared.version import version
@@ -80,7 +81,8 @@ class ZenohBridge:
         self.decode = Histogram()
         self.decode_max_us = 0.0
         self.decode_max_bytes = 0
-        self._waiting: dict[int, tuple[Pending, object]] = {}  # id(pending) -> (.., query)
+        self._waiting: dict[int, tuple] = {}  # id(pending) -> (pending, query, args)
+        self.events = EdgeEvents(loop)
         self.session = None
         wall = self.loop.wall_period_s
         self.status_every = max(1, int(round(z["status_period_s"] / wall)))
@@ -119,6 +121,10 @@ class ZenohBridge:
         self.pub_status = s.declare_publisher(self.keys.status,
                                               encoding="application/msgpack",
                                               congestion_control=drop)
+        self.pub_events = s.declare_publisher(self.keys.events,
+                                              encoding="application/msgpack",
+                                              congestion_control=drop)
+        self.events.start(self.pub_events)
         self._bell_r, self._bell_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
         self.sub_ref = s.declare_subscriber(self.keys.reference, self._on_reference_sample)
         self.sub_driver = s.liveliness().declare_subscriber(f"{self.keys.driver}/*",
@@ -138,8 +144,9 @@ class ZenohBridge:
                                                cause="range"))
         self.publish_telemetry()
         self.publish_status()
+        self.events.close()
         for entity in (self.token, self.queryable, self.sub_driver, self.sub_ref,
-                       self.pub_status, self.pub_tel):
+                       self.pub_events, self.pub_status, self.pub_tel):
             try:
                 entity.undeclare()
             except Exception:  # noqa: BLE001 - best effort at shutdown
@@ -226,6 +233,7 @@ class ZenohBridge:
 
     # ---- once per cycle ---------------------------------------------------------------
     def service(self, loop) -> None:
+        self.events.watch()
         if self._driver_gone:
             self._on_driver_lost(loop)
         clock = time.perf_counter
@@ -288,12 +296,15 @@ class ZenohBridge:
             chunk = P.decode_reference(payload, sup.angle_min, sup.angle_max)
         except P.ProtocolError as exc:
             self.rejections[exc.cause] += 1
+            self.events.rejection("reference", exc.cause, str(exc))
             return
         finally:
             self._timed(t0, len(payload))
         buf = self.loop.ref
         if buf.put(chunk.start, chunk.samples) == 0 and chunk.samples.shape[0]:
             self.rejections["buffer"] += 1
+            self.events.rejection("reference", "buffer", f"chunk at {chunk.start} refused "
+                                  f"by the buffer (ref_index {self.loop.k_ref})")
             return
         if chunk.end is not None:
             buf.set_end(chunk.end)
@@ -326,7 +337,7 @@ class ZenohBridge:
                 "buffer_capacity": loop.ref.capacity, "buffer_highest": loop.ref.highest,
                 "method": loop.ctrl.config.method, "kp": loop.ctrl.config.kp,
                 "kd": loop.ctrl.config.kd, "overruns": loop.overruns,
-                "lateness_p99_us": _finite(loop.lateness.percentile(99.0)),
+                "lateness_p99_us": finite_or_minus_one(loop.lateness.percentile(99.0)),
                 "lateness_max_us": loop.lateness.max_us,
                 "telemetry_seq": self.seq,
                 "rejections": {**self.rejections,
@@ -336,10 +347,10 @@ class ZenohBridge:
                 "early_drains": self.early_drains,
                 "completed_runs": loop.completed_runs, "rls_resets": loop.rls_resets,
                 "rate_hz": self.cfg["loop"]["rate_hz"], "time_scale": self.time_scale,
-                "trace_p": loop.ctrl.trace_p, "rss_mb": _rss_mb(),
-                "compute_p50_us": _finite(loop.compute.percentile(50.0)),
+                "trace_p": loop.ctrl.trace_p, "rss_mb": rss_mb(),
+                "compute_p50_us": finite_or_minus_one(loop.compute.percentile(50.0)),
                 "decode_max_us": self.decode_max_us, "decode_max_bytes": self.decode_max_bytes,
-                "decode_p99_us": _finite(self.decode.percentile(99.0))}
+                "decode_p99_us": finite_or_minus_one(self.decode.percentile(99.0))}
 
     def publish_status(self) -> None:
         try:
@@ -356,30 +367,40 @@ class ZenohBridge:
             self._timed(t0, len(payload))
             self.rejections[exc.cause] += 1
             self._answer(query, P.encode_reply(False, error=str(exc), cause=exc.cause))
+            self.events.rejection("command", exc.cause, str(exc))
             return
         self._timed(t0, len(payload))
         try:
             result = self.commands.run(cmd, args)
         except CommandError as exc:
             self._answer(query, P.encode_reply(False, error=str(exc), cause="range"))
+            self._note(cmd, args, False, str(exc))
             return
         if isinstance(result, Pending):
-            self._waiting[id(result)] = (result, query)  # answered by _finish
+            self._waiting[id(result)] = (result, query, args)  # answered by _finish
             return
         self.commands_handled += 1
         self._answer(query, P.encode_reply(True, result))
+        self._note(cmd, args, True)
         self.publish_status()
+
+    def _note(self, cmd: str, args: dict, ok: bool, error: str = "") -> None:
+        """An event for a command that acts (``status`` and ``get_config`` only read)."""
+        if cmd not in ("status", "get_config"):
+            self.events.command(cmd, args, ok, error, "" if ok else "range")
 
     def _finish(self, pending: Pending) -> None:
         waiting = self._waiting.pop(id(pending), None)
         if waiting is None:  # nobody waits for it (its query failed before it was kept)
             return
-        query = waiting[1]
+        _, query, args = waiting
         if pending.error:
             self._answer(query, P.encode_reply(False, error=pending.error, cause="range"))
+            self._note(pending.cmd, args, False, pending.error)
             return
         self.commands_handled += 1
         self._answer(query, P.encode_reply(True, pending.result))
+        self._note(pending.cmd, args, True)
         if pending.cmd != "bench":
             self.publish_status()
 
@@ -389,14 +410,3 @@ class ZenohBridge:
         finally:
             query.drop()
 
-
-def _rss_mb() -> float:
-    try:
-        with open("/proc/self/statm") as fh:
-            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
-    except (OSError, ValueError):
-        return -1.0
-
-
-def _finite(x: float) -> float:
-    return float(x) if math.isfinite(x) else -1.0

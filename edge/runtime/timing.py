@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 
@@ -51,3 +52,17 @@ class Histogram:
         self.counts[:] = 0
         self.n = 0
         self.max_us = 0.0
+
+
+def rss_mb() -> float:
+    """Resident memory of this process, MiB (-1: unknown)."""
+    try:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
+    except (OSError, ValueError):
+        return -1.0
+
+
+def finite_or_minus_one(x: float) -> float:
+    """``x``, or -1.0 when it is not finite (a statistic without data)."""
+    return float(x) if math.isfinite(x) else -1.0

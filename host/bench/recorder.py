@@ -97,7 +97,8 @@ def bench_recorder(devices: int, seconds: float, rate_hz: float = 200.0, batch: 
         "publisher_failed_puts": result.get("failed", 0),
         "publisher_late_max_ms": result.get("late_max_ms", 0.0),
         "recorder_cpu_percent": round(100.0 * cpu / wall, 1),
-        "file_bytes": os.path.getsize(out_path), "read_back": read_back.messages,
+        "file_bytes": os.path.getsize(out_path),
+        "read_back": sum(read_back.tracker(d).received for d in read_back.devices),
         "read_back_truncated": bool(read_back.truncated),
     }
     if tmpdir is not None:
@@ -113,7 +114,7 @@ def report(f: dict) -> str:
         f"lost (seq gaps) {f['lost_seq_gaps']}, missing {f['missing']} "
         f"({f['loss_percent']:.2f} %)",
         f"  recorder CPU {f['recorder_cpu_percent']:.1f} % of one core; file "
-        f"{f['file_bytes'] / 1e6:.2f} MB, read back {f['read_back']} messages; publisher "
+        f"{f['file_bytes'] / 1e6:.2f} MB, read back {f['read_back']} batches; publisher "
         f"lateness max {f['publisher_late_max_ms']:.1f} ms, failed puts "
         f"{f['publisher_failed_puts']}"])
 

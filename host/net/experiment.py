@@ -67,14 +67,20 @@ def _ready(client: EdgeClient) -> None:
 
 
 def run_one(client: EdgeClient, tel: TelemetryCollector, method: str, ref: np.ndarray,
-            time_scale: float, progress=None, kp: float = 1e-2, kd: float = 1e-4) -> dict:
+            time_scale: float, progress=None, kp: float = 1e-2, kd: float = 1e-4,
+            reference_name: str = "") -> dict:
     """One run with the PD gains ``kp`` (kPa/deg) and ``kd`` (kPa s/deg); return its
-    telemetry rows (RUNNING cycles) and RMSE after 10 s."""
+    telemetry rows (RUNNING cycles) and RMSE after 10 s. A run annotation names it
+    ``<device>/<reference_name>/<method>``."""
     _ready(client)
     client.command("set_method", method=method, kp=kp, kd=kd)
     time.sleep(SETTLE_S / time_scale)
-    client.command("arm")
+    armed = client.command("arm")
     before = client.command("status")
+    # A run annotation for recorders (docs/protocol.md 6.2): which segment this is.
+    run_id = f"{client.keys.device}/{reference_name or 'reference'}/{method}"
+    client.session.put(client.keys.annotation, P.encode_annotation(
+        run_id, method, reference_name, cycle=int(armed.get("cycle", 0))))
     tel.take()  # discard what came before this run
     client.send_reference(0, ref[:2000], end=ref.shape[0])
     client.command("start")
@@ -142,7 +148,7 @@ def run_experiment(client: EdgeClient, session, references: list[str], methods: 
                         sys.stderr.write(f"\r[experiment] run {done + 1}/{total} {r}/{m}: "
                                          f"{consumed}/{n_all} samples   ")
                         sys.stderr.flush()
-                out = run_one(client, tel, m, refs[r], time_scale, show, kp, kd)
+                out = run_one(client, tel, m, refs[r], time_scale, show, kp, kd, r)
                 done += 1
                 if progress and not tty:
                     print(f"[experiment] run {done}/{total} {r}/{m}: RMSE {out['rmse']:.3f} deg "

@@ -1,16 +1,20 @@
-"""``prc-host record``: telemetry of one or every device into a crash-safe MCAP file.
+"""``prc-host record``: every device's telemetry, status, events and configuration into an
+MCAP file that Foxglove, Lichtblick and PlotJuggler open.
 
-The payloads are stored exactly as they arrived (msgpack, ``docs/protocol.md``), one
-schema-less MCAP channel per device topic with message encoding ``msgpack``. Message
-``log_time`` is the receive time (ns since the UNIX epoch), ``publish_time`` the ``t_s``
-of the batch's last row (the edge's control time, ns since the edge started), ``sequence``
-the batch's ``seq`` (mod 2**32). Chunks are closed and flushed to the OS at least every
-``--flush`` seconds, so a recorder killed with SIGKILL leaves a file that any MCAP reader
-reads up to the last whole chunk (``prc-host export`` does).
+Each device gets the JSON channels of ``host/tools/channels.py`` (each with a JSON Schema):
+one telemetry message per control cycle, status, events (state changes, faults, commands
+and their results, rejections), the configuration at start and after every change, and
+run annotations. ``--raw-msgpack`` also keeps every telemetry batch byte for byte
+(channel ``/<device>/telemetry_msgpack``, message encoding ``msgpack``, no schema) for
+archiving. The file is written by the Foxglove SDK's MCAP writer; chunks are closed and
+flushed at least every ``--flush`` seconds, so a recorder killed with SIGKILL leaves a
+file that any MCAP reader reads up to the last whole chunk (``prc-host export`` does).
 
-Subscribers deliver into a zenoh ``RingChannel`` drained by the main thread: no Python
+Subscribers deliver into zenoh ``RingChannel``s drained by the main thread: no Python
 callback thread, and a stalled recorder drops the oldest samples (counted as loss from
-``seq`` gaps) rather than blocking the network for every other subscriber.
+``seq`` gaps) rather than blocking the network for every other subscriber. The
+configuration is asked of the edge (``get_config``) when a device is first seen, after a
+command that changes it, and after the edge restarts.
 """
 
 from __future__ import annotations
@@ -21,30 +25,41 @@ import sys
 import time
 
 from prc_control.host.net import common as C
+from prc_control.host.net.client import CommandFailed, EdgeClient
 from prc_control.host.net.provenance import metadata
+from prc_control.host.tools import channels as CH
 from prc_control.shared import protocol as P
 
 DESCRIPTION = """\
-Record telemetry into an MCAP file: every batch of <prefix>/*/telemetry (or of one
-device), stored byte for byte as msgpack, one channel per device topic. Lost batches are
-counted per device from gaps in 'seq' and printed every --report seconds and at the end;
-the end-of-file metadata record 'prc-recording-summary' keeps them too. Stops after
---seconds, or on Ctrl-C / SIGTERM (the file is then finished with its summary and index).
-A killed recorder leaves a file readable up to the last chunk (at most --flush seconds
-are lost). Convert with `prc-host export FILE.mcap --csv OUT.csv`."""
+Record every device (or one) into an MCAP file for Foxglove, Lichtblick or PlotJuggler:
+per device the JSON channels /<device>/telemetry (one message per control cycle, every
+column named with its unit, state and fault by name, the method and run of the cycle),
+/<device>/status, /<device>/events (state changes, faults with cause and cycle, commands
+with their result, rejections), /<device>/config (at start and after every change) and
+/<device>/annotation (runs), each with a JSON Schema. --raw-msgpack also keeps every
+telemetry batch byte for byte. Lost batches and events are counted per device from gaps
+in 'seq' and printed every --report seconds and at the end; the end-of-file metadata
+record 'prc-recording-summary' keeps them too. Stops after --seconds, or on Ctrl-C /
+SIGTERM (the file is then finished with its summary and index). A killed recorder leaves
+a file readable up to the last chunk (at most --flush seconds are lost). Convert with
+`prc-host export FILE.mcap --csv OUT.csv`."""
 
 EXAMPLES = """\
   prc-host record --out run1.mcap                          # every device, until Ctrl-C
   prc-host record --out run1.mcap --device edge-1 --seconds 60
+  prc-host record --out run1.mcap --raw-msgpack            # also the batches as received
   prc-host record --out fleet.mcap --zenoh-config deploy/zenoh/host-client.json5
   prc-host export run1.mcap --csv run1.csv --npz run1.npz
 """
 
-CHANNEL_ENCODING = "msgpack"
+RAW_ENCODING = "msgpack"
+SUBSCRIBED = ("telemetry", "status", "events", "annotation")
+#: Commands after which the recorder asks the edge for its configuration again.
+CONFIG_COMMANDS = ("set_config", "set_gains", "set_method")
 
 
 class TelemetryRecorder:
-    """Subscribe to telemetry and append every sample to an MCAP file.
+    """Subscribe to every device topic and append JSON messages to an MCAP file.
 
     Parameters
     ----------
@@ -55,88 +70,157 @@ class TelemetryRecorder:
     prefix : str
         Key prefix.
     device : str or None
-        One device, or None / ``"all"`` for ``<prefix>/*/telemetry``.
+        One device, or None / ``"all"`` for every device.
     flush_s : float
         Close the current chunk and flush the file at least this often.
     chunk_bytes : int
         Close a chunk once it holds this many (uncompressed) bytes.
     queue : int
-        Capacity of the zenoh ring channel (samples).
+        Capacity of each zenoh ring channel (samples).
+    raw_msgpack : bool
+        Also store every telemetry batch as received.
+    query_timeout_s : float
+        Timeout of the recorder's ``status`` and ``get_config`` queries.
     """
 
     def __init__(self, session, path: str, prefix: str = P.DEFAULT_PREFIX,
                  device: str | None = None, flush_s: float = 0.5,
-                 chunk_bytes: int = 256 * 1024, queue: int = 65536) -> None:
+                 chunk_bytes: int = 256 * 1024, queue: int = 65536,
+                 raw_msgpack: bool = False, query_timeout_s: float = 2.0) -> None:
+        import foxglove
         import zenoh
-        from mcap.writer import CompressionType, Writer
+        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
         self.prefix = prefix
         self.session = session
         self.key = C.key_for(prefix, device, "telemetry")
         self.flush_s = flush_s
-        self.fh = open(path, "wb")  # noqa: SIM115 - closed in close()
-        self.writer = Writer(self.fh, chunk_size=chunk_bytes, compression=CompressionType.ZSTD)
-        self.writer.start(profile="", library="prc-host record")
-        self.writer.add_metadata("prc-recording", {
-            "key_expr": self.key, "prefix": prefix, "host": socket.gethostname(),
+        self.raw_msgpack = raw_msgpack
+        self.query_timeout_s = query_timeout_s
+        self.ctx = foxglove.Context()
+        options = MCAPWriteOptions(chunk_size=chunk_bytes, compression=MCAPCompression.Zstd,
+                                   profile="")
+        self.writer = foxglove.open_mcap(path, allow_overwrite=True, context=self.ctx,
+                                         writer_options=options)
+        self.writer.write_metadata("prc-recording", {
+            "key_expr": self.key.rsplit("/", 1)[0] + "/{" + ",".join(SUBSCRIBED) + "}",
+            "prefix": prefix, "host": socket.gethostname(),
             "started_unix_ns": str(time.time_ns()), "protocol": f"prc v{P.SCHEMA_VERSION}",
-            "payload": "telemetry message of docs/protocol.md, msgpack, as received"})
-        self.fh.flush()
-        self.channels: dict[str, int] = {}
-        self.devices: dict[str, C.SeqTracker] = {}
-        self.rows: dict[str, int] = {}
+            "payload": "JSON messages of host/tools/channels.py"
+                       + ("; raw telemetry batches (msgpack)" if raw_msgpack else "")})
+        self.writer.flush()
+        self.channels: dict[tuple[str, str], object] = {}
+        self.tracks: dict[str, CH.DeviceTrack] = {}
+        self.configs: dict[str, dict] = {}
+        self._config_due: dict[str, str] = {}
         self.invalid = 0
         self.messages = 0
         self._last_flush = time.monotonic()
-        self.sub = session.declare_subscriber(self.key, zenoh.handlers.RingChannel(queue))
+        self.subs = [(kind, session.declare_subscriber(C.key_for(prefix, device, kind),
+                                                       zenoh.handlers.RingChannel(queue)))
+                     for kind in SUBSCRIBED]
 
-    def _channel(self, topic: str, device: str, fields: list[str]) -> int:
-        ch = self.channels.get(topic)
+    @property
+    def devices(self) -> dict[str, C.SeqTracker]:
+        """Telemetry loss accounting of every device that sent telemetry."""
+        return {d: t.tel for d, t in self.tracks.items() if t.tel.received}
+
+    # ---- channels --------------------------------------------------------------------
+    def _channel(self, device: str, kind: str):
+        ch = self.channels.get((device, kind))
         if ch is None:
-            ch = self.writer.register_channel(topic, CHANNEL_ENCODING, 0, {
-                "device": device, "fields": ",".join(fields),
-                "log_time": "receive time, ns since the UNIX epoch",
-                "publish_time": "t_s of the batch's last row, ns (edge control time)",
-                "sequence": "telemetry seq mod 2**32"})
-            self.channels[topic] = ch
-            # Where this device's data come from: its configuration, versions, gains.
-            self.writer.add_metadata(f"prc-device-{device}",
-                                     metadata(self.session, self.prefix, device))
+            import foxglove
+
+            meta = {"device": device, "prefix": self.prefix}
+            if kind == "telemetry_msgpack":
+                ch = self.ctx._create_channel(CH.topic(device, kind),
+                                              message_encoding=RAW_ENCODING, schema=None,
+                                              metadata={**meta, "payload": "telemetry batch "
+                                                        "of docs/protocol.md, as received"})
+            else:
+                ch = foxglove.Channel(CH.topic(device, kind), schema=CH.schema(kind),
+                                      context=self.ctx, metadata=meta)
+            self.channels[(device, kind)] = ch
         return ch
 
+    def _log(self, device: str, kind: str, log_ns: int, msg: dict) -> None:
+        self._channel(device, kind).log(CH.json_bytes(msg), log_time=log_ns)
+
+    def _track(self, device: str) -> CH.DeviceTrack:
+        track = self.tracks.get(device)
+        if track is None:
+            track = self.tracks[device] = CH.DeviceTrack(device)
+            # Where this device's data come from: its configuration, versions, gains.
+            self.writer.write_metadata(f"prc-device-{device}",
+                                       metadata(self.session, self.prefix, device))
+            self._discover(track)
+        return track
+
+    def _discover(self, track: CH.DeviceTrack) -> None:
+        client = EdgeClient(self.session, track.device, self.prefix)
+        try:
+            st = client.command("status", timeout_s=self.query_timeout_s)
+        except (CommandFailed, P.ProtocolError):
+            return
+        track.status(P.encode_status(st), time.time_ns())
+        self._config_due[track.device] = "start"
+
+    def _refresh_configs(self) -> None:
+        due, self._config_due = self._config_due, {}
+        for device, reason in due.items():
+            client = EdgeClient(self.session, device, self.prefix)
+            try:
+                cfg = client.command("get_config", timeout_s=self.query_timeout_s)["config"]
+            except (CommandFailed, P.ProtocolError, KeyError):
+                continue
+            if cfg != self.configs.get(device):
+                self.configs[device] = cfg
+                self._log(device, "config", time.time_ns(),
+                          {"device": device, "reason": reason, "config": cfg})
+
+    # ---- messages --------------------------------------------------------------------
     def poll(self, limit: int = 10_000) -> int:
-        """Write every queued sample (at most ``limit``); return how many were written."""
+        """Write every queued sample (at most ``limit`` per topic); return how many."""
         n = 0
-        for _ in range(limit):
-            sample = self.sub.try_recv()
-            if sample is None:
-                break
-            self._write(sample)
-            n += 1
+        for kind, sub in self.subs:
+            for _ in range(limit):
+                sample = sub.try_recv()
+                if sample is None:
+                    break
+                self._write(kind, sample)
+                n += 1
+        if self._config_due:
+            self._refresh_configs()
         if time.monotonic() - self._last_flush >= self.flush_s:
             self.flush()
         return n
 
-    def _write(self, sample) -> None:
-        log_time = time.time_ns()
-        topic = str(sample.key_expr)
+    def _write(self, kind: str, sample) -> None:
+        recv_ns = time.time_ns()
+        key = str(sample.key_expr)
         payload = sample.payload.to_bytes()
-        device = C.device_of(topic, self.prefix, "telemetry") or topic
-        seq, fields, publish_time = 0, [], 0
+        device = C.device_of(key, self.prefix, kind) or key.replace("/", "_")
+        track = self._track(device)
+        if kind == "telemetry":
+            self.messages += 1
+            if self.raw_msgpack:
+                self._channel(device, "telemetry_msgpack").log(payload, log_time=recv_ns)
+            restarts = track.tel.restarts
         try:
-            seq, fields, rows = P.decode_telemetry(payload)
+            if kind == "telemetry":
+                for log_ns, msg in track.telemetry(payload, recv_ns):
+                    self._log(device, kind, log_ns, msg)
+                if track.tel.restarts != restarts:
+                    self._config_due[device] = "edge restarted"
+                return
+            log_ns, msg = getattr(track, {"events": "event"}.get(kind, kind))(payload, recv_ns)
         except P.ProtocolError:
-            self.invalid += 1  # kept in the file all the same: it is what arrived
-        else:
-            self.devices.setdefault(device, C.SeqTracker()).add(seq)
-            self.rows[device] = self.rows.get(device, 0) + rows.shape[0]
-            if rows.shape[0] and "t_s" in fields:
-                t = float(rows[-1, fields.index("t_s")])
-                publish_time = int(t * 1e9) if 0.0 <= t < 1.8e10 else 0
-        ch = self._channel(topic, device, fields)
-        self.writer.add_message(ch, log_time=log_time, data=payload,
-                                publish_time=publish_time, sequence=seq & 0xFFFFFFFF)
-        self.messages += 1
+            self.invalid += 1
+            return
+        self._log(device, kind, log_ns, msg)
+        if kind == "events" and msg["kind"] == "command" and msg.get("ok") \
+                and msg.get("cmd") in CONFIG_COMMANDS:
+            self._config_due[device] = str(msg["cmd"])
 
     def flush(self) -> None:
         """Close the chunk in progress and hand everything to the OS."""
@@ -144,27 +228,30 @@ class TelemetryRecorder:
         self._last_flush = time.monotonic()
 
     def summary(self) -> dict:
-        return {dev: {"batches": t.received, "rows": self.rows.get(dev, 0), "lost": t.lost,
-                      "restarts": t.restarts, "first_seq": t.first, "last_seq": t.last}
-                for dev, t in sorted(self.devices.items())}
+        return {dev: {"batches": t.tel.received, "rows": t.rows, "lost": t.tel.lost,
+                      "restarts": t.tel.restarts, "first_seq": t.tel.first,
+                      "last_seq": t.tel.last, "events": t.events.received,
+                      "events_lost": t.events.lost}
+                for dev, t in sorted(self.tracks.items())}
 
     def close(self) -> None:
         """Drain, write the summary metadata, finish the file (index and footer)."""
         self.poll()
-        self.sub.undeclare()
+        for _kind, sub in self.subs:
+            sub.undeclare()
         meta = {"messages": str(self.messages), "invalid": str(self.invalid),
                 "ended_unix_ns": str(time.time_ns())}
         for dev, s in self.summary().items():
             meta[dev] = ",".join(f"{k}={v}" for k, v in s.items())
-        self.writer.add_metadata("prc-recording-summary", meta)
-        self.writer.finish()
-        self.fh.close()
+        self.writer.write_metadata("prc-recording-summary", meta)
+        self.writer.close()
 
     def report_line(self, elapsed_s: float) -> str:
-        lost = sum(t.lost for t in self.devices.values())
-        lossy = [f"{d}:{t.lost}" for d, t in sorted(self.devices.items()) if t.lost]
-        text = (f"record: {elapsed_s:6.1f} s, {len(self.devices)} devices, {self.messages} "
-                f"batches, {sum(self.rows.values())} rows, lost {lost}")
+        devices = self.devices
+        lost = sum(t.lost for t in devices.values())
+        lossy = [f"{d}:{t.lost}" for d, t in sorted(devices.items()) if t.lost]
+        text = (f"record: {elapsed_s:6.1f} s, {len(devices)} devices, {self.messages} "
+                f"batches, {sum(t.rows for t in self.tracks.values())} rows, lost {lost}")
         if lossy:
             text += " (" + " ".join(lossy[:8]) + (" ..." if len(lossy) > 8 else "") + ")"
         if self.invalid:
@@ -188,13 +275,14 @@ class TelemetryRecorder:
 
 
 def summary_table(summary: dict) -> str:
-    header = ["DEVICE", "BATCHES", "ROWS", "LOST", "LOSS_%", "RESTARTS", "FIRST_SEQ", "LAST_SEQ"]
+    header = ["DEVICE", "BATCHES", "ROWS", "LOST", "LOSS_%", "RESTARTS", "FIRST_SEQ", "LAST_SEQ",
+              "EVENTS", "EVENTS_LOST"]
     rows = []
     for dev, s in summary.items():
         total = s["batches"] + s["lost"]
         rows.append([dev, s["batches"], s["rows"], s["lost"],
                      f"{100.0 * s['lost'] / total if total else 0.0:.2f}", s["restarts"],
-                     s["first_seq"], s["last_seq"]])
+                     s["first_seq"], s["last_seq"], s["events"], s["events_lost"]])
     return C.table(header, rows)
 
 
@@ -208,7 +296,8 @@ def run(args: argparse.Namespace) -> int:
     stop = C.StopFlag()
     try:
         try:
-            rec = TelemetryRecorder(session, args.out, prefix, args.device, flush_s=args.flush)
+            rec = TelemetryRecorder(session, args.out, prefix, args.device, flush_s=args.flush,
+                                    raw_msgpack=args.raw_msgpack)
         except OSError as exc:
             raise SystemExit(f"prc-host record: {args.out}: {exc.strerror}") from None
         print(f"record: {rec.key} -> {args.out}" + (f" for {args.seconds:g} s" if args.seconds
@@ -230,7 +319,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("record", help="record telemetry into an MCAP file",
+    p = sub.add_parser("record", help="record every device into an MCAP file for Foxglove",
                        **C.parser_kwargs(DESCRIPTION, EXAMPLES))
     p.add_argument("--out", required=True, metavar="FILE.mcap", help="output file")
     p.add_argument("--device", metavar="D", default="all",
@@ -238,7 +327,9 @@ def add_parser(sub) -> None:
     p.add_argument("--seconds", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--flush", type=float, default=0.5, metavar="S",
                    help="close a chunk and flush at least every S seconds (default 0.5)")
+    p.add_argument("--raw-msgpack", action="store_true",
+                   help="also store every telemetry batch byte for byte (msgpack, no schema)")
     p.add_argument("--report", type=float, default=5.0, metavar="S",
                    help="print progress and loss every S seconds (0: never; default 5)")
     C.add_zenoh_args(p)
-    p.set_defaults(func=run, needs=("mcap",))
+    p.set_defaults(func=run, needs=("foxglove",))
