@@ -161,12 +161,14 @@ def format_table(result: dict) -> str:
     """Our RMSE (mean +- std over seeds) beside the paper's Table I."""
     methods = list(next(iter(result["references"].values())))
     head = f"{'reference':<12}" + "".join(f"{m:>17}" for m in methods)
-    lines = [f"Experiment in simulation (Section 5): {result['seeds']} seeds x "
-             f"{result['steps']} steps, RMSE of the measured angle after {SKIP_S:g} s (deg)",
+    seeds = int(result["seeds"])
+    what = f"mean +- std over {seeds} seeds" if seeds > 1 else "one seed"
+    lines = [f"Experiment in simulation (Section 5): {what}, {result['steps']} steps, RMSE "
+             f"of the measured angle after {SKIP_S:g} s (deg)",
              head + "   | paper Table I: pd / linear / prc"]
     for r, per in result["references"].items():
-        cells = "".join(f"{per[m]['rmse_mean']:>9.3f} +-{per[m]['rmse_std']:<6.3f}"
-                        for m in methods)
+        cells = "".join((f"{per[m]['rmse_mean']:>9.3f} +-{per[m]['rmse_std']:<6.3f}"
+                         if seeds > 1 else f"{per[m]['rmse_mean']:>17.3f}") for m in methods)
         t = REFERENCES[r].table_i
         lines.append(f"{r:<12}{cells}   | {t['pd']:g} / {t['linear']:g} / {t['prc']:g}")
     if "prc_vs_linear_reduction" in result:

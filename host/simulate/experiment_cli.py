@@ -115,15 +115,24 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Where the paper zooms into the errors: its 0.5 Hz figure, in the steady phase (s).
+ZOOM_S = {"sine_0.5hz": (4.0, 8.0)}  # seconds before the end of the run
+
+
 def write_figures(result: dict, out: Path, prefix: str) -> None:
-    """One PNG and one CSV per reference: mean +- std over seeds of the measured angle."""
-    from prc_control.host.report.plots import band_figure, write_traces_csv
+    """One PNG and one CSV per reference: a panel per method and one of the errors
+    (``host/report/paper_figures.py``), the RMSE window marked."""
+    from prc_control.host.report.paper_figures import method_panels_figure
+    from prc_control.host.report.plots import write_traces_csv
 
     for name, traces in result["traces"].items():
         ref = result["reference_arrays"][name]
         t_s = np.arange(ref.shape[0]) * ex.PERIOD_S
-        title = (f"{ex.REFERENCES[name].label}: measured angle, mean +- std over "
-                 f"{result['seeds']} seeds")
-        band_figure(out / f"{prefix}_{name}.png", title, t_s, ref, traces, "Time (s)",
-                    "Angle (deg)", "Error (deg)")
+        end_s = float(t_s[-1]) if t_s.size else 0.0
+        zoom = ZOOM_S.get(name)
+        method_panels_figure(
+            out / f"{prefix}_{name}.png", f"{ex.REFERENCES[name].label}: measured angle",
+            t_s, ref, traces, int(result["seeds"]), "Time (s)", "Angle (deg)", "Error (deg)",
+            rmse_from=ex.SKIP_S, rmse=result["references"][name],
+            zoom=(end_s - zoom[1], end_s - zoom[0]) if zoom else None)
         write_traces_csv(out / f"{prefix}_{name}.csv", "time_s", t_s, ref, traces)

@@ -148,7 +148,8 @@ def run_study(cases: list[str], methods: list[str], seeds: int,
 
 def format_table(result: dict) -> str:
     """The study as a text table: RMSE mean +- std and median over seeds."""
-    lines = [f"Paper simulation study (Section 4): {result['seeds']} seeds x "
+    seeds = int(result["seeds"])
+    lines = [f"Paper simulation study (Section 4): {seeds} seed{'s' if seeds > 1 else ''} x "
              f"{result['steps']} steps, RMSE of the noise-free output",
              f"{'case':<20}{'method':<8}{'RMSE all (mean+-std)':>24}{'median':>9}"
              f"{'RMSE k>=2000 (mean+-std)':>28}{'median':>9}{'|e|>20':>8}"]

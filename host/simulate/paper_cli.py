@@ -75,15 +75,20 @@ def run(args: argparse.Namespace) -> int:
 
 
 def write_figures(result: dict, out: Path) -> None:
-    from prc_control.host.report.plots import band_figure, write_traces_csv
+    """One PNG (a panel per method, then the errors; the window k >= 2000 of the second
+    RMSE marked) and one CSV per case."""
+    from prc_control.host.report.paper_figures import method_panels_figure
+    from prc_control.host.report.plots import write_traces_csv
 
     for case, traces in result["traces"].items():
         ref = result["references"][case]
         k = np.arange(ref.shape[0])
         c = paper.CASES[case]
-        title = (f"{c.figure} ({case}): mean +- std over {result['seeds']} seeds, "
-                 f"K_P={c.kp:g}, K_D={c.kd:g}")
-        band_figure(out / f"paper_{case}.png", title, k / 1000.0, ref, traces,
-                    "Step/1000 (-)", "Output (-)", "Error (-)")
+        rmse = {m: {"rmse_mean": r["after_2000"]["mean"], "rmse_std": r["after_2000"]["std"]}
+                for m, r in result["cases"][case].items()}
+        method_panels_figure(out / f"paper_{case}.png",
+                             f"{c.figure} ({case}), K_P={c.kp:g}, K_D={c.kd:g}",
+                             k / 1000.0, ref, traces, int(result["seeds"]), "Step/1000 (-)",
+                             "Output (-)", "Error (-)", rmse_from=paper.AFTER_STEP / 1000.0,
+                             rmse=rmse, unit="(k >= 2000)")
         write_traces_csv(out / f"paper_{case}.csv", "step", k, ref, traces)
-

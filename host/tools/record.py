@@ -25,9 +25,8 @@ import sys
 import time
 
 from prc_control.host.net import common as C
-from prc_control.host.net.client import CommandFailed, EdgeClient
 from prc_control.host.net.provenance import metadata
-from prc_control.host.tools import channels as CH
+from prc_control.host.tools.relay import SUBSCRIBED, DeviceRelay
 from prc_control.shared import protocol as P
 
 DESCRIPTION = """\
@@ -52,14 +51,8 @@ EXAMPLES = """\
   prc-host export run1.mcap --csv run1.csv --npz run1.npz
 """
 
-RAW_ENCODING = "msgpack"
-SUBSCRIBED = ("telemetry", "status", "events", "annotation")
-#: Commands after which the recorder asks the edge for its configuration again.
-CONFIG_COMMANDS = ("set_config", "set_gains", "set_method")
-
-
-class TelemetryRecorder:
-    """Subscribe to every device topic and append JSON messages to an MCAP file.
+class TelemetryRecorder(DeviceRelay):
+    """Relay every device topic into an MCAP file (``DeviceRelay`` with an MCAP sink).
 
     Parameters
     ----------
@@ -88,20 +81,16 @@ class TelemetryRecorder:
                  chunk_bytes: int = 256 * 1024, queue: int = 65536,
                  raw_msgpack: bool = False, query_timeout_s: float = 2.0) -> None:
         import foxglove
-        import zenoh
         from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
-        self.prefix = prefix
-        self.session = session
-        self.key = C.key_for(prefix, device, "telemetry")
-        self.flush_s = flush_s
-        self.raw_msgpack = raw_msgpack
-        self.query_timeout_s = query_timeout_s
-        self.ctx = foxglove.Context()
+        ctx = foxglove.Context()
         options = MCAPWriteOptions(chunk_size=chunk_bytes, compression=MCAPCompression.Zstd,
                                    profile="")
-        self.writer = foxglove.open_mcap(path, allow_overwrite=True, context=self.ctx,
+        self.writer = foxglove.open_mcap(path, allow_overwrite=True, context=ctx,
                                          writer_options=options)
+        self.flush_s = flush_s
+        self._last_flush = time.monotonic()
+        super().__init__(session, ctx, prefix, device, queue, raw_msgpack, query_timeout_s)
         self.writer.write_metadata("prc-recording", {
             "key_expr": self.key.rsplit("/", 1)[0] + "/{" + ",".join(SUBSCRIBED) + "}",
             "prefix": prefix, "host": socket.gethostname(),
@@ -109,136 +98,25 @@ class TelemetryRecorder:
             "payload": "JSON messages of host/tools/channels.py"
                        + ("; raw telemetry batches (msgpack)" if raw_msgpack else "")})
         self.writer.flush()
-        self.channels: dict[tuple[str, str], object] = {}
-        self.tracks: dict[str, CH.DeviceTrack] = {}
-        self.configs: dict[str, dict] = {}
-        self._config_due: dict[str, str] = {}
-        self.invalid = 0
-        self.messages = 0
-        self._last_flush = time.monotonic()
-        self.subs = [(kind, session.declare_subscriber(C.key_for(prefix, device, kind),
-                                                       zenoh.handlers.RingChannel(queue)))
-                     for kind in SUBSCRIBED]
 
-    @property
-    def devices(self) -> dict[str, C.SeqTracker]:
-        """Telemetry loss accounting of every device that sent telemetry."""
-        return {d: t.tel for d, t in self.tracks.items() if t.tel.received}
+    def _new_device(self, device: str) -> None:
+        # Where this device's data come from: its configuration, versions, gains.
+        self.writer.write_metadata(f"prc-device-{device}",
+                                   metadata(self.session, self.prefix, device))
 
-    # ---- channels --------------------------------------------------------------------
-    def _channel(self, device: str, kind: str):
-        ch = self.channels.get((device, kind))
-        if ch is None:
-            import foxglove
-
-            meta = {"device": device, "prefix": self.prefix}
-            if kind == "telemetry_msgpack":
-                ch = self.ctx._create_channel(CH.topic(device, kind),
-                                              message_encoding=RAW_ENCODING, schema=None,
-                                              metadata={**meta, "payload": "telemetry batch "
-                                                        "of docs/protocol.md, as received"})
-            else:
-                ch = foxglove.Channel(CH.topic(device, kind), schema=CH.schema(kind),
-                                      context=self.ctx, metadata=meta)
-            self.channels[(device, kind)] = ch
-        return ch
-
-    def _log(self, device: str, kind: str, log_ns: int, msg: dict) -> None:
-        self._channel(device, kind).log(CH.json_bytes(msg), log_time=log_ns)
-
-    def _track(self, device: str) -> CH.DeviceTrack:
-        track = self.tracks.get(device)
-        if track is None:
-            track = self.tracks[device] = CH.DeviceTrack(device)
-            # Where this device's data come from: its configuration, versions, gains.
-            self.writer.write_metadata(f"prc-device-{device}",
-                                       metadata(self.session, self.prefix, device))
-            self._discover(track)
-        return track
-
-    def _discover(self, track: CH.DeviceTrack) -> None:
-        client = EdgeClient(self.session, track.device, self.prefix)
-        try:
-            st = client.command("status", timeout_s=self.query_timeout_s)
-        except (CommandFailed, P.ProtocolError):
-            return
-        track.status(P.encode_status(st), time.time_ns())
-        self._config_due[track.device] = "start"
-
-    def _refresh_configs(self) -> None:
-        due, self._config_due = self._config_due, {}
-        for device, reason in due.items():
-            client = EdgeClient(self.session, device, self.prefix)
-            try:
-                cfg = client.command("get_config", timeout_s=self.query_timeout_s)["config"]
-            except (CommandFailed, P.ProtocolError, KeyError):
-                continue
-            if cfg != self.configs.get(device):
-                self.configs[device] = cfg
-                self._log(device, "config", time.time_ns(),
-                          {"device": device, "reason": reason, "config": cfg})
-
-    # ---- messages --------------------------------------------------------------------
-    def poll(self, limit: int = 10_000) -> int:
-        """Write every queued sample (at most ``limit`` per topic); return how many."""
-        n = 0
-        for kind, sub in self.subs:
-            for _ in range(limit):
-                sample = sub.try_recv()
-                if sample is None:
-                    break
-                self._write(kind, sample)
-                n += 1
-        if self._config_due:
-            self._refresh_configs()
+    def _after_poll(self) -> None:
         if time.monotonic() - self._last_flush >= self.flush_s:
             self.flush()
-        return n
-
-    def _write(self, kind: str, sample) -> None:
-        recv_ns = time.time_ns()
-        key = str(sample.key_expr)
-        payload = sample.payload.to_bytes()
-        device = C.device_of(key, self.prefix, kind) or key.replace("/", "_")
-        track = self._track(device)
-        if kind == "telemetry":
-            self.messages += 1
-            if self.raw_msgpack:
-                self._channel(device, "telemetry_msgpack").log(payload, log_time=recv_ns)
-            restarts = track.tel.restarts
-        try:
-            if kind == "telemetry":
-                for log_ns, msg in track.telemetry(payload, recv_ns):
-                    self._log(device, kind, log_ns, msg)
-                if track.tel.restarts != restarts:
-                    self._config_due[device] = "edge restarted"
-                return
-            log_ns, msg = getattr(track, {"events": "event"}.get(kind, kind))(payload, recv_ns)
-        except P.ProtocolError:
-            self.invalid += 1
-            return
-        self._log(device, kind, log_ns, msg)
-        if kind == "events" and msg["kind"] == "command" and msg.get("ok") \
-                and msg.get("cmd") in CONFIG_COMMANDS:
-            self._config_due[device] = str(msg["cmd"])
 
     def flush(self) -> None:
         """Close the chunk in progress and hand everything to the OS."""
         self.writer.flush()
         self._last_flush = time.monotonic()
 
-    def summary(self) -> dict:
-        return {dev: {"batches": t.tel.received, "rows": t.rows, "lost": t.tel.lost,
-                      "restarts": t.tel.restarts, "first_seq": t.tel.first,
-                      "last_seq": t.tel.last, "events": t.events.received,
-                      "events_lost": t.events.lost}
-                for dev, t in sorted(self.tracks.items())}
-
     def close(self) -> None:
         """Drain, write the summary metadata, finish the file (index and footer)."""
         self.poll()
-        for _kind, sub in self.subs:
-            sub.undeclare()
+        self.undeclare()
         meta = {"messages": str(self.messages), "invalid": str(self.invalid),
                 "ended_unix_ns": str(time.time_ns())}
         for dev, s in self.summary().items():
