@@ -38,9 +38,9 @@ Host-side tools of the online-learning reservoir-computing controller
   demo              the main job: a simulated edge + the experiment over zenoh
   bench latency     reference-to-effect latency over zenoh on loopback
   devices           live devices (liveliness) and their state
-  record            record telemetry into a crash-safe MCAP file
-  export            an MCAP recording to CSV and NumPy .npz
-  monitor           live terminal view of every device (--once: one snapshot)
+  record            record every device into a crash-safe MCAP file for Foxglove
+  export            a recording (MCAP, .tel) to CSV and NumPy .npz
+  foxglove          every device live in Foxglove, with its commands and gains
   router            a zenoh router for a fleet of edges and host tools
   certs             throwaway CA and certificates for a secured (TLS + ACL) deployment
   fake-edges        simulated edges publishing telemetry (for trying the tools)

@@ -66,7 +66,7 @@ def prc_host(*args: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
                           timeout=timeout, cwd=ROOT)
 
 
-@pytest.mark.parametrize("command", [["devices"], ["record"], ["export"], ["monitor"],
+@pytest.mark.parametrize("command", [["devices"], ["record"], ["export"], ["foxglove"],
                                      ["router"], ["fake-edges"], ["bench", "recorder"]])
 def test_every_tool_has_a_teaching_help(command, capsys):
     with pytest.raises(SystemExit) as exc:
@@ -106,20 +106,10 @@ def test_devices_says_so_when_nothing_is_alive():
     assert proc.returncode == 1 and "no live device under prc/*/alive" in proc.stdout
 
 
-def test_monitor_once_prints_one_snapshot():
-    with fake_edges(2) as ep:
-        proc = prc_host("monitor", "--once", "--wait", "1.5", "--connect", ep)
-    assert proc.returncode == 0, proc.stderr
-    assert "\x1b[" not in proc.stdout  # plain text
-    lines = proc.stdout.strip().splitlines()
-    header = lines[0].split()
-    assert header[:3] == ["DEVICE", "STATE", "FAULT"]
-    rows = {ln.split()[0]: dict(zip(header, ln.split(), strict=False)) for ln in lines[1:]}
-    assert set(rows) == {"fake-00", "fake-01"}
-    for r in rows.values():
-        assert r["STATE"] == "RUNNING" and r["LOST"] == "0"
-        assert 120 <= float(r["TEL_HZ"]) <= 280  # 200 rows/s per device
-        assert abs(float(r["REF_DEG"]) - float(r["ANGLE_DEG"]) - float(r["ERR_DEG"])) < 0.02
+def test_the_retired_monitor_says_where_its_users_go():
+    proc = prc_host("monitor", "--once")
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert "prc-host monitor was retired: `prc-host foxglove`" in proc.stderr
 
 
 def _read_mcap(path: Path):

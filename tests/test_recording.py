@@ -227,3 +227,24 @@ def test_export_of_an_edge_tel_file(tmp_path):
     bad.write_bytes(b"hello world")
     proc = run_cli("prc-host", "export", str(bad), "--csv", str(out), check=False)
     assert proc.returncode != 0 and "bad.bin: not readable: neither an MCAP" in proc.stderr
+
+
+def test_the_foxglove_layout_plots_fields_the_channels_have():
+    from prc_control.host.tools.channels import KINDS, schema
+
+    layout = json.loads((ROOT / "deploy" / "foxglove" / "prc-layout.json").read_text())
+    protocol = (ROOT / "docs" / "protocol.md").read_text()
+    paths = [p["value"] for c in layout["configById"].values() for p in c.get("paths", [])]
+    topics = [c["topicPath"] for c in layout["configById"].values() if "topicPath" in c]
+    assert sorted(topics) == ["/edge-1/events", "/edge-1/status"]
+    assert len(paths) >= 12
+    for path in paths:
+        topic, _, name = path.partition(".")
+        _, device, kind = topic.split("/")
+        assert device == "edge-1" and kind in KINDS, path
+        if kind == "telemetry":
+            assert name in schema(kind)["properties"], path
+        elif kind == "status":
+            assert f"| `{name}` |" in protocol, path  # a status field of docs/protocol.md 6
+    panels = json.dumps(layout["layout"])
+    assert all(key in panels for key in layout["configById"])

@@ -1,4 +1,4 @@
-"""Network tools of ``prc-host``: devices, record, export, monitor, router, fake edges.
+"""Network tools of ``prc-host``: devices, record, foxglove, router, fake edges.
 
 Each module has ``add_parser(sub)`` that registers its sub-command(s) with the
 ``prc-host`` parser (``host/cli.py``). They talk to edges only through zenoh, with the

@@ -5,7 +5,7 @@ publishes a telemetry batch of ``--batch`` rows every ``batch / rate`` seconds o
 ``<prefix>/<device>/telemetry`` (congestion control DROP, like the edge), a status every
 0.2 s, holds ``<prefix>/<device>/alive`` and answers the ``status`` command. The rows are
 synthetic (a sine reference, an angle that lags it) but have the edge's fields, so
-``record``, ``monitor``, ``devices`` and ``export`` can be exercised, and benchmarked,
+``record``, ``foxglove``, ``devices`` and ``export`` can be exercised, and benchmarked,
 without numba or a plant. Run as ``prc-host fake-edges`` or ``python -m
 host.tools.fake_edges``; on exit it prints one JSON line with what it published.
 """
@@ -29,7 +29,7 @@ DESCRIPTION = """\
 Start N simulated edges in one process: telemetry batches in the edge's real format
 (every telemetry field, --batch rows per message, --rate rows per second per device), status
 every 0.2 s, liveliness tokens, and answers to the 'status' command. For trying and
-benchmarking host tools (record, monitor, devices) without a real edge.
+benchmarking host tools (record, foxglove, devices) without a real edge.
 
 With --wait-go it waits for a line 'go' on standard input (and for a subscriber on every
 telemetry key, at most 5 s) before publishing. On exit (--seconds elapsed, SIGINT or
@@ -40,7 +40,7 @@ EXAMPLES = """\
   prc-host fake-edges --devices 3 --listen tcp/127.0.0.1:7447      # until Ctrl-C
   prc-host fake-edges --devices 16 --rate 200 --batch 10 --seconds 30
   # in another terminal:
-  prc-host devices && prc-host monitor
+  prc-host devices && prc-host foxglove
 """
 
 
