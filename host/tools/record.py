@@ -1,16 +1,20 @@
-"""``prc-host record``: telemetry of one or every device into a crash-safe MCAP file.
+"""``prc-host record``: every device's telemetry, status, events and configuration into an
+MCAP file that Foxglove, Lichtblick and PlotJuggler open.
 
-The payloads are stored exactly as they arrived (msgpack, ``docs/protocol.md``), one
-schema-less MCAP channel per device topic with message encoding ``msgpack``. Message
-``log_time`` is the receive time (ns since the UNIX epoch), ``publish_time`` the ``t_s``
-of the batch's last row (the edge's control time, ns since the edge started), ``sequence``
-the batch's ``seq`` (mod 2**32). Chunks are closed and flushed to the OS at least every
-``--flush`` seconds, so a recorder killed with SIGKILL leaves a file that any MCAP reader
-reads up to the last whole chunk (``prc-host export`` does).
+Each device gets the JSON channels of ``host/tools/channels.py`` (each with a JSON Schema):
+one telemetry message per control cycle, status, events (state changes, faults, commands
+and their results, rejections), the configuration at start and after every change, and
+run annotations. ``--raw-msgpack`` also keeps every telemetry batch byte for byte
+(channel ``/<device>/telemetry_msgpack``, message encoding ``msgpack``, no schema) for
+archiving. The file is written by the Foxglove SDK's MCAP writer; chunks are closed and
+flushed at least every ``--flush`` seconds, so a recorder killed with SIGKILL leaves a
+file that any MCAP reader reads up to the last whole chunk (``prc-host export`` does).
 
-Subscribers deliver into a zenoh ``RingChannel`` drained by the main thread: no Python
+Subscribers deliver into zenoh ``RingChannel``s drained by the main thread: no Python
 callback thread, and a stalled recorder drops the oldest samples (counted as loss from
-``seq`` gaps) rather than blocking the network for every other subscriber.
+``seq`` gaps) rather than blocking the network for every other subscriber. The
+configuration is asked of the edge (``get_config``) when a device is first seen, after a
+command that changes it, and after the edge restarts.
 """
 
 from __future__ import annotations
@@ -22,29 +26,33 @@ import time
 
 from prc_control.host.net import common as C
 from prc_control.host.net.provenance import metadata
+from prc_control.host.tools.relay import SUBSCRIBED, DeviceRelay
 from prc_control.shared import protocol as P
 
 DESCRIPTION = """\
-Record telemetry into an MCAP file: every batch of <prefix>/*/telemetry (or of one
-device), stored byte for byte as msgpack, one channel per device topic. Lost batches are
-counted per device from gaps in 'seq' and printed every --report seconds and at the end;
-the end-of-file metadata record 'prc-recording-summary' keeps them too. Stops after
---seconds, or on Ctrl-C / SIGTERM (the file is then finished with its summary and index).
-A killed recorder leaves a file readable up to the last chunk (at most --flush seconds
-are lost). Convert with `prc-host export FILE.mcap --csv OUT.csv`."""
+Record every device (or one) into an MCAP file for Foxglove, Lichtblick or PlotJuggler:
+per device the JSON channels /<device>/telemetry (one message per control cycle, every
+column named with its unit, state and fault by name, the method and run of the cycle),
+/<device>/status, /<device>/events (state changes, faults with cause and cycle, commands
+with their result, rejections), /<device>/config (at start and after every change) and
+/<device>/annotation (runs), each with a JSON Schema. --raw-msgpack also keeps every
+telemetry batch byte for byte. Lost batches and events are counted per device from gaps
+in 'seq' and printed every --report seconds and at the end; the end-of-file metadata
+record 'prc-recording-summary' keeps them too. Stops after --seconds, or on Ctrl-C /
+SIGTERM (the file is then finished with its summary and index). A killed recorder leaves
+a file readable up to the last chunk (at most --flush seconds are lost). Convert with
+`prc-host export FILE.mcap --csv OUT.csv`."""
 
 EXAMPLES = """\
   prc-host record --out run1.mcap                          # every device, until Ctrl-C
   prc-host record --out run1.mcap --device edge-1 --seconds 60
+  prc-host record --out run1.mcap --raw-msgpack            # also the batches as received
   prc-host record --out fleet.mcap --zenoh-config deploy/zenoh/host-client.json5
   prc-host export run1.mcap --csv run1.csv --npz run1.npz
 """
 
-CHANNEL_ENCODING = "msgpack"
-
-
-class TelemetryRecorder:
-    """Subscribe to telemetry and append every sample to an MCAP file.
+class TelemetryRecorder(DeviceRelay):
+    """Relay every device topic into an MCAP file (``DeviceRelay`` with an MCAP sink).
 
     Parameters
     ----------
@@ -55,116 +63,73 @@ class TelemetryRecorder:
     prefix : str
         Key prefix.
     device : str or None
-        One device, or None / ``"all"`` for ``<prefix>/*/telemetry``.
+        One device, or None / ``"all"`` for every device.
     flush_s : float
         Close the current chunk and flush the file at least this often.
     chunk_bytes : int
         Close a chunk once it holds this many (uncompressed) bytes.
     queue : int
-        Capacity of the zenoh ring channel (samples).
+        Capacity of each zenoh ring channel (samples).
+    raw_msgpack : bool
+        Also store every telemetry batch as received.
+    query_timeout_s : float
+        Timeout of the recorder's ``status`` and ``get_config`` queries.
     """
 
     def __init__(self, session, path: str, prefix: str = P.DEFAULT_PREFIX,
                  device: str | None = None, flush_s: float = 0.5,
-                 chunk_bytes: int = 256 * 1024, queue: int = 65536) -> None:
-        import zenoh
-        from mcap.writer import CompressionType, Writer
+                 chunk_bytes: int = 256 * 1024, queue: int = 65536,
+                 raw_msgpack: bool = False, query_timeout_s: float = 2.0) -> None:
+        import foxglove
+        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
-        self.prefix = prefix
-        self.session = session
-        self.key = C.key_for(prefix, device, "telemetry")
+        ctx = foxglove.Context()
+        options = MCAPWriteOptions(chunk_size=chunk_bytes, compression=MCAPCompression.Zstd,
+                                   profile="")
+        self.writer = foxglove.open_mcap(path, allow_overwrite=True, context=ctx,
+                                         writer_options=options)
         self.flush_s = flush_s
-        self.fh = open(path, "wb")  # noqa: SIM115 - closed in close()
-        self.writer = Writer(self.fh, chunk_size=chunk_bytes, compression=CompressionType.ZSTD)
-        self.writer.start(profile="", library="prc-host record")
-        self.writer.add_metadata("prc-recording", {
-            "key_expr": self.key, "prefix": prefix, "host": socket.gethostname(),
-            "started_unix_ns": str(time.time_ns()), "protocol": f"prc v{P.SCHEMA_VERSION}",
-            "payload": "telemetry message of docs/protocol.md, msgpack, as received"})
-        self.fh.flush()
-        self.channels: dict[str, int] = {}
-        self.devices: dict[str, C.SeqTracker] = {}
-        self.rows: dict[str, int] = {}
-        self.invalid = 0
-        self.messages = 0
         self._last_flush = time.monotonic()
-        self.sub = session.declare_subscriber(self.key, zenoh.handlers.RingChannel(queue))
+        super().__init__(session, ctx, prefix, device, queue, raw_msgpack, query_timeout_s)
+        self.writer.write_metadata("prc-recording", {
+            "key_expr": self.key.rsplit("/", 1)[0] + "/{" + ",".join(SUBSCRIBED) + "}",
+            "prefix": prefix, "host": socket.gethostname(),
+            "started_unix_ns": str(time.time_ns()), "protocol": f"prc v{P.SCHEMA_VERSION}",
+            "payload": "JSON messages of host/tools/channels.py"
+                       + ("; raw telemetry batches (msgpack)" if raw_msgpack else "")})
+        self.writer.flush()
 
-    def _channel(self, topic: str, device: str, fields: list[str]) -> int:
-        ch = self.channels.get(topic)
-        if ch is None:
-            ch = self.writer.register_channel(topic, CHANNEL_ENCODING, 0, {
-                "device": device, "fields": ",".join(fields),
-                "log_time": "receive time, ns since the UNIX epoch",
-                "publish_time": "t_s of the batch's last row, ns (edge control time)",
-                "sequence": "telemetry seq mod 2**32"})
-            self.channels[topic] = ch
-            # Where this device's data come from: its configuration, versions, gains.
-            self.writer.add_metadata(f"prc-device-{device}",
-                                     metadata(self.session, self.prefix, device))
-        return ch
+    def _new_device(self, device: str) -> None:
+        # Where this device's data come from: its configuration, versions, gains.
+        self.writer.write_metadata(f"prc-device-{device}",
+                                   metadata(self.session, self.prefix, device))
 
-    def poll(self, limit: int = 10_000) -> int:
-        """Write every queued sample (at most ``limit``); return how many were written."""
-        n = 0
-        for _ in range(limit):
-            sample = self.sub.try_recv()
-            if sample is None:
-                break
-            self._write(sample)
-            n += 1
+    def _after_poll(self) -> None:
         if time.monotonic() - self._last_flush >= self.flush_s:
             self.flush()
-        return n
-
-    def _write(self, sample) -> None:
-        log_time = time.time_ns()
-        topic = str(sample.key_expr)
-        payload = sample.payload.to_bytes()
-        device = C.device_of(topic, self.prefix, "telemetry") or topic
-        seq, fields, publish_time = 0, [], 0
-        try:
-            seq, fields, rows = P.decode_telemetry(payload)
-        except P.ProtocolError:
-            self.invalid += 1  # kept in the file all the same: it is what arrived
-        else:
-            self.devices.setdefault(device, C.SeqTracker()).add(seq)
-            self.rows[device] = self.rows.get(device, 0) + rows.shape[0]
-            if rows.shape[0] and "t_s" in fields:
-                t = float(rows[-1, fields.index("t_s")])
-                publish_time = int(t * 1e9) if 0.0 <= t < 1.8e10 else 0
-        ch = self._channel(topic, device, fields)
-        self.writer.add_message(ch, log_time=log_time, data=payload,
-                                publish_time=publish_time, sequence=seq & 0xFFFFFFFF)
-        self.messages += 1
 
     def flush(self) -> None:
         """Close the chunk in progress and hand everything to the OS."""
         self.writer.flush()
         self._last_flush = time.monotonic()
 
-    def summary(self) -> dict:
-        return {dev: {"batches": t.received, "rows": self.rows.get(dev, 0), "lost": t.lost,
-                      "restarts": t.restarts, "first_seq": t.first, "last_seq": t.last}
-                for dev, t in sorted(self.devices.items())}
-
     def close(self) -> None:
         """Drain, write the summary metadata, finish the file (index and footer)."""
         self.poll()
-        self.sub.undeclare()
+        self.undeclare()
         meta = {"messages": str(self.messages), "invalid": str(self.invalid),
                 "ended_unix_ns": str(time.time_ns())}
         for dev, s in self.summary().items():
             meta[dev] = ",".join(f"{k}={v}" for k, v in s.items())
-        self.writer.add_metadata("prc-recording-summary", meta)
-        self.writer.finish()
-        self.fh.close()
+        self.writer.write_metadata("prc-recording-summary", meta)
+        self.writer.close()
 
     def report_line(self, elapsed_s: float) -> str:
-        lost = sum(t.lost for t in self.devices.values())
-        lossy = [f"{d}:{t.lost}" for d, t in sorted(self.devices.items()) if t.lost]
-        text = (f"record: {elapsed_s:6.1f} s, {len(self.devices)} devices, {self.messages} "
-                f"batches, {sum(self.rows.values())} rows, lost {lost}")
+        devices = self.devices
+        lost = sum(t.lost for t in devices.values())
+        lossy = [f"{d}:{t.lost}" for d, t in sorted(devices.items()) if t.lost]
+        text = (f"record: {elapsed_s:6.1f} s, {len(devices)} devices, {self.messages} "
+                f"batches, {sum(t.rows for t in self.tracks.values())} rows, lost {lost}")
         if lossy:
             text += " (" + " ".join(lossy[:8]) + (" ..." if len(lossy) > 8 else "") + ")"
         if self.invalid:
@@ -188,13 +153,14 @@ class TelemetryRecorder:
 
 
 def summary_table(summary: dict) -> str:
-    header = ["DEVICE", "BATCHES", "ROWS", "LOST", "LOSS_%", "RESTARTS", "FIRST_SEQ", "LAST_SEQ"]
+    header = ["DEVICE", "BATCHES", "ROWS", "LOST", "LOSS_%", "RESTARTS", "FIRST_SEQ", "LAST_SEQ",
+              "EVENTS", "EVENTS_LOST"]
     rows = []
     for dev, s in summary.items():
         total = s["batches"] + s["lost"]
         rows.append([dev, s["batches"], s["rows"], s["lost"],
                      f"{100.0 * s['lost'] / total if total else 0.0:.2f}", s["restarts"],
-                     s["first_seq"], s["last_seq"]])
+                     s["first_seq"], s["last_seq"], s["events"], s["events_lost"]])
     return C.table(header, rows)
 
 
@@ -208,7 +174,8 @@ def run(args: argparse.Namespace) -> int:
     stop = C.StopFlag()
     try:
         try:
-            rec = TelemetryRecorder(session, args.out, prefix, args.device, flush_s=args.flush)
+            rec = TelemetryRecorder(session, args.out, prefix, args.device, flush_s=args.flush,
+                                    raw_msgpack=args.raw_msgpack)
         except OSError as exc:
             raise SystemExit(f"prc-host record: {args.out}: {exc.strerror}") from None
         print(f"record: {rec.key} -> {args.out}" + (f" for {args.seconds:g} s" if args.seconds
@@ -230,7 +197,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("record", help="record telemetry into an MCAP file",
+    p = sub.add_parser("record", help="record every device into an MCAP file for Foxglove",
                        **C.parser_kwargs(DESCRIPTION, EXAMPLES))
     p.add_argument("--out", required=True, metavar="FILE.mcap", help="output file")
     p.add_argument("--device", metavar="D", default="all",
@@ -238,7 +205,9 @@ def add_parser(sub) -> None:
     p.add_argument("--seconds", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--flush", type=float, default=0.5, metavar="S",
                    help="close a chunk and flush at least every S seconds (default 0.5)")
+    p.add_argument("--raw-msgpack", action="store_true",
+                   help="also store every telemetry batch byte for byte (msgpack, no schema)")
     p.add_argument("--report", type=float, default=5.0, metavar="S",
                    help="print progress and loss every S seconds (0: never; default 5)")
     C.add_zenoh_args(p)
-    p.set_defaults(func=run, needs=("mcap",))
+    p.set_defaults(func=run, needs=("foxglove",))
