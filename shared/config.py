@@ -52,6 +52,30 @@ CHANNEL = {
     "raw_max": Key(int, 4095, -(2 ** 31), 2 ** 31 - 1, doc="DAC raw clamp"),
 }
 
+#: One output valve (hardware.outputs.actuator / .reservoir): its mode and its PI loop.
+OUTPUT = {
+    "mode": Key(str, "regulator", choices=("regulator", "flow_valve"),
+                doc="regulator: the output is the pressure set-point (kPa); flow_valve: the "
+                    "edge's PI loop drives the valve in volts from the chamber's pressure"),
+    "kp_v_per_kpa": Key(float, 5e-2, 0.0, 10.0, doc="PI P gain, V/kPa (paper Sec. 5)"),
+    "ki_v_per_kpa_s": Key(float, 5e-4, 0.0, 1000.0, doc="PI I gain, V/(kPa s) (paper Sec. 5)"),
+    "neutral_v": Key(float, 5.0, -10.0, 10.0, doc="valve closed (Festo MPYE: 5 V)"),
+    "min_v": Key(float, 0.0, -10.0, 10.0, doc="lowest voltage written"),
+    "max_v": Key(float, 10.0, -10.0, 10.0, doc="highest voltage written"),
+    "vent_v": Key(float, 0.0, -10.0, 10.0, doc="vent: spool open to exhaust (MPYE: 0 V)"),
+}
+#: IIO triggered-buffer capture of the ADC inputs (hardware.iio.buffer).
+IIO_BUFFER = {
+    "enabled": Key(bool, False, doc="read the inputs from the triggered buffer "
+                                    "(/dev/iio:deviceN), not one sysfs conversion per read"),
+    "device": Key(str, "", doc="IIO device of the buffer; empty: the bend sensor's device"),
+    "dev_dir": Key(str, "/dev", doc="directory of the character device iio:deviceN"),
+    "trigger": Key(str, "", doc="written to trigger/current_trigger; empty: left as it is"),
+    "length": Key(int, 64, 2, 1_000_000, doc="buffer/length, scans"),
+    "max_stale_reads": Key(int, 3, 0, 1_000_000,
+                           doc="reads in a row without a new scan before the inputs read NaN"),
+}
+
 SCHEMA: dict[str, Any] = {
     "device": {
         "name": Key(str, "edge-1", doc="device name, one key chunk: letters, digits, - and _"),
@@ -130,7 +154,14 @@ SCHEMA: dict[str, Any] = {
                                       doc="reference messages and commands handled per cycle"),
     },
     "hardware": {
-        "backend": Key(str, "sim", choices=("sim", "iio")),
+        "backend": Key(str, "sim", doc="sim, iio, or a plug-in of the entry-point group "
+                                       "prc_control.hardware (its section: hardware.<name>)"),
+        "outputs": {"actuator": OUTPUT, "reservoir": OUTPUT},
+        "pressure_loop": {
+            "rate_multiple": Key(int, 5, 1, 50,
+                                 doc="flow valves: PI updates per control period (5: 1 kHz "
+                                     "inside 200 Hz)"),
+        },
         "sim": {
             "time_scale": Key(float, 1.0, 0.01, 1000.0, doc="simulated seconds per wall second"),
             "seed": Key(int, 0, 0, 2 ** 31 - 1),
@@ -143,9 +174,13 @@ SCHEMA: dict[str, Any] = {
             "reservoir_pressure": CHANNEL,
             "actuator_valve": CHANNEL,
             "reservoir_valve": CHANNEL,
+            "actuator_pressure": CHANNEL,
+            "reservoir_input_pressure": CHANNEL,
+            "buffer": IIO_BUFFER,
         },
     },
 }
+BUILTIN_SECTIONS = ("sim", "iio")
 
 
 def defaults(schema: dict | None = None) -> dict:
@@ -244,7 +279,78 @@ def cross_checks(cfg: dict) -> list[str]:
     name = cfg["device"]["name"]
     if not name or not all(ch.isascii() and (ch.isalnum() or ch in "-_") for ch in name):
         out.append(f"device.name: {name!r} must be non-empty letters, digits, '-' or '_'")
+    out += hardware_checks(cfg["hardware"], cfg["loop"]["rate_hz"])
     return out
+
+
+def hardware_checks(hw: dict, rate_hz: float) -> list[str]:
+    """Constraints between the keys of the output stage (hardware.outputs, pressure_loop)."""
+    out = []
+    for name, o in hw["outputs"].items():
+        key = f"hardware.outputs.{name}"
+        if not o["min_v"] < o["neutral_v"] < o["max_v"]:
+            out.append(f"{key}.neutral_v: {o['neutral_v']:g} V must lie strictly between "
+                       f"min_v {o['min_v']:g} V and max_v {o['max_v']:g} V")
+        if not o["min_v"] <= o["vent_v"] <= o["max_v"]:
+            out.append(f"{key}.vent_v: {o['vent_v']:g} V is outside [min_v, max_v]")
+        elif o["vent_v"] == o["neutral_v"]:
+            out.append(f"{key}.vent_v: {o['vent_v']:g} V is the neutral voltage: it closes "
+                       f"the valve and holds the pressure instead of venting")
+    multiple = hw["pressure_loop"]["rate_multiple"]
+    flow = any(o["mode"] == "flow_valve" for o in hw["outputs"].values())
+    if flow and multiple * rate_hz > 10_000.0:
+        out.append(f"hardware.pressure_loop.rate_multiple: {multiple} x loop.rate_hz "
+                   f"{rate_hz:g} = {multiple * rate_hz:g} Hz is above 10 kHz")
+    return out
+
+
+def schema_for(data: dict) -> tuple[dict, type | None]:
+    """The schema that validates ``data``: with a plug-in backend, ``SCHEMA`` plus the
+    plug-in's own section ``hardware.<name>``, and the plug-in's class (else None).
+
+    Raises
+    ------
+    prc_control.shared.backends.BackendError
+        The named backend is not installed or not usable.
+    """
+    hw = data.get("hardware")
+    name = hw.get("backend") if isinstance(hw, dict) else None
+    if not isinstance(name, str) or name in BUILTIN_SECTIONS:
+        return SCHEMA, None  # a wrong type is merge's to report
+    from prc_control.shared.backends import BackendError, find_backend
+
+    if name in SCHEMA["hardware"]:
+        raise BackendError(f"hardware.backend: {name!r} names a section of the hardware "
+                           f"table, not a backend")
+    cls = find_backend(name)
+    bad = _not_keys(cls.CONFIG_SCHEMA, f"hardware.{name}.")
+    if bad:
+        raise BackendError(f"hardware.backend: plug-in {name!r}: CONFIG_SCHEMA entries "
+                           f"{', '.join(bad)} are not prc_control.shared.config.Key")
+    schema = dict(SCHEMA)
+    schema["hardware"] = {**SCHEMA["hardware"], name: cls.CONFIG_SCHEMA}
+    return schema, cls
+
+
+def _not_keys(schema: dict, prefix: str) -> list[str]:
+    bad = []
+    for key, spec in schema.items():
+        if isinstance(spec, dict):
+            bad += _not_keys(spec, f"{prefix}{key}.")
+        elif not isinstance(spec, Key):
+            bad.append(f"{prefix}{key}")
+    return bad
+
+
+def plugin_checks(cls: type, name: str, section: dict) -> list[str]:
+    """The plug-in's own checks of its (type-checked) section, each naming its key."""
+    try:
+        found = list(cls.check_config(section))
+    except Exception as exc:  # the plug-in's code: report, never crash the loader
+        return [f"hardware.{name}: the backend's check_config raised "
+                f"{type(exc).__name__}: {exc}"]
+    where = f"hardware.{name}"
+    return [p if str(p).startswith(where) else f"{where}: {p}" for p in map(str, found)]
 
 
 def load_config(path: str | Path | None) -> dict:
@@ -261,9 +367,20 @@ def load_config(path: str | Path | None) -> dict:
         raise ConfigError(source, [f"cannot read: {exc.strerror}"]) from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(source, [f"not valid TOML: {exc}"]) from None
-    problems = merge(cfg, data)
+    from prc_control.shared.backends import BackendError
+
+    try:
+        schema, plugin = schema_for(data)
+    except BackendError as exc:
+        raise ConfigError(source, [str(exc)]) from None
+    if plugin is not None:
+        cfg = defaults(schema)
+    problems = merge(cfg, data, schema)
     if not problems:
         problems = cross_checks(cfg)
+    if not problems and plugin is not None:
+        name = cfg["hardware"]["backend"]
+        problems = plugin_checks(plugin, name, cfg["hardware"][name])
     if problems:
         raise ConfigError(source, problems)
     return cfg

@@ -1,4 +1,9 @@
-"""The hardware layer: a lifecycle interface and its backends (sim, iio)."""
+"""The hardware layer: a lifecycle interface, its output stage and its backends.
+
+Built in: ``sim`` (the simulated actuator and reservoir) and ``iio`` (Linux IIO). Any other
+``hardware.backend`` is a plug-in of the entry-point group ``prc_control.hardware``
+(``prc_control.shared.backends``; docs/hardware.md shows how to write one).
+"""
 
 from prc_control.edge.hardware.base import (
     R_ANGLE,
@@ -9,22 +14,48 @@ from prc_control.edge.hardware.base import (
     HardwareError,
     Lifecycle,
 )
+from prc_control.edge.hardware.pressure_loop import OutputStage
 
 __all__ = ["R_ANGLE", "R_P_ACT", "R_P_IN", "R_P_OUT", "Hardware", "HardwareError",
-           "Lifecycle", "make_hardware"]
+           "Lifecycle", "OutputStage", "make_hardware"]
 
 
-def make_hardware(cfg: dict, period_s: float) -> Hardware:
-    """Build the backend named by ``cfg['hardware']['backend']`` (not yet configured)."""
+def _build(cfg: dict, period_s: float) -> Hardware:
     backend = cfg["hardware"]["backend"]
+    safe_kpa = cfg["supervisor"]["safe_pressure_kpa"]
     if backend == "sim":
         from prc_control.edge.hardware.sim import SimHardware
 
-        return SimHardware(cfg["hardware"]["sim"], period_s,
-                           safe_kpa=cfg["supervisor"]["safe_pressure_kpa"])
+        return SimHardware(cfg["hardware"]["sim"], period_s, safe_kpa=safe_kpa)
     if backend == "iio":
         from prc_control.edge.hardware.iio import IioHardware
 
-        return IioHardware(cfg["hardware"]["iio"],
-                           safe_kpa=cfg["supervisor"]["safe_pressure_kpa"])
-    raise HardwareError(f"hardware.backend: unknown backend {backend!r}")
+        return IioHardware(cfg["hardware"]["iio"], safe_kpa=safe_kpa)
+    from prc_control.shared.backends import BackendError, find_backend
+
+    try:
+        cls = find_backend(backend)
+    except BackendError as exc:
+        raise HardwareError(str(exc)) from None
+    if cfg["hardware"].get(backend) is None:
+        raise HardwareError(f"hardware.{backend}: the configuration has no section for the "
+                            f"plug-in (load it with prc_control.shared.config.load_config)")
+    try:
+        hw = cls.from_config(cfg, period_s)
+    except HardwareError:
+        raise
+    except Exception as exc:  # the plug-in's code
+        raise HardwareError(f"hardware.{backend}: the plug-in's from_config raised "
+                            f"{type(exc).__name__}: {exc}") from None
+    if not isinstance(hw, Hardware):
+        raise HardwareError(f"hardware.{backend}: the plug-in's from_config returned "
+                            f"{type(hw).__name__}, not a prc_control.edge.hardware.Hardware")
+    return hw
+
+
+def make_hardware(cfg: dict, period_s: float) -> Hardware:
+    """Build the backend named by ``cfg['hardware']['backend']`` (not yet configured),
+    with its output stage (each output's mode, the flow valves' PI)."""
+    hw = _build(cfg, period_s)
+    hw.set_output_stage(OutputStage.from_config(cfg["hardware"], period_s))
+    return hw

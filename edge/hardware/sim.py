@@ -12,6 +12,17 @@ the idle part of the period; ``read()`` integrates it itself when nobody did. Th
 are the same either way (``tests/test_cycle_paths.py``); only where the ~3-6 us of
 integration falls differs, and ``bench loop`` reports it apart (``plant_us``).
 
+Valves: in regulator mode (the default) each output is a pressure set-point and the
+plants' own PI loop (200 Hz, the model of a pressure regulator) follows it. An output in
+flow-valve mode takes the valve voltage instead, and the edge's PI loop
+(``edge/hardware/pressure_loop.py``, the code a board runs) closes it: the period is then
+integrated in ``rate_multiple`` chunks, one after the write and one after each
+``inner_tick()``, and the chamber pressures are read as sensors (noise included) by every
+tick. A tick the loop skipped leaves the voltage held over its chunk, as on a board.
+
+The profile's optional ``[sensors]`` section gives the simulated sensors a gain and
+offsets (what ``prc-edge calibrate`` is to find); the plants never see them.
+
 Faults for tests are injected through the configuration
 (``hardware.sim.faults = ["KIND@START_S[+DURATION_S][:VALUE]", ...]``, simulated time):
 
@@ -44,8 +55,22 @@ from prc_control.edge.hardware.base import (
     Lifecycle,
 )
 from prc_control.edge.plants import BendingActuator, DualPamReservoir, ProfileError, load_profile
-from prc_control.edge.plants.actuator import PN_PATM, SP_PABS, actuator_step
-from prc_control.edge.plants.reservoir import reservoir_step
+from prc_control.edge.plants.actuator import (
+    PN_PATM,
+    SP_PABS,
+    actuator_measure,
+    actuator_step,
+    actuator_substeps,
+    pneu_command,
+    pneu_pi,
+    pneu_pressure_measured,
+    pneu_valve_volts,
+)
+from prc_control.edge.plants.reservoir import (
+    reservoir_measure,
+    reservoir_step,
+    reservoir_substeps,
+)
 
 FAULT_KINDS = {"nan_angle": math.nan, "angle_high": 1000.0, "stuck_angle": math.nan,
                "nan_pressure": math.nan, "delay": 20.0, "stall": 5.0}
@@ -95,6 +120,39 @@ def sim_read(a_prm, a_st, a_rng, r_prm, r_st, r_rng, cmd, out) -> None:
     out[R_P_IN] = r_st[SP_PABS] - r_prm[PN_PATM]
 
 
+@njit(cache=True, nogil=True)
+def sim_chunk(a_prm, a_st, a_rng, r_prm, r_st, r_rng, values, flow, first, n_sub) -> None:
+    """One inner interval of ``n_sub`` sub-steps with the held output ``values``: volts for
+    a flow valve (``flow[i] != 0``), a set-point for a regulator, whose plant PI runs at
+    the period's ``first`` chunk."""
+    if flow[0] != 0.0:
+        pneu_valve_volts(a_prm, a_st, values[0])
+    elif first:
+        pneu_pi(a_prm, a_st, a_rng, pneu_command(a_prm, a_st, values[0]))
+    actuator_substeps(a_prm, a_st, n_sub)
+    if flow[1] != 0.0:
+        pneu_valve_volts(r_prm, r_st, values[1])
+    elif first:
+        pneu_pi(r_prm, r_st, r_rng, pneu_command(r_prm, r_st, values[1]))
+    reservoir_substeps(r_prm, r_st, n_sub)
+
+
+@njit(cache=True, nogil=True)
+def sim_pressures(a_prm, a_st, a_rng, r_prm, r_st, r_rng, out) -> None:
+    """The two chamber pressure sensors now: ``[p_act_kpa, p_in_kpa]``, noise included."""
+    out[0] = pneu_pressure_measured(a_prm, a_st, a_rng)
+    out[1] = pneu_pressure_measured(r_prm, r_st, r_rng)
+
+
+@njit(cache=True, nogil=True)
+def sim_measure(a_prm, a_st, a_rng, r_prm, r_st, r_rng, out) -> None:
+    """End of a period in flow-valve mode: every sensor, noise included."""
+    out[R_ANGLE] = actuator_measure(a_prm, a_st, a_rng)
+    out[R_P_OUT] = reservoir_measure(r_prm, r_st, r_rng)
+    out[R_P_ACT] = pneu_pressure_measured(a_prm, a_st, a_rng)
+    out[R_P_IN] = pneu_pressure_measured(r_prm, r_st, r_rng)
+
+
 class SimHardware(Hardware):
     """The simulated actuator and reservoir behind the hardware interface."""
 
@@ -111,6 +169,9 @@ class SimHardware(Hardware):
         self.cycles = 0
         self._cmd = np.full(2, float(safe_kpa))
         self._stalled: set[int] = set()
+        self.pressure_sensors = (True, True)
+        self._chunk = 0          # flow path: chunks of the current period integrated
+        self._pending = False    # flow path: a write whose chunk is not integrated yet
 
     def _configure(self) -> None:
         try:
@@ -125,6 +186,21 @@ class SimHardware(Hardware):
         self.reservoir = DualPamReservoir(profile, seed=2000 + self.seed)
         self._a = self.actuator.kernel_args()
         self._r = self.reservoir.kernel_args()
+        sn = profile.sensors
+        self._sensor_errors = None if sn.identity else (
+            sn.angle_gain, sn.angle_offset_deg, sn.reservoir_output_pressure_offset_kpa,
+            sn.actuator_pressure_offset_kpa, sn.reservoir_input_pressure_offset_kpa)
+        self._flow_path = self.stage.any_flow
+        if self._flow_path:
+            n = self.stage.multiple
+            if profile.timing.substeps % n:
+                raise HardwareError(f"hardware.sim.profile: its {profile.timing.substeps} "
+                                    f"sub-steps per period cannot be split into "
+                                    f"hardware.pressure_loop.rate_multiple = {n} inner "
+                                    f"intervals (choose a divisor)")
+            self._n_sub = profile.timing.substeps // n
+            self._flow = np.array([1.0 if f else 0.0 for f in self.stage.flow])
+            self._p2 = np.zeros(2)
         # Two reading buffers, swapped by read(): advance() fills the one read() hands out
         # next, so the readings of the current cycle stay untouched until then.
         self._next = np.full(4, math.nan)
@@ -140,20 +216,79 @@ class SimHardware(Hardware):
 
     def prewarm(self) -> None:
         """One plant period on scratch plants (caches and predictors warm, nothing real)."""
-        sim_read(*self._scratch)
+        if self._flow_path:
+            plants, cmd, out = self._scratch[:6], self._scratch[6], self._scratch[7]
+            sim_chunk(*plants, cmd, self._flow, True, self._n_sub)
+            sim_pressures(*plants, self._p2)
+            sim_measure(*plants, out)
+        else:
+            sim_read(*self._scratch)
 
-    def _write(self, actuator_kpa: float, reservoir_kpa: float) -> None:
-        self._cmd[0] = actuator_kpa
-        self._cmd[1] = reservoir_kpa
+    def _write(self, actuator: float, reservoir: float) -> None:
+        self._cmd[0] = actuator
+        self._cmd[1] = reservoir
+        self._pending = True
 
     def advance(self) -> None:
-        """Integrate the coming period now, with the commands just written (idempotent
-        until the next ``read()``, which returns its readings)."""
-        if not self._ahead and self.state in (Lifecycle.INACTIVE, Lifecycle.ACTIVE):
+        """Integrate the coming period (flow valves: the coming inner interval) now, with
+        the commands just written (idempotent until the next read)."""
+        if self.state not in (Lifecycle.INACTIVE, Lifecycle.ACTIVE):
+            return
+        if self._flow_path:
+            if self._pending and self._chunk < self.stage.multiple:
+                sim_chunk(*self._a, *self._r, self._cmd, self._flow, self._chunk == 0,
+                          self._n_sub)
+                self._chunk += 1
+            self._pending = False
+        elif not self._ahead:
             sim_read(*self._next_args)
             self._ahead = True
 
+    def skip_tick(self) -> None:
+        """A missed inner tick: its interval integrates with the voltages held."""
+        if self._flow_path:
+            self.advance()
+            self._pending = True
+            self.advance()
+
+    def _read_pressures(self, out: np.ndarray) -> None:
+        self.advance()  # the previous tick's interval, if the loop did not integrate it
+        sim_pressures(*self._a, *self._r, out)
+        if self._sensor_errors is not None:
+            out[0] += self._sensor_errors[3]
+            out[1] += self._sensor_errors[4]
+
     def _read(self, out: np.ndarray) -> None:
+        if self._flow_path:
+            self._read_flow(out)
+        else:
+            self._read_regulator(out)
+        if self._sensor_errors is not None:
+            g, o_angle, o_out, o_act, o_in = self._sensor_errors
+            new = self.readings
+            new[R_ANGLE] = g * new[R_ANGLE] + o_angle
+            new[R_P_OUT] += o_out
+            new[R_P_ACT] += o_act
+            new[R_P_IN] += o_in
+        self.t_s += self.period_s
+        self.cycles += 1
+        if self.faults:
+            new = self.readings
+            new[R_ANGLE], new[R_P_OUT] = self._inject(new[R_ANGLE], new[R_P_OUT])
+            self._last_angle = new[R_ANGLE]
+
+    def _read_flow(self, out: np.ndarray) -> None:
+        """Finish the period (the chunks no tick integrated hold the last values), then
+        read every sensor at its end."""
+        self.advance()
+        while self._chunk < self.stage.multiple:
+            sim_chunk(*self._a, *self._r, self._cmd, self._flow, self._chunk == 0,
+                      self._n_sub)
+            self._chunk += 1
+        sim_measure(*self._a, *self._r, out)
+        self._chunk = 0
+
+    def _read_regulator(self, out: np.ndarray) -> None:
         # ``out`` is ``readings``: it becomes the spare, and the buffer advance() (or this
         # call) integrated into becomes ``readings``, which the base class returns.
         if not self._ahead:
@@ -161,12 +296,6 @@ class SimHardware(Hardware):
         self._ahead = False
         self.readings, self._next = self._next, out
         self._next_args, self._spare_args = self._spare_args, self._next_args
-        new = self.readings
-        self.t_s += self.period_s
-        self.cycles += 1
-        if self.faults:
-            new[R_ANGLE], new[R_P_OUT] = self._inject(new[R_ANGLE], new[R_P_OUT])
-            self._last_angle = new[R_ANGLE]
 
     def _inject(self, angle: float, p_out: float) -> tuple[float, float]:
         for i, f in enumerate(self.faults):
@@ -194,5 +323,6 @@ class SimHardware(Hardware):
 
     @property
     def commands_kpa(self) -> tuple[float, float]:
-        """The commands the simulated valves currently hold (actuator, reservoir)."""
+        """The commands the simulated valves currently hold (actuator, reservoir): kPa for
+        a regulator, V for a flow valve."""
         return float(self._cmd[0]), float(self._cmd[1])

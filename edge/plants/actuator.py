@@ -135,6 +135,25 @@ def pneu_pi(prm: np.ndarray, st: np.ndarray, rng: np.ndarray, cmd_kpa: float) ->
 
 
 @njit(cache=True, nogil=True)
+def pneu_valve_volts(prm: np.ndarray, st: np.ndarray, valve_v: float) -> None:
+    """Drive the valve with a voltage from outside (a flow valve under the edge's own PI
+    loop, instead of ``pneu_pi``): clipped to the valve range; non-finite -> the lowest
+    voltage (spool open to exhaust), counted."""
+    if not math.isfinite(valve_v):
+        st[SP_NONFINITE] += 1.0
+        valve_v = prm[PN_VMIN]
+    u_v = min(max(valve_v, prm[PN_VMIN]), prm[PN_VMAX])
+    st[SP_VALVE_V] = u_v
+    st[SP_SPOOL_CMD] = min(max((u_v - prm[PN_VNEU]) / prm[PN_VSPAN], -1.0), 1.0)
+
+
+@njit(cache=True, nogil=True)
+def pneu_pressure_measured(prm: np.ndarray, st: np.ndarray, rng: np.ndarray) -> float:
+    """The chamber's pressure sensor [kPa gauge]: true pressure plus its noise."""
+    return st[SP_PABS] - prm[PN_PATM] + prm[PN_PNOISE] * rng_normal(rng, st)
+
+
+@njit(cache=True, nogil=True)
 def pneu_substep(prm: np.ndarray, st: np.ndarray, vol_ml: float) -> None:
     """Advance spool and chamber pressure (valve flow only) by one sub-step ``h``.
 
@@ -206,9 +225,17 @@ def actuator_step(prm: np.ndarray, st: np.ndarray, rng: np.ndarray,
     """
     cmd = pneu_command(prm, st, pressure_cmd_kpa)
     pneu_pi(prm, st, rng, cmd)
+    actuator_substeps(prm, st, int(prm[PN_NSUB]))
+    return actuator_measure(prm, st, rng)
+
+
+@njit(cache=True, nogil=True)
+def actuator_substeps(prm: np.ndarray, st: np.ndarray, n_sub: int) -> None:
+    """Advance valve, chamber, hysteresis and mechanics by ``n_sub`` sub-steps, the valve's
+    spool target held (set by ``pneu_pi`` or ``pneu_valve_volts``)."""
     n = int(prm[PA_NPLAY])
     knee = prm[PA_KNEE]
-    for _ in range(int(prm[PN_NSUB])):
+    for _ in range(n_sub):
         pneu_substep(prm, st, prm[PA_VOL])
         x = st[SP_PABS] - prm[PN_PATM]
         scale = 1.0 if knee <= 0.0 else min(1.0, max(x, 0.0) / knee)
@@ -216,6 +243,11 @@ def actuator_step(prm: np.ndarray, st: np.ndarray, rng: np.ndarray,
         st[SA_HYST] = y
         st[SA_THETA_STATIC] = prm[PA_SCALE] * math.tanh(y / prm[PA_PSAT])
         st[SA_THETA] += prm[PA_MECH_A] * (st[SA_THETA_STATIC] - st[SA_THETA])
+
+
+@njit(cache=True, nogil=True)
+def actuator_measure(prm: np.ndarray, st: np.ndarray, rng: np.ndarray) -> float:
+    """End of one control period: count it, return the MEASURED bend angle [deg]."""
     st[SP_STEPS] += 1.0
     meas = st[SA_THETA] + prm[PA_ANOISE] * rng_normal(rng, st)
     st[SA_MEAS] = meas

@@ -1,8 +1,9 @@
 """Plant profile: a TOML file of every physical parameter, validated into frozen dataclasses.
 
 The packaged ``default_profile.toml`` is the one profile every control method runs
-against. A custom profile must be complete (same sections and keys); every error names
-the file, the ``[section] key`` and the reason.
+against. A custom profile must be complete (same sections and keys; only ``[sensors]``,
+the simulated sensors' errors, may be left out or partial); every error names the file,
+the ``[section] key`` and the reason.
 """
 
 from __future__ import annotations
@@ -21,8 +22,11 @@ class ProfileError(ValueError):
     """Invalid plant profile; the message names the file, the key and the reason."""
 
 
-def _f(lo: float, hi: float, *, lo_open: bool = False) -> Any:
-    return field(metadata={"kind": "float", "lo": lo, "hi": hi, "lo_open": lo_open})
+def _f(lo: float, hi: float, *, lo_open: bool = False, default: float | None = None) -> Any:
+    meta = {"kind": "float", "lo": lo, "hi": hi, "lo_open": lo_open}
+    if default is None:
+        return field(metadata=meta)
+    return field(default=default, metadata=meta)
 
 
 def _i(lo: int, hi: int) -> Any:
@@ -100,6 +104,26 @@ class ReservoirParams:
 
 
 @dataclass(frozen=True)
+class SensorParams:
+    """Sensor errors of the simulated backend (optional section ``[sensors]``; default: none).
+
+    What the simulated hardware reports is ``angle_gain * angle + angle_offset_deg`` for the
+    bend sensor and ``pressure + offset`` for each pressure sensor: a rig's uncalibrated
+    sensors, for ``prc-edge calibrate`` to find. The plants themselves do not see them.
+    """
+
+    angle_gain: float = _f(0.1, 10.0, lo_open=True, default=1.0)
+    angle_offset_deg: float = _f(-90.0, 90.0, default=0.0)
+    actuator_pressure_offset_kpa: float = _f(-100.0, 100.0, default=0.0)
+    reservoir_input_pressure_offset_kpa: float = _f(-100.0, 100.0, default=0.0)
+    reservoir_output_pressure_offset_kpa: float = _f(-100.0, 100.0, default=0.0)
+
+    @property
+    def identity(self) -> bool:
+        return self == SensorParams()
+
+
+@dataclass(frozen=True)
 class Profile:
     """A complete, validated plant profile (``source`` is the file it came from)."""
 
@@ -108,6 +132,7 @@ class Profile:
     actuator: ActuatorParams
     reservoir: ReservoirParams
     source: str = "<defaults>"
+    sensors: SensorParams = SensorParams()
 
 
 _SECTIONS: dict[str, type] = {
@@ -115,7 +140,9 @@ _SECTIONS: dict[str, type] = {
     "pneumatics": PneumaticParams,
     "actuator": ActuatorParams,
     "reservoir": ReservoirParams,
+    "sensors": SensorParams,
 }
+OPTIONAL_SECTIONS = ("sensors",)  # missing: the dataclass's defaults
 
 
 def _is_number(v: object) -> bool:
@@ -166,6 +193,8 @@ def _build(src: str, name: str, cls: type, table: object) -> Any:
                                f"{', '.join(known)})")
     values = {}
     for key, fld in known.items():
+        if key not in table and name in OPTIONAL_SECTIONS:
+            continue
         if key not in table:
             raise ProfileError(f"{src}: [{name}] {key}: missing key")
         values[key] = _convert(src, f"[{name}] {key}", table[key], dict(fld.metadata))
@@ -217,6 +246,8 @@ def parse_profile(data: dict[str, Any], source: str = "<dict>") -> Profile:
                                f"{', '.join(_SECTIONS)})")
     parts = {}
     for name, cls in _SECTIONS.items():
+        if name not in data and name in OPTIONAL_SECTIONS:
+            continue
         if name not in data:
             raise ProfileError(f"{source}: [{name}]: missing section")
         parts[name] = _build(source, name, cls, data[name])

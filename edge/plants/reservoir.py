@@ -192,8 +192,20 @@ def reservoir_step(prm: np.ndarray, st: np.ndarray, rng: np.ndarray,
     """
     cmd = pneu_command(prm, st, p_in_cmd_kpa)
     pneu_pi(prm, st, rng, cmd)
-    for _ in range(int(prm[PN_NSUB])):
+    reservoir_substeps(prm, st, int(prm[PN_NSUB]))
+    return reservoir_measure(prm, st, rng)
+
+
+@njit(cache=True, nogil=True)
+def reservoir_substeps(prm: np.ndarray, st: np.ndarray, n_sub: int) -> None:
+    """Advance the reservoir by ``n_sub`` sub-steps, the valve's spool target held."""
+    for _ in range(n_sub):
         reservoir_substep(prm, st)
+
+
+@njit(cache=True, nogil=True)
+def reservoir_measure(prm: np.ndarray, st: np.ndarray, rng: np.ndarray) -> float:
+    """End of one control period: count it, return the MEASURED P_out [kPa gauge]."""
     st[SP_STEPS] += 1.0
     meas = st[SR_PP_ABS] - prm[PN_PATM] + prm[PR_PNOISE] * rng_normal(rng, st)
     st[SR_MEAS] = meas

@@ -17,7 +17,7 @@ import threading
 from pathlib import Path
 
 from prc_control.edge.control.controller import Controller
-from prc_control.edge.hardware import make_hardware
+from prc_control.edge.hardware import HardwareError, OutputStage, make_hardware
 from prc_control.edge.runtime.commands import Commands, admit_at_start, controller_config
 from prc_control.edge.runtime.loop import ControlLoop
 from prc_control.edge.runtime.reference_buffer import ReferenceBuffer, parse_local_source
@@ -37,6 +37,19 @@ def process_age_s() -> float:
         return uptime - ticks / os.sysconf("SC_CLK_TCK")
     except (OSError, ValueError, IndexError):
         return math.nan
+
+
+def _warm_output_stage(stage: OutputStage) -> None:
+    """Compile or load the output stage's kernels (PI tick, calibration) on scratch state."""
+    import numpy as np
+
+    from prc_control.edge.hardware.base import ALL_READINGS, apply_calibration
+    from prc_control.edge.hardware.pressure_loop import stage_tick
+
+    scratch = stage.copy()
+    scratch.set(10.0, 10.0, False)
+    stage_tick(scratch.prm, scratch.st, np.zeros(2), np.zeros(2))
+    apply_calibration(np.ones((4, 2)), np.zeros(4), ALL_READINGS)
 
 
 class EventPrinter(threading.Thread):
@@ -122,6 +135,7 @@ class EdgeApp:
         chunk = P.decode_reference(P.encode_reference(0, [0.0]))
         ReferenceBuffer(8).put(chunk.start, chunk.samples)
         spin_until(0)
+        _warm_output_stage(self.hw.stage)
         warning = admit_at_start(self.loop.ctrl, self.loop.wall_period_s)
         if warning:
             self.log(f"warning: {warning}")
@@ -163,7 +177,8 @@ class EdgeApp:
             self._install_watchdog()
             self.notifier.ready(self.status_text())
             self.log(f"ready in {self.ready_s:.2f} s: {self.cfg['device']['name']}, "
-                     f"{self.hw.name} hardware, {self.ctrl_config.method}, "
+                     f"{self.hw.name} hardware ({self.hw.stage.describe()}), "
+                     f"{self.ctrl_config.method}, "
                      f"{self.cfg['loop']['rate_hz']:g} Hz, {scheduling_policy()}, "
                      f"state {self.loop.sup.state.name}")
             max_cycles = None
@@ -185,7 +200,12 @@ class EdgeApp:
         cfg["hardware"]["sim"]["faults"] = []
         cfg["loop"]["max_consecutive_overruns"] = 0
         hw = SimHardware(cfg["hardware"]["sim"], self.period_s, self.hw.safe_kpa)
-        hw.configure()
+        hw.set_output_stage(self.hw.stage.copy())  # the same PI paths as the device's
+        try:
+            hw.configure()
+        except HardwareError:  # a rate multiple the built-in profile cannot split
+            hw = SimHardware(cfg["hardware"]["sim"], self.period_s, self.hw.safe_kpa)
+            hw.configure()
         hw.activate()
         shadow = ControlLoop(cfg, hw, lambda: Controller(self.ctrl_config),
                              Supervisor(cfg["supervisor"], self.period_s, 0),

@@ -5,6 +5,12 @@ the pacing: absolute deadlines (never "work then sleep a period", which drifts),
 to ``deadline - spin`` and a short busy-wait to the deadline, skipping (and counting)
 missed cycles after an overrun as ros2_control's controller manager does. Nothing in a
 cycle logs or blocks; events go to a bounded deque that another thread prints.
+
+With flow valves the hardware's PI pressure loop runs ``rate_multiple`` times per period:
+once in the cycle's write, then ``hw.inner_tick()`` at the deadlines
+``deadline + i * period / rate_multiple`` in between (slept to, then spun). An inner tick
+whose slot has passed by a whole inner period is skipped (``inner_missed``); the valve
+holds its voltage over it.
 """
 
 from __future__ import annotations
@@ -81,6 +87,10 @@ class ControlLoop:
         self.lateness = Histogram()
         self.compute = Histogram()
         self.plant = Histogram()  # hw.advance(): a simulated plant's period, after compute
+        self.inner_lateness = Histogram()  # inner PI ticks: wake-up minus their deadline
+        self.inner_compute = Histogram()   # inner PI ticks: read, PI, write
+        self.inner_ticks = 0
+        self.inner_missed = 0
         self.events: collections.deque = collections.deque(maxlen=256)
         self.cycles = 0
         self.k_ref = 0
@@ -169,10 +179,11 @@ class ControlLoop:
             self.k_ref += 1
         elif code > HOLD:
             self._exception(code, r)
-        if sup.state != State.RUNNING:
+        running = sup.state == State.RUNNING
+        if not running:
             out[0] = out[1] = sup.checks[L_SAFE_KPA]
         try:
-            self.hw.write(out[0], out[1])
+            self.hw.write(out[0], out[1], not running)
         except HardwareError as exc:
             sup.trip(Fault.HARDWARE, str(exc))
             try:
@@ -219,6 +230,44 @@ class ControlLoop:
                 sup.trip(Fault.RLS_DIVERGED, f"RLS diverged: {bad} rejected updates, "
                                              f"max |w| {max_abs(ctrl.arrays['w']):.3g}")
 
+    # ---- inner pressure loop (flow valves) --------------------------------------------
+    def inner_tick(self) -> None:
+        """One PI update of the flow valves between two cycles; a hardware error faults
+        and vents as in the cycle."""
+        t0 = time.perf_counter()
+        try:
+            self.hw.inner_tick()
+        except HardwareError as exc:
+            self.sup.trip(Fault.HARDWARE, str(exc))
+            self._event(f"FAULT HARDWARE in the inner loop: {exc}; outputs vented")
+            try:
+                self.hw.safe_state()
+            except HardwareError:
+                pass
+        self.inner_compute.add((time.perf_counter() - t0) * 1e6)
+        self.inner_ticks += 1
+        self.hw.advance()
+
+    def _inner_ticks(self, deadline: float) -> None:
+        """The ``rate_multiple - 1`` inner ticks after the cycle of ``deadline``."""
+        n = self.hw.inner_ticks
+        step = self.wall_period_s / n
+        clock, sleep = time.perf_counter, time.sleep
+        for i in range(1, n):
+            t = deadline + i * step
+            now = clock()
+            if now > t + step:  # its slot is gone: the valve holds over it
+                self.inner_missed += 1
+                self.hw.skip_tick()
+                continue
+            wake = t - self.spin_s
+            if wake - now > MIN_SLEEP_S:
+                sleep(wake - now)
+            if clock() < t:
+                spin_until(int(t * 1e9))
+            self.inner_lateness.add((clock() - t) * 1e6)
+            self.inner_tick()
+
     # ---- cache warming ---------------------------------------------------------------
     def enable_prewarm(self, shadow: ControlLoop) -> None:
         """Run one cycle of a *shadow* loop just before each deadline.
@@ -252,6 +301,7 @@ class ControlLoop:
         deadline = first_deadline(clock(), period, self.phase_s)
         limit = math.inf if max_cycles is None else max_cycles
         lead = 0.0  # how early the shadow cycle starts, from its measured duration
+        inner = self.hw.inner_ticks > 1
         while not self.stop_requested and self.cycles < limit:
             wake_s = deadline - spin - lead
             waiter = self.waiter
@@ -276,6 +326,8 @@ class ControlLoop:
             lateness_us = (now - deadline) * 1e6
             self.lateness.add(lateness_us)
             self.cycle(lateness_us)
+            if inner:
+                self._inner_ticks(deadline)
             end = clock()
             deadline += period
             if end > deadline:
