@@ -48,6 +48,7 @@ Host-side tools of the online-learning reservoir-computing controller
   simulate paper    the paper's Section 4 simulation study (ESN+PD, Linear+PD, PD)
   simulate characterize  loops, steps and memory capacity of the simulated plants
   simulate experiment  the paper's Section 5 experiment on the simulated actuator
+  simulate valves   regulators vs flow valves closed by the edge's PI, through its loop
 """
 
 

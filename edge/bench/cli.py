@@ -46,7 +46,8 @@ def _bench_loop(args: argparse.Namespace) -> int:
         raise SystemExit(f"prc-edge bench loop: --seconds {args.seconds}: must be > 0")
     try:
         result = bench_loop(args.seconds, args.rate, args.config, args.method,
-                            zenoh=args.zenoh, floor=args.floor)
+                            zenoh=args.zenoh, floor=args.floor, valves=args.valves,
+                            rate_multiple=args.rate_multiple)
     except ValueError as exc:
         raise SystemExit(f"prc-edge bench loop: {exc}") from None
     text = json.dumps(result, indent=2)
@@ -78,6 +79,14 @@ def add_parsers(bench_sub: argparse._SubParsersAction) -> None:
                     help="then measure the machine's timing floor for as long: the same "
                          "pacing and scheduling with an empty cycle, in a child process "
                          "(reported under \"floor\"); the loop cannot beat its floor")
+    lp.add_argument("--valves", choices=("regulator", "flow_valve"), default=None,
+                    help="both outputs' mode (default: the config's); flow_valve: the "
+                         "simulated valves take volts and the edge's PI pressure loop runs "
+                         "--rate-multiple times per period, its ticks reported under "
+                         "\"inner\"")
+    lp.add_argument("--rate-multiple", type=int, default=None, metavar="N",
+                    help="PI updates per control period with flow valves (default: the "
+                         "config's, 5 = 1 kHz at 200 Hz)")
     lp.add_argument("--json", type=Path, help="also write the figures to this file")
     lp.set_defaults(func=_bench_loop)
     p = bench_sub.add_parser(

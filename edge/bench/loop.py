@@ -36,13 +36,16 @@ def measure_floor(cfg: dict, seconds: float) -> dict:
 
 def bench_loop(seconds: float, rate_hz: float | None = None, config: str | None = None,
                method: str | None = None, overrides: dict | None = None,
-               zenoh: bool = False, floor: bool = False) -> dict:
+               zenoh: bool = False, floor: bool = False, valves: str | None = None,
+               rate_multiple: int | None = None) -> dict:
     """Run the loop for ``seconds`` on a 0.1 Hz 10-50 deg sine; return the figures.
 
     With ``zenoh`` the bridge runs too (telemetry batches and status published, as in
     service), listening where the configuration says. With ``floor`` the machine's timing
     floor (the same pacing with an empty cycle, ``edge.bench.floor``) is measured right
-    after, for the same duration, and reported under ``"floor"``.
+    after, for the same duration, and reported under ``"floor"``. ``valves`` sets both
+    outputs' mode (``flow_valve``: the edge's PI runs ``rate_multiple`` times per period,
+    its ticks reported under ``"inner"``).
     """
     from prc_control.edge.runtime.app import EdgeApp
 
@@ -56,6 +59,13 @@ def bench_loop(seconds: float, rate_hz: float | None = None, config: str | None 
         cfg["loop"]["rate_hz"] = float(rate_hz)
     if method is not None:
         cfg["controller"]["method"] = method
+    if valves is not None:
+        for out in cfg["hardware"]["outputs"].values():
+            out["mode"] = valves
+    if rate_multiple is not None:
+        if not 1 <= rate_multiple <= 50:
+            raise ValueError(f"--rate-multiple {rate_multiple}: must be in [1, 50]")
+        cfg["hardware"]["pressure_loop"]["rate_multiple"] = int(rate_multiple)
     for section, values in (overrides or {}).items():
         cfg[section].update(values)
     if cfg["loop"]["rate_hz"] != 200.0:
@@ -76,8 +86,17 @@ def bench_loop(seconds: float, rate_hz: float | None = None, config: str | None 
             "plant_us": {"p50": plant["p50"], "p99": plant["p99"]},
             "rss_mb": rss_mb(), "ready_s": app.ready_s,
             "method": cfg["controller"]["method"], "faults": loop.sup.faults_total,
-            "zenoh": bool(zenoh),
+            "zenoh": bool(zenoh), "outputs": app.hw.stage.describe(),
             "scheduling": app.warnings or "as configured"}
+    if app.hw.inner_ticks > 1:
+        il, ic = loop.inner_lateness.summary(), loop.inner_compute.summary()
+        result["inner"] = {"rate_hz": cfg["loop"]["rate_hz"] * app.hw.inner_ticks,
+                           "ticks": loop.inner_ticks, "missed": loop.inner_missed,
+                           "missed_fraction": loop.inner_missed / max(1, loop.inner_ticks
+                                                                      + loop.inner_missed),
+                           "lateness_us": {"p50": il["p50"], "p99": il["p99"],
+                                           "p999": il["p999"], "max": il["max"]},
+                           "compute_us": {"p50": ic["p50"], "p99": ic["p99"]}}
     if floor:  # after the loop, so that ready_s stays the time from process start
         result["floor"] = measure_floor(cfg, seconds)
     return result
