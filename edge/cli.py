@@ -16,6 +16,7 @@ import argparse  # noqa: E402
 import sys  # noqa: E402
 
 from prc_control.edge.bench import cli as bench_cli  # noqa: E402
+from prc_control.edge.bringup import cli as bringup_cli  # noqa: E402
 from prc_control.edge.runtime import cli as runtime_cli  # noqa: E402
 from prc_control.shared.extras import check_args  # noqa: E402
 from prc_control.shared.version import version  # noqa: E402
@@ -26,6 +27,9 @@ Edge process of the online-learning reservoir-computing controller.
   run            run the control loop (--config FILE [--reference SPEC] [--record FILE])
   check-config   validate a configuration file without starting
   vent           drive the outputs to the safe value (systemd ExecStartPre/ExecStopPost)
+  probe          bring-up: IIO devices, channels, live values, what the config maps
+  calibrate      bring-up: sensor offsets, two-point bend sensor -> calibration file
+  identify       bring-up: step and triangle tests -> the plant's figures (JSON, plots)
   bench step     per-step cost of the compiled controller step for each method
   bench loop     the real loop on simulated hardware: lateness, overruns, compute, RSS
   bench cost     ESN vs PRC: per-step cost, flops, state memory, numpy speed-up
@@ -38,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"%(prog)s {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     runtime_cli.add_parsers(sub)
+    bringup_cli.add_parsers(sub)
     bench = sub.add_parser("bench", help="benchmarks to run on the board")
     bench_cli.add_parsers(bench.add_subparsers(dest="bench", metavar="BENCH", required=True))
     return parser

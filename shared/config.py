@@ -156,6 +156,8 @@ SCHEMA: dict[str, Any] = {
     "hardware": {
         "backend": Key(str, "sim", doc="sim, iio, or a plug-in of the entry-point group "
                                        "prc_control.hardware (its section: hardware.<name>)"),
+        "calibration": Key(str, "", doc="sensor calibration file (prc-edge calibrate "
+                                        "writes it); empty: readings as the backend gives"),
         "outputs": {"actuator": OUTPUT, "reservoir": OUTPUT},
         "pressure_loop": {
             "rate_multiple": Key(int, 5, 1, 50,

@@ -55,7 +55,16 @@ def _build(cfg: dict, period_s: float) -> Hardware:
 
 def make_hardware(cfg: dict, period_s: float) -> Hardware:
     """Build the backend named by ``cfg['hardware']['backend']`` (not yet configured),
-    with its output stage (each output's mode, the flow valves' PI)."""
+    with its output stage (each output's mode, the flow valves' PI) and the sensor
+    calibration the configuration names."""
     hw = _build(cfg, period_s)
     hw.set_output_stage(OutputStage.from_config(cfg["hardware"], period_s))
+    path = cfg["hardware"]["calibration"]
+    if path:
+        from prc_control.edge.hardware.calibration import CalibrationError, load_calibration
+
+        try:
+            hw.set_calibration(load_calibration(path, hw))
+        except CalibrationError as exc:
+            raise HardwareError(f"hardware.calibration: {exc}") from None
     return hw

@@ -135,6 +135,18 @@ class Hardware(ABC):
         calibration.coefficients(self._cal)
         self._has_cal = True
 
+    def sensor_ids(self) -> dict[str, str]:
+        """What each sensor is on this rig (``angle``, ``p_out``, ``p_act``, ``p_in``), as a
+        calibration file records it; default: the backend's name (override with the
+        channel each is wired to)."""
+        return {key: f"{self.name} {key}" for key in ("angle", "p_out", "p_act", "p_in")}
+
+    def reference_angle_deg(self) -> float:
+        """The true bend angle by an instrument of the backend's own, for a two-point
+        calibration (the simulated backend's noise-free angle); NaN on hardware, where the
+        operator reads a protractor."""
+        return math.nan
+
     @property
     def inner_ticks(self) -> int:
         """Inner PI updates per control period (1: none between periods)."""

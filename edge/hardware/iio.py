@@ -12,9 +12,22 @@ config key                    kind    meaning
 ``reservoir_valve``           DAC     reservoir valve set-point, kPa
 ============================  ======  =============================================
 
-A DAC command is converted with ``raw = round((kpa - offset) / gain)`` and clamped to
-``[raw_min, raw_max]``. There are no actuator-pressure or supply-pressure channels, so
-``readings[R_P_ACT]`` and ``readings[R_P_IN]`` are NaN.
+Optional ADC inputs (a table with an empty ``device`` is absent; a flow-valve output
+needs its chamber's):
+
+============================  ======  =============================================
+``actuator_pressure``         ADC     actuator chamber pressure, kPa (``R_P_ACT``)
+``reservoir_input_pressure``  ADC     reservoir active PAM pressure P_in, kPa (``R_P_IN``)
+============================  ======  =============================================
+
+A DAC command is converted with ``raw = round((value - offset) / gain)`` and clamped to
+``[raw_min, raw_max]``; the value is a set-point in kPa for a regulator output and a
+voltage for a flow valve (``hardware.outputs``), so gain and offset are per kPa or per V.
+An absent pressure input reads NaN.
+
+Buffered capture (``[hardware.iio.buffer] enabled = true``): every input is read from the
+newest scan of one device's triggered buffer (``edge/hardware/iio_buffer.py``) instead of
+one sysfs conversion per read; the inputs must all be channels of that device.
 
 ``configure()`` checks the whole configuration and opens every file once; the cycle then
 only calls ``os.pread`` / ``os.pwrite`` on the open descriptors (no path lookup, no
@@ -45,7 +58,12 @@ from prc_control.edge.hardware.base import (
 )
 
 INPUTS = ("bend_angle", "reservoir_pressure")
+OPTIONAL = ("actuator_pressure", "reservoir_input_pressure")
 OUTPUTS = ("actuator_valve", "reservoir_valve")
+SLOTS = {"bend_angle": R_ANGLE, "reservoir_pressure": R_P_OUT,
+         "actuator_pressure": R_P_ACT, "reservoir_input_pressure": R_P_IN}
+SENSOR_KEYS = {"angle": "bend_angle", "p_out": "reservoir_pressure",
+               "p_act": "actuator_pressure", "p_in": "reservoir_input_pressure"}
 PREFIX = "hardware.iio"
 READ_BYTES = 32  # an IIO raw value is at most 11 digits and a newline
 
@@ -110,6 +128,9 @@ class IioHardware(Hardware):
         self.last_raw = np.zeros(2, dtype=np.int64)
         self._in: list[_Channel] = []
         self._out: list[_Channel] = []
+        self._slots: list[int] = []   # readings index of each of self._in
+        self._pressure_in: list[tuple[int, _Channel]] = []  # (0 act / 1 in, channel)
+        self.buffer = None
 
     # ---- configuration ---------------------------------------------------------------
     def _configure(self) -> None:
@@ -122,23 +143,66 @@ class IioHardware(Hardware):
                                 f"(is the IIO driver loaded?)")
         sysfs = _sysfs_dev()
         try:
-            for name in INPUTS:
+            for name in (*INPUTS, *(n for n in OPTIONAL if self._present(n))):
                 self._in.append(self._open(root, name, output=False, sysfs=sysfs))
+                self._slots.append(SLOTS[name])
             for name in OUTPUTS:
                 self._out.append(self._open(root, name, output=True, sysfs=sysfs))
+            if self.cfg.get("buffer", {}).get("enabled"):
+                self._open_buffer(root)
         except BaseException:
             self._close()
             raise
+        present = [SLOTS[n] for n in OPTIONAL if self._present(n)]
+        self.pressure_sensors = (R_P_ACT in present, R_P_IN in present)
+        self._pressure_in = [(0 if slot == R_P_ACT else 1, ch)
+                             for slot, ch in zip(self._slots, self._in, strict=True)
+                             if slot in (R_P_ACT, R_P_IN)]
         a, b = self._out
         if os.path.samefile(a.path, b.path):
             self._close()
             raise HardwareError(f"{a.key} and {b.key} are the same file {a.path}")
         self.paths = {ch.key: ch.path for ch in (*self._in, *self._out)}
 
+    def _present(self, name: str) -> bool:
+        table = self.cfg.get(name)
+        return isinstance(table, dict) and bool(table.get("device") or table.get("channel"))
+
+    def _open_buffer(self, root: str) -> None:
+        from pathlib import Path
+
+        from prc_control.edge.hardware.iio_buffer import IioBuffer
+
+        b = self.cfg["buffer"]
+        device = b["device"] or self.cfg["bend_angle"]["device"]
+        names = []
+        for ch in self._in:
+            table = self.cfg[ch.key.rsplit(".", 1)[1]]
+            if table["device"] != device:
+                raise HardwareError(f"{ch.key}.device: {table['device']!r} is not the "
+                                    f"buffer's device {device!r} (hardware.iio.buffer.device"
+                                    f"): a buffered input must be a channel of it")
+            if not table["channel"].endswith("_raw"):
+                raise HardwareError(f"{ch.key}.channel: {table['channel']!r} does not end "
+                                    f"in _raw, so it names no scan element")
+            names.append(table["channel"][:-len("_raw")])
+        self.buffer = IioBuffer(Path(root) / device, Path(b["dev_dir"]) / device, names,
+                                b["trigger"], b["length"], b["max_stale_reads"])
+        self.buffer.open()
+
+    def sensor_ids(self) -> dict[str, str]:
+        """``device/channel`` of each sensor (``none`` where absent)."""
+        out = {}
+        for key, name in SENSOR_KEYS.items():
+            t = self.cfg.get(name) or {}
+            out[key] = (f"iio {t['device']}/{t['channel']}"
+                        if name in INPUTS or self._present(name) else "none")
+        return out
+
     def _check_config(self) -> list[str]:
         """Every problem of the channel tables that needs no file system access."""
         problems = []
-        for name in (*INPUTS, *OUTPUTS):
+        for name in (*INPUTS, *OUTPUTS, *(n for n in OPTIONAL if self._present(n))):
             key = f"{PREFIX}.{name}"
             table = self.cfg.get(name)
             if not isinstance(table, dict):
@@ -192,11 +256,36 @@ class IioHardware(Hardware):
 
     # ---- cycle -----------------------------------------------------------------------
     def _read(self, out: np.ndarray) -> None:
-        angle, p_out = self._in
-        out[R_ANGLE] = self._read_one(angle)
-        out[R_P_OUT] = self._read_one(p_out)
         out[R_P_ACT] = math.nan
         out[R_P_IN] = math.nan
+        if self.buffer is not None:
+            raw = self._scan()
+            for i, (slot, ch) in enumerate(zip(self._slots, self._in, strict=True)):
+                out[slot] = ch.gain * raw[i] + ch.offset
+            return
+        for slot, ch in zip(self._slots, self._in, strict=True):
+            out[slot] = self._read_one(ch)
+
+    def _scan(self) -> np.ndarray:
+        raw = self.buffer.latest()
+        if self.buffer.stale_reads > self.buffer.max_stale:
+            self.read_errors += 1
+            self.last_read_error = (f"hardware.iio.buffer: no new scan from "
+                                    f"{self.buffer.dev_path} in {self.buffer.stale_reads} "
+                                    f"reads (is the trigger running?)")
+        return raw
+
+    def _read_pressures(self, out: np.ndarray) -> None:
+        """The chamber pressures only: the newest scan, or their two sysfs attributes."""
+        out[0] = out[1] = math.nan
+        if self.buffer is not None:
+            raw = self._scan()
+            for i, (slot, ch) in enumerate(zip(self._slots, self._in, strict=True)):
+                if slot == R_P_ACT or slot == R_P_IN:
+                    out[0 if slot == R_P_ACT else 1] = ch.gain * raw[i] + ch.offset
+            return
+        for j, ch in self._pressure_in:
+            out[j] = self._read_one(ch)
 
     def _read_one(self, ch: _Channel) -> float:
         """Calibrated value of one ADC channel (deg or kPa), NaN if the read failed."""
@@ -225,7 +314,7 @@ class IioHardware(Hardware):
         """
         ch = self._out[index]
         if not math.isfinite(kpa):
-            raise HardwareError(f"{ch.key}: refusing non-finite command {kpa!r} kPa")
+            raise HardwareError(f"{ch.key}: refusing non-finite command {kpa!r}")
         raw = round((kpa - ch.offset) / ch.gain)
         return min(max(raw, ch.raw_min), ch.raw_max)
 
@@ -255,6 +344,9 @@ class IioHardware(Hardware):
                                 f"bytes)")
 
     def _close(self) -> None:
+        if self.buffer is not None:
+            self.buffer.close()
+            self.buffer = None
         for ch in (*self._in, *self._out):
             try:
                 os.close(ch.fd)
@@ -262,3 +354,4 @@ class IioHardware(Hardware):
                 pass
         self._in.clear()
         self._out.clear()
+        self._slots.clear()

@@ -214,6 +214,14 @@ class SimHardware(Hardware):
                          np.zeros(4))
         self.prewarm()
 
+    def reference_angle_deg(self) -> float:
+        """The simulated protractor: the plant's noise-free angle, no sensor error."""
+        return self.actuator.angle_deg
+
+    def sensor_ids(self) -> dict[str, str]:
+        where = self.profile_path or "built-in profile"
+        return {key: f"sim {key} ({where})" for key in ("angle", "p_out", "p_act", "p_in")}
+
     def prewarm(self) -> None:
         """One plant period on scratch plants (caches and predictors warm, nothing real)."""
         if self._flow_path:

@@ -1,0 +1,1 @@
+"""Bring-up tools for a new rig: probe, calibrate, identify (docs/hardware.md)."""
