@@ -2,7 +2,7 @@
 
 A sysfs read (``in_voltage0_raw``) makes the driver convert once, at the caller's pace
 and cost; an inner pressure loop at 1 kHz wants the ADC to sample on a trigger and hand
-over whole scans. The kernel's interface (Documentation/iio in Linux):
+over whole scans. The kernel's interface:
 
 * ``<device>/scan_elements/<channel>_en`` enables a channel in the scan, ``_index`` is its
   position, ``_type`` its format ``[be|le]:[s|u]BITS/STORAGEBITS>>SHIFT``;

@@ -94,7 +94,13 @@ def _vent(args: argparse.Namespace) -> int:
         return 1
     finally:
         hw.close()
-    print(f"prc-edge vent: outputs at the safe value {hw.safe_kpa:g} kPa ({hw.name} hardware)")
+    if hw.stage.any_flow:  # a flow valve vents by its own voltage
+        what = ", ".join(f"{name} {v:g} {'V' if flow else 'kPa'}" for name, v, flow in
+                         zip(("actuator", "reservoir"), hw.output_values, hw.stage.flow,
+                             strict=True))
+    else:
+        what = f"{hw.safe_kpa:g} kPa"
+    print(f"prc-edge vent: outputs at the safe value {what} ({hw.name} hardware)")
     return 0
 
 
