@@ -77,6 +77,21 @@ class ControllerConfig:
     p_in_max_kpa: float = _param(400.0, doc="reservoir drive upper bound", config=False)
     learning: bool = _param(True, doc="False freezes the readout (no RLS updates)",
                             config=False)
+    guard: str = _param("slew", choices=K.GUARD_NAMES,
+                        doc="guarded start: slew (u_ff's rate bounded, the bound widening "
+                            "with the readout's age), error (u_ff gated on the readout's "
+                            "relative a-priori error), info (gated on trace(P)/trace(P_0)), "
+                            "off (the paper)")
+    guard_window_s: float = _param(0.25, 1e-4, 1e4,
+                                   doc="guard: time constant of the error averages (error); "
+                                       "age at which the slew bound starts to widen (slew)")
+    guard_open: float = _param(0.05, 0.0, 1e6,
+                               doc="ratio at or below which all of u_ff acts")
+    guard_shut: float = _param(0.25, 1e-9, 1e6,
+                               doc="ratio at or above which none of u_ff acts")
+    guard_slew_kpa_per_s: float = _param(5000.0, 1e-9, 1e9,
+                                         doc="guard slew: largest rate of change of u_ff "
+                                             "while the readout is younger than the window")
 
     def __post_init__(self) -> None:
         errors = self.problems()
@@ -121,6 +136,15 @@ class ControllerConfig:
             out.append(f"k_in_kpa_per_deg={self.k_in_kpa_per_deg}: must be finite")
         if not self.p_in_min_kpa < self.p_in_max_kpa:
             out.append("p_in_min_kpa must be < p_in_max_kpa")
+        if self.guard not in K.GUARD_NAMES:
+            out.append(f"guard={self.guard!r}: must be one of {', '.join(K.GUARD_NAMES)}")
+        if not self.guard_open < self.guard_shut:
+            out.append(f"guard_open={self.guard_open}, guard_shut={self.guard_shut}: need "
+                       f"guard_open < guard_shut")
+        for name in ("guard_window_s", "guard_slew_kpa_per_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                out.append(f"{name}={v}: must be finite and > 0")
         return out
 
     @property
@@ -167,6 +191,11 @@ def pack_cfg(config: ControllerConfig) -> np.ndarray:
     cfg[K.C_PIN_MIN] = config.p_in_min_kpa
     cfg[K.C_PIN_MAX] = config.p_in_max_kpa
     cfg[K.C_LEARN] = 1.0 if config.learning else 0.0
+    cfg[K.C_GUARD] = K.GUARD_NAMES.index(config.guard)
+    cfg[K.C_GALPHA] = min(1.0, config.period_s / config.guard_window_s)
+    cfg[K.C_GOPEN] = config.guard_open
+    cfg[K.C_GSHUT] = config.guard_shut
+    cfg[K.C_GSLEW] = config.guard_slew_kpa_per_s * config.period_s
     return cfg
 
 
@@ -271,6 +300,11 @@ class Controller:
     @property
     def command_kpa(self) -> float:
         return float(self._fst[K.S_UBAR])
+
+    @property
+    def guard_gate(self) -> float:
+        """The share of the readout's feed-forward that acts (1 with the guard off)."""
+        return 1.0 if self.config.guard == "off" else float(self._fst[K.S_GATE])
 
     @property
     def reservoir_command_kpa(self) -> float:

@@ -33,7 +33,7 @@ from numba import njit
 
 from prc_control.edge.control.esn import esn_update, esn_update2
 from prc_control.edge.control.prc import prc_update
-from prc_control.edge.control.rls import rls_update
+from prc_control.edge.control.rls import CNT_UPDATES, rls_update
 from prc_control.shared import methods as M
 
 # prc_update inlined into the step (the same Python function, compiled in place): a call
@@ -48,14 +48,24 @@ METHOD_NAMES = M.NAMES
 C_METHOD, C_DELTA, C_R, C_KP, C_KD, C_TAU, C_UMIN, C_UMAX = 0, 1, 2, 3, 4, 5, 6, 7
 C_LAM, C_ALPHA, C_DENMIN, C_TRMAX, C_TRPOL, C_LEAK, C_EPS, C_KIN = 8, 9, 10, 11, 12, 13, 14, 15
 C_PIN_MIN, C_PIN_MAX, C_LEARN = 16, 17, 18
-N_CFG = 19
+# The guarded start (``_guard``): which guard, the EMA coefficient (period / window), the
+# ratios at which the gate is fully open and shut, the slew limit per period.
+C_GUARD, C_GALPHA, C_GOPEN, C_GSHUT, C_GSLEW = 19, 20, 21, 22, 23
+N_CFG = 24
+
+# Guards: how much of the feed-forward acts while the readout is young.
+G_OFF, G_ERROR, G_INFO, G_SLEW = 0, 1, 2, 3
+GUARD_NAMES = ("off", "error", "info", "slew")
 
 # fst: mutable float64 scalars (also what telemetry reads).
 S_K, S_UBAR, S_UFF, S_EPREV, S_PBAR, S_UFB, S_U, S_PIN = 0, 1, 2, 3, 4, 5, 6, 7
 # S_PRIME != 0: the first feed-forward value is taken as already applied (u_ff_{k-1} :=
 # u_ff_k), so a controller switched in mid-run adds no step to the command (bumpless).
 S_PRIME = 8
-N_FST = 9
+# The guard: the gate g in [0, 1] (the share of u_ff that acts), the EMAs of the readout's
+# squared a-priori error and of its squared target (guard ``error``).
+S_GATE, S_GERR, S_GTGT = 9, 10, 11
+N_FST = 12
 
 # cnt: int64 counters; 0..4 are the RLS counters of ``edge.control.rls``.
 CNT_BAD_INPUT = 5  # non-finite measurement or reference: step held, nothing changed
@@ -63,7 +73,7 @@ N_CNT = 6
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _learn(cfg, cnt, w, P, hp, work, xh, x2, yh, uh, k, delta, r, method):
+def _learn(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, k, delta, r, method):
     h = delta + 1
     phi = work[1]
     if method == ESN2:
@@ -82,8 +92,62 @@ def _learn(cfg, cnt, w, P, hp, work, xh, x2, yh, uh, k, delta, r, method):
     for j in range(start):
         phi[off + j] = yh[j]
     target = uh[(k - delta) % h]
+    if int(cfg[C_GUARD]) == G_ERROR:
+        _track_error(cfg, fst, w, phi, target, r + delta)
     rls_update(w, P, hp, phi, target, cfg[C_LAM], cfg[C_ALPHA], cfg[C_DENMIN], cfg[C_TRMAX],
                int(cfg[C_TRPOL]), work[0], cnt, r + delta)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _track_error(cfg, fst, w, phi, target, d):
+    """EMAs of the readout's squared a-priori error ``(w . phi - target)^2`` and of the
+    squared target (both start at the first sample: the gate starts shut)."""
+    e = -target
+    for i in range(d):
+        e += w[i] * phi[i]
+    if fst[S_GTGT] == 0.0:
+        fst[S_GERR] = e * e
+        fst[S_GTGT] = target * target
+    else:
+        a = cfg[C_GALPHA]
+        fst[S_GERR] += a * (e * e - fst[S_GERR])
+        fst[S_GTGT] += a * (target * target - fst[S_GTGT])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _guard(cfg, fst, cnt, P, hp, u_ff, d):
+    """The share of the readout's ``u_ff`` that acts (see ``ControllerConfig.guard``).
+
+    ``error``/``info``: ``u_ff * g`` with ``g`` falling linearly from 1 at the ratio
+    ``C_GOPEN`` to 0 at ``C_GSHUT``; the ratio is the relative RMS a-priori error of the
+    readout (``error``) or trace(P) / trace(P_0) (``info``). ``slew``: the applied u_ff
+    moves towards the readout's by at most ``C_GSLEW`` per period times the readout's age
+    in windows (accepted updates * ``C_GALPHA``, at least 1): tight while the readout is
+    young, out of the way of a mature one.
+    """
+    guard = int(cfg[C_GUARD])
+    if guard == G_SLEW:
+        lim = cfg[C_GSLEW] * math.sqrt(max(1.0, cnt[CNT_UPDATES] * cfg[C_GALPHA]))
+        prev = fst[S_UFF]
+        out = min(max(u_ff, prev - lim), prev + lim)
+        fst[S_GATE] = 1.0 if out == u_ff else 0.0
+        return out
+    if guard == G_ERROR:
+        t = fst[S_GTGT]
+        ratio = math.sqrt(fst[S_GERR] / t) if t > 0.0 else 1.0
+    else:
+        # trace(P_0) = d / alpha; trace(P) includes the pending update.
+        tr = 0.0
+        f = hp[P.shape[0]]
+        for i in range(d):
+            tr += P[i, i] if f == 0.0 else (P[i, i] - hp[i] * hp[i]) * f
+        ratio = tr * cfg[C_ALPHA] / d
+    g = (cfg[C_GSHUT] - ratio) / (cfg[C_GSHUT] - cfg[C_GOPEN])
+    g = min(max(g, 0.0), 1.0)
+    if not math.isfinite(g):
+        g = 0.0
+    fst[S_GATE] = g
+    return g * u_ff
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -158,8 +222,12 @@ def controller_step(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, 
     u_ff = 0.0
     if method != PD and k >= delta:
         if cfg[C_LEARN] != 0.0:
-            _learn(cfg, cnt, w, P, hp, work, xh, x2, yh, uh, k, delta, r, method)
+            _learn(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, k, delta, r, method)
         u_ff = _feedforward(w, work, xh, ref_win, k, delta, r)
+        if cfg[C_GUARD] != G_OFF:
+            if fst[S_PRIME] != 0.0:
+                fst[S_UFF] = u_ff  # a slew starts from the new readout's value
+            u_ff = _guard(cfg, fst, cnt, P, hp, u_ff, r + delta)
         if fst[S_PRIME] != 0.0:
             fst[S_UFF] = u_ff
             fst[S_PRIME] = 0.0

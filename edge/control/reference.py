@@ -66,6 +66,37 @@ class ReferenceController:
         self.e_prev = 0.0
         self.k = 0
         self.p_in_kpa = 0.0
+        self.updates = 0      # accepted RLS updates (every one, in the oracle)
+        self.err2 = 0.0       # guard error: EMA of the squared a-priori error
+        self.tgt2 = 0.0       # guard error: EMA of the squared target
+        self.gate = 0.0
+
+    def _learn(self, phi: np.ndarray, target: float) -> None:
+        if self.c.guard == "error":
+            e = float(self.rls.w @ phi) - target
+            if self.tgt2 == 0.0:
+                self.err2, self.tgt2 = e * e, target * target
+            else:
+                a = min(1.0, self.c.period_s / self.c.guard_window_s)
+                self.err2 += a * (e * e - self.err2)
+                self.tgt2 += a * (target * target - self.tgt2)
+        self.rls.update(phi, target)
+        self.updates += 1
+
+    def _guard(self, u_ff: float) -> float:
+        """The share of u_ff that acts (``ControllerConfig.guard``), as the kernel's."""
+        c = self.c
+        if c.guard == "slew":
+            age = max(1.0, self.updates * min(1.0, c.period_s / c.guard_window_s))
+            lim = c.guard_slew_kpa_per_s * c.period_s * math.sqrt(age)
+            return float(np.clip(u_ff, self.u_ff_prev - lim, self.u_ff_prev + lim))
+        if c.guard == "error":
+            ratio = math.sqrt(self.err2 / self.tgt2) if self.tgt2 > 0 else 1.0
+        else:
+            ratio = float(np.trace(self.rls.P)) * c.alpha / len(self.rls.w)
+        g = float(np.clip((c.guard_shut - ratio) / (c.guard_shut - c.guard_open), 0.0, 1.0))
+        self.gate = g if math.isfinite(g) else 0.0
+        return self.gate * u_ff
 
     def _esn(self, x: np.ndarray, u: float) -> np.ndarray:
         g = self.c.esn_leak
@@ -99,9 +130,11 @@ class ReferenceController:
             else:
                 x_learn = self.states[k - delta]
             if c.learning:
-                self.rls.update(np.concatenate((x_learn, past_y)), self.u_bar[k - delta])
+                self._learn(np.concatenate((x_learn, past_y)), self.u_bar[k - delta])
             x_now = self.x if self.method != "linear" else np.zeros(0)
             u_ff = self.rls.predict(np.concatenate((x_now, ref_window[1:delta + 1])))
+            if c.guard != "off":
+                u_ff = self._guard(u_ff)
 
         e = ref_window[0] - y_meas
         e_prev = e if k == 0 else self.e_prev

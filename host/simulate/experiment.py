@@ -24,6 +24,9 @@ from prc_control.shared import references as refs
 PERIOD_S = 5e-3
 DURATION_S = 60.0
 SKIP_S = 10.0
+#: The start transient's window (s): the peak |error| between these times is reported.
+PEAK_WINDOW_S = (1.0, 10.0)
+GUARDS = ("off", "error", "info", "slew")
 METHODS = M.DISPLAY
 #: ESN input weights are scaled so the 10-50 deg reference gives pre-activations of order 1
 #: (chosen: the paper gives no ESN setting for the hardware; with scaling 1 a reference in
@@ -72,14 +75,14 @@ PlantFactory = Callable[[int], tuple[object, object]]
 
 
 def run_one(method: str, seed: int, ref: np.ndarray, plants: PlantFactory | None = None,
-            profile=None) -> dict[str, np.ndarray]:
+            profile=None, guard: str = "off", **changes) -> dict[str, np.ndarray]:
     """One closed-loop run; return the traces (measured and true angle, command, P_out).
 
     ``plants(seed) -> (actuator, reservoir)`` supplies your own plant objects (see
     ``edge.plants.protocol``); they run in a Python loop. Without it the built-in models
     run inside one compiled loop.
     """
-    config = controller_config(method, seed)
+    config = controller_config(method, seed, guard=guard, **changes)
     n = ref.shape[0]
     padded = refs.windowed(ref, config.lookahead)
     if plants is not None:
@@ -102,12 +105,31 @@ def rmse_after(angle_deg: np.ndarray, ref: np.ndarray, skip_steps: int) -> float
         return float(np.sqrt(np.mean(err * err)))
 
 
+def peak_error(angle_deg: np.ndarray, ref: np.ndarray, window_s=PEAK_WINDOW_S) -> float:
+    """Largest |angle - ref| (deg) between the times of ``window_s``."""
+    a, b = (int(round(t / PERIOD_S)) for t in window_s)
+    err = np.abs(angle_deg[a:b] - ref[a:b])
+    return float(np.max(err)) if np.all(np.isfinite(err)) else float("inf")
+
+
+def label(method: str, guard: str) -> str:
+    """A study's name for a method with a guard: ``prc`` (unguarded) or ``prc+slew``."""
+    return method if guard == "off" else f"{method}+{guard}"
+
+
 def run_experiment(references: list[str], methods: list[str], seeds: int,
                    workers: int | None = None, progress: bool = True,
-                   duration_s: float = DURATION_S, plants: PlantFactory | None = None) -> dict:
-    """Run every (reference, method, seed); return metrics and seed-averaged traces."""
+                   duration_s: float = DURATION_S, plants: PlantFactory | None = None,
+                   guards: tuple[str, ...] = ("off",)) -> dict:
+    """Run every (reference, method, seed); return metrics and seed-averaged traces.
+
+    Each guard other than ``off`` adds the methods with a feed-forward as
+    ``METHOD+GUARD``."""
     import os
 
+    for g in guards:
+        if g not in GUARDS:
+            raise ValueError(f"unknown guard {g!r}: choose from {', '.join(GUARDS)}")
     for name in references:
         if name not in REFERENCES:
             raise ValueError(f"unknown reference {name!r}: choose from {', '.join(REFERENCES)}")
@@ -123,26 +145,33 @@ def run_experiment(references: list[str], methods: list[str], seeds: int,
     skip = int(round(SKIP_S / PERIOD_S))
     profile = load_profile()
     ref_arrays = {r: REFERENCES[r].make(n) for r in references}
-    rmse = {r: {m: np.empty(seeds) for m in methods} for r in references}
-    angles = {r: {m: np.empty((seeds, n)) for m in methods} for r in references}
-    jobs = [(r, m, s) for r in references for m in methods for s in range(seeds)]
+    variants = {label(m, g): (m, g) for m in methods for g in guards
+                if not (g != "off" and m == "pd")}
+    rmse = {r: {v: np.empty(seeds) for v in variants} for r in references}
+    peak = {r: {v: np.empty(seeds) for v in variants} for r in references}
+    angles = {r: {v: np.empty((seeds, n)) for v in variants} for r in references}
+    jobs = [(r, v, s) for r in references for v in variants for s in range(seeds)]
     bar = Progress(len(jobs), "experiment") if progress else None
 
-    def work(r: str, m: str, s: int) -> None:
-        out = run_one(m, s, ref_arrays[r], plants, profile)
-        angles[r][m][s] = out["angle_meas_deg"]
-        rmse[r][m][s] = rmse_after(out["angle_meas_deg"], ref_arrays[r], skip)
+    def work(r: str, v: str, s: int) -> None:
+        m, g = variants[v]
+        out = run_one(m, s, ref_arrays[r], plants, profile, guard=g)
+        angles[r][v][s] = out["angle_meas_deg"]
+        rmse[r][v][s] = rmse_after(out["angle_meas_deg"], ref_arrays[r], skip)
+        peak[r][v][s] = peak_error(out["angle_meas_deg"], ref_arrays[r])
 
     # Python plants hold the GIL: threads would only add contention.
     n_workers = 1 if plants is not None else (workers or os.cpu_count() or 1)
     run_parallel(work, jobs, n_workers, bar)
     table = {r: {m: {"rmse_mean": float(np.mean(rmse[r][m])),
                      "rmse_std": float(np.std(rmse[r][m])),
-                     "rmse_seeds": [float(v) for v in rmse[r][m]]} for m in methods}
+                     "rmse_seeds": [float(v) for v in rmse[r][m]],
+                     "peak_1_10s_max": float(np.max(peak[r][m])),
+                     "peak_1_10s_mean": float(np.mean(peak[r][m]))} for m in variants}
              for r in references}
     result = {"references": table, "seeds": seeds, "steps": n, "workers": n_workers,
               "traces": {r: {m: (angles[r][m].mean(axis=0), angles[r][m].std(axis=0))
-                             for m in methods} for r in references},
+                             for m in variants} for r in references},
               "reference_arrays": ref_arrays}
     if "prc" in methods and "linear" in methods:
         result["prc_vs_linear_reduction"] = prc_vs_linear_reduction(table)
@@ -168,6 +197,12 @@ def format_table(result: dict) -> str:
                         for m in methods)
         t = REFERENCES[r].table_i
         lines.append(f"{r:<12}{cells}   | {t['pd']:g} / {t['linear']:g} / {t['prc']:g}")
+    lines.append(f"peak |error| between {PEAK_WINDOW_S[0]:g} s and {PEAK_WINDOW_S[1]:g} s "
+                 f"(deg), largest over seeds (mean over seeds)")
+    for r, per in result["references"].items():
+        cells = "".join(f"{per[m]['peak_1_10s_max']:>9.3f} ({per[m]['peak_1_10s_mean']:<5.2f})"
+                        for m in methods)
+        lines.append(f"{r:<12}{cells}")
     if "prc_vs_linear_reduction" in result:
         lines.append(f"PRC+PD vs Linear+PD: mean RMSE reduction "
                      f"{100 * result['prc_vs_linear_reduction']:.1f} % (paper: > 37 %)")

@@ -21,7 +21,8 @@ K_D 1e-4, saturation 0-400 kPa).
 
 RMSE is taken on the measured angle after the first 10 s, per seed (noise seeds of
 the actuator's bend sensor and the reservoir's pressure sensor), then mean and std
-over seeds, printed beside the paper's Table I.
+over seeds, printed beside the paper's Table I; then the peak |error| between 1 s and
+10 s (the start transient), the largest over seeds and the mean.
 
 References: sine_0.1hz and sine_0.2hz (10-50 deg), sine_0.5hz (25-35 deg), and
 complex: 30 - 20 (0.5 cos 2pi 0.0731 t + 0.3 cos 2pi 0.1737 t + 0.2 cos 2pi 0.3119 t)
@@ -32,6 +33,7 @@ EPILOG = """\
 examples:
   prc-host simulate experiment                      # everything, 10 seeds
   prc-host simulate experiment --methods linear,prc --references complex --seeds 3
+  prc-host simulate experiment --methods linear,prc --guard off,slew,error,info
   prc-host simulate experiment --out results/ --json results/experiment.json
 """
 
@@ -49,6 +51,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=ex.DURATION_S, metavar="S",
                    help=f"seconds per run (default {ex.DURATION_S:g}; must exceed "
                         f"{ex.SKIP_S:g})")
+    p.add_argument("--guard", default="off", metavar="LIST",
+                   help=f"comma-separated guarded starts to compare, of {','.join(ex.GUARDS)} "
+                        f"(default off, as the paper; the edge runs slew): each method with a "
+                        f"feed-forward runs once per guard, as METHOD+GUARD")
     p.add_argument("--json", type=Path, metavar="PATH", help="write the metrics as JSON")
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="write one PNG per reference (tracking and errors) and CSV traces")
@@ -93,6 +99,7 @@ def _split(text: str, option: str, allowed) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     refs = _split(args.references, "--references", ex.REFERENCES)
     methods = _split(args.methods, "--methods", ex.METHODS)
+    guards = tuple(_split(args.guard, "--guard", ex.GUARDS))
     if args.seeds < 1:
         raise SystemExit(f"prc-host simulate experiment: --seeds {args.seeds}: must be >= 1")
     if not args.duration > ex.SKIP_S:
@@ -103,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
     plants = load_plant_factory(args.plant) if args.plant else None
     result = ex.run_experiment(refs, methods, args.seeds, workers=args.workers,
                                progress=not args.quiet, duration_s=args.duration,
-                               plants=plants)
+                               plants=plants, guards=guards)
     print(ex.format_table(result))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -59,19 +59,29 @@ CASES: dict[str, PaperCase] = {
 }
 
 
-def controller_config(case: PaperCase, method: str) -> ControllerConfig:
-    """The paper's simulation hyperparameters for one case and method."""
+#: The guards the study compares (``--guard``); ``off`` is the paper's controller.
+GUARDS = ("off", "error", "info", "slew")
+#: The guards' settings for this plant: its input is unitless, of order 1 (the slew limit
+#: is the largest rate of change of u_ff, per second).
+GUARD_SETTINGS = {"guard_slew_kpa_per_s": 10.0, "guard_window_s": 0.5}
+
+
+def controller_config(case: PaperCase, method: str, guard: str = "off",
+                      **changes) -> ControllerConfig:
+    """The paper's simulation hyperparameters for one case and method; ``guard`` other than
+    ``off`` adds a guarded start (not in the paper), ``changes`` any other field."""
+    settings = {**GUARD_SETTINGS, **changes} if guard != "off" else changes
     return ControllerConfig(
         method=method, lookahead=LOOKAHEAD, esn_size=50, esn_leak=0.8,
         esn_spectral_radius=0.8, esn_input_scaling=1.0, kp=case.kp, kd=case.kd,
         period_s=5e-3, u_min_kpa=-math.inf, u_max_kpa=math.inf, forgetting=1.0 - 1e-6, alpha=1.0,
-        trace_max=math.inf)
+        trace_max=math.inf, guard=guard, **settings)
 
 
 def run_one(case: PaperCase, method: str, seed: int, ref: np.ndarray,
-            n_steps: int = N_STEPS) -> np.ndarray:
+            n_steps: int = N_STEPS, guard: str = "off", **changes) -> np.ndarray:
     """One seed of one controller: return the noise-free output ``y`` (n_steps,)."""
-    config = controller_config(case, method)
+    config = controller_config(case, method, guard, **changes)
     rng = np.random.RandomState(1234567 * (seed + 1))
     if M.uses_esn(method):
         w_r_t, w_in = esn_weights(50, 0.8, 1.0, rng)
@@ -93,6 +103,11 @@ def seed_metrics(y: np.ndarray, ref: np.ndarray) -> tuple[float, float, bool]:
     return rmse_all, rmse_after, transient
 
 
+def label(method: str, guard: str) -> str:
+    """A study's name for a method with a guard: ``esn`` (the paper's) or ``esn+slew``."""
+    return method if guard == "off" else f"{method}+{guard}"
+
+
 def _stats(values: np.ndarray) -> dict[str, float]:
     return {"mean": float(np.mean(values)), "std": float(np.std(values)),
             "median": float(np.median(values))}
@@ -100,12 +115,17 @@ def _stats(values: np.ndarray) -> dict[str, float]:
 
 def run_study(cases: list[str], methods: list[str], seeds: int,
               workers: int | None = None, progress: bool = True,
-              n_steps: int = N_STEPS) -> dict:
+              n_steps: int = N_STEPS, guards: tuple[str, ...] = ("off",)) -> dict:
     """Run every (case, method, seed); return metrics and seed-averaged traces.
 
     Returns a dict with ``wall_s``, ``cases`` (the JSON shape of ``prc-host simulate
     paper --json``) and ``traces[case][method] = (mean, std)`` plus ``references[case]``.
+    With a guard other than ``off`` in ``guards`` the methods are named ``METHOD+GUARD``
+    (``esn+slew``), the paper's own ``METHOD`` for ``off``.
     """
+    for g in guards:
+        if g not in GUARDS:
+            raise ValueError(f"unknown guard {g!r}: choose from {', '.join(GUARDS)}")
     for name in cases:
         if name not in CASES:
             raise ValueError(f"unknown case {name!r}: choose from {', '.join(CASES)}")
@@ -117,25 +137,30 @@ def run_study(cases: list[str], methods: list[str], seeds: int,
     workers = workers or os.cpu_count() or 1
     t0 = time.perf_counter()
     references = {c: CASES[c].make_reference(n_steps) for c in cases}
-    outputs = {c: {m: np.empty((seeds, n_steps)) for m in methods} for c in cases}
-    jobs = [(c, m, s) for c in cases for m in methods for s in range(seeds)]
+    variants = {label(m, g): (m, g) for m in methods for g in guards
+                if not (g != "off" and m == "pd")}
+    outputs = {c: {v: np.empty((seeds, n_steps)) for v in variants} for c in cases}
+    jobs = [(c, v, s) for c in cases for v in variants for s in range(seeds)]
     bar = Progress(len(jobs), "paper") if progress else None
 
-    def work(c: str, m: str, s: int) -> None:
-        outputs[c][m][s] = run_one(CASES[c], m, s, references[c], n_steps)
+    def work(c: str, v: str, s: int) -> None:
+        m, g = variants[v]
+        outputs[c][v][s] = run_one(CASES[c], m, s, references[c], n_steps, guard=g)
 
     run_parallel(work, jobs, workers, bar)
     result: dict = {"cases": {}, "traces": {}, "references": references}
     for c in cases:
         result["cases"][c] = {}
         result["traces"][c] = {}
-        for m in methods:
+        for m in variants:
             y = outputs[c][m]
             metrics = np.array([seed_metrics(y[s], references[c]) for s in range(seeds)])
             result["cases"][c][m] = {
                 "all": _stats(metrics[:, 0]),
                 "after_2000": _stats(metrics[:, 1]),
                 "transient_fraction": float(np.mean(metrics[:, 2])),
+                "transient_seeds": int(np.sum(metrics[:, 2])),
+                "max_abs_error": float(np.max(np.abs(y - references[c]))),
             }
             with np.errstate(over="ignore", invalid="ignore"):
                 result["traces"][c][m] = (np.mean(y, axis=0), np.std(y, axis=0))
@@ -151,13 +176,14 @@ def format_table(result: dict) -> str:
     lines = [f"Paper simulation study (Section 4): {result['seeds']} seeds x "
              f"{result['steps']} steps, RMSE of the noise-free output",
              f"{'case':<20}{'method':<8}{'RMSE all (mean+-std)':>24}{'median':>9}"
-             f"{'RMSE k>=2000 (mean+-std)':>28}{'median':>9}{'|e|>20':>8}"]
+             f"{'RMSE k>=2000 (mean+-std)':>28}{'median':>9}{'|e|>20':>8}{'max|e|':>9}"]
     for c, per_method in result["cases"].items():
         for m, r in per_method.items():
             a, b = r["all"], r["after_2000"]
-            lines.append(f"{c:<20}{m:<8}{a['mean']:>13.4g} +- {a['std']:<8.3g}"
+            lines.append(f"{c:<20}{m:<12}{a['mean']:>9.4g} +- {a['std']:<8.3g}"
                          f"{a['median']:>9.4g}{b['mean']:>17.4g} +- {b['std']:<8.3g}"
-                         f"{b['median']:>9.4g}{r['transient_fraction']:>8.2f}")
+                         f"{b['median']:>9.4g}{r['transient_fraction']:>8.2f}"
+                         f"{r['max_abs_error']:>9.3g}")
     lines.append(f"wall time {result['wall_s']:.2f} s on {result['workers']} threads")
     return "\n".join(lines)
 

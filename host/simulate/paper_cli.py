@@ -19,13 +19,19 @@ two-reservoir design esn2 when asked), with no pre-training, 8400 steps per run.
 Cases: step (Fig. 5), sine (Fig. 6), lorenz_z (Fig. 7), lorenz_y_high_gain (Fig. 8,
 K_P = 1e-2, K_D = 1e-4). RMSE uses the noise-free output, per seed, then mean, std and
 median over seeds, for the whole run and for steps [2000, 8400); "|e|>20" is the
-fraction of seeds whose error ever exceeds 20 (the early ESN transient the paper shows).
+fraction of seeds whose error ever exceeds 20 (the early ESN transient the paper shows),
+"max|e|" the largest error of any seed.
+
+--guard adds the guarded start the edge uses (not in the paper): slew (the default on
+the edge: u_ff moves at a bounded rate that widens with the readout's age), error (u_ff
+gated on the readout's relative a-priori error), info (gated on trace(P)/trace(P_0)).
 """
 
 EPILOG = """\
 examples:
   prc-host simulate paper                       # all cases, esn/linear/pd, 100 seeds
   prc-host simulate paper --seeds 10 --cases step,sine
+  prc-host simulate paper --guard off,slew,error,info   # the guarded starts compared
   prc-host simulate paper --methods esn,esn2,linear,pd --out results/ --json results/paper.json
 """
 
@@ -41,6 +47,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--methods", default=",".join(paper.DEFAULT_METHODS), metavar="LIST",
                    help=f"comma-separated subset of {','.join(paper.METHODS)} "
                         f"(default: {','.join(paper.DEFAULT_METHODS)})")
+    p.add_argument("--guard", default="off", metavar="LIST",
+                   help=f"comma-separated guarded starts to compare, of {','.join(paper.GUARDS)} "
+                        f"(default off: the paper's controller; e.g. off,slew gives each "
+                        f"method twice, METHOD and METHOD+slew)")
     p.add_argument("--json", type=Path, metavar="PATH", help="write the metrics as JSON")
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="write one PNG per case and the seed-averaged traces as CSV")
@@ -57,12 +67,13 @@ def _split(text: str, option: str, allowed) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     cases = _split(args.cases, "--cases", paper.CASES)
     methods = _split(args.methods, "--methods", paper.METHODS)
+    guards = tuple(_split(args.guard, "--guard", paper.GUARDS))
     if args.seeds < 1:
         raise SystemExit(f"prc-host simulate paper: --seeds {args.seeds}: must be >= 1")
     if args.workers is not None and args.workers < 1:
         raise SystemExit(f"prc-host simulate paper: --workers {args.workers}: must be >= 1")
     result = paper.run_study(cases, methods, args.seeds, workers=args.workers,
-                             progress=not args.quiet)
+                             progress=not args.quiet, guards=guards)
     print(paper.format_table(result))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
