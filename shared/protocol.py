@@ -44,7 +44,9 @@ HOST_LIMITS = G.Limits(32, 1_000_000, 1_000_000, MAX_MESSAGE_BYTES, MAX_MESSAGE_
 CAUSES = ("malformed", "too_large", "schema_version", "type", "unknown_field",
           "missing_field", "range", "non_finite", "length", "unknown_command", "internal")
 COMMANDS = ("status", "arm", "start", "stop", "disarm", "reset", "set_method", "set_gains",
-            "get_config", "set_config", "bench")
+            "get_config", "set_config", "bench", "learned")
+#: ``learned``'s actions on the device's learned-state files.
+LEARNED_ACTIONS = ("save", "load", "list", "clear")
 
 
 class ProtocolError(ValueError):
@@ -293,6 +295,13 @@ def _check_args(cmd: str, args: dict) -> dict:
                 raise ProtocolError("type", f"{what}.changes.{brief(section)}: expected a "
                                             f"map of keys, got {type(keys).__name__}")
         return {"changes": changes}  # validated against the schema by the edge
+    if cmd == "learned":
+        _fields(args, what, {"action"}, set(), top=False)
+        action = args["action"]
+        if not isinstance(action, str) or action not in LEARNED_ACTIONS:
+            raise ProtocolError("range", f"{what}.action {brief(action)}: choose from "
+                                         f"{', '.join(LEARNED_ACTIONS)}")
+        return {"action": action}
     if cmd == "bench":
         _fields(args, what, set(), {"quick"}, top=False)
         quick = args.get("quick", True)

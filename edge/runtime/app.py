@@ -93,7 +93,8 @@ class EdgeApp:
         if cfg["zenoh"]["enabled"]:
             from prc_control.edge.runtime.bridge import ZenohBridge
 
-            self.commands = Commands(cfg, self.loop, self.hw, lambda: self.bridge.status())
+            self.commands = Commands(cfg, self.loop, self.hw, lambda: self.bridge.status(),
+                                     self.log)
             self.bridge = ZenohBridge(cfg, self.loop, self.commands, ts)
         self.ready_s = math.nan
         self.warnings: list[str] = []
@@ -228,6 +229,11 @@ class EdgeApp:
 
     def shutdown(self) -> None:
         """Vent, deactivate, close, flush telemetry; safe to call more than once."""
+        if self.commands is not None:
+            # A controller that learned and did not diverge (a FAULT's state is not kept).
+            ran = (self.loop.ctrl.steps > self.ctrl_config.lookahead
+                   and self.loop.sup.state != State.FAULT)
+            self.commands.learned.close(self.loop.ctrl if ran else None)
         try:
             if self.hw.state.name == "ACTIVE":
                 self.hw.deactivate()

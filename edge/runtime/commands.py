@@ -31,6 +31,7 @@ from prc_control.edge.control.controller import Controller, ControllerConfig
 from prc_control.edge.control.kernel import C_KD, C_KP, S_EPREV, S_K, S_PRIME, S_UBAR
 from prc_control.edge.runtime.builder import Builder, BuildRefused, admit, check_footprint
 from prc_control.edge.runtime.config import cross_checks, merge
+from prc_control.edge.runtime.learned import LearnedStore
 from prc_control.edge.runtime.supervisor import L_SAFE_KPA, State, Supervisor
 from prc_control.shared.text import name_list
 
@@ -78,8 +79,10 @@ class Commands:
         ``status() -> dict``, the status map most commands return.
     """
 
-    def __init__(self, cfg: dict, loop, hardware, status) -> None:
+    def __init__(self, cfg: dict, loop, hardware, status, log=None) -> None:
         self.cfg = cfg
+        self.log = log or (lambda msg: None)
+        self.learned = LearnedStore(cfg["learning"], cfg["device"]["name"], self.log)
         self.loop = loop
         self.hw = hardware
         self.status = status
@@ -97,11 +100,16 @@ class Commands:
         if cmd == "get_config":
             return {"config": jsonable(self.cfg)}
         if cmd in ("stop", "disarm", "reset", "start"):
+            was = sup.state
             err = {"stop": sup.stop, "disarm": sup.disarm, "reset": sup.reset,
                    "start": loop.start}[cmd]()
             if err:
                 raise CommandError(err + _hint(sup))
+            if cmd in ("stop", "disarm") and was == State.RUNNING:
+                self.learned.snapshot(loop.ctrl, cmd)
             return self.status()
+        if cmd == "learned":
+            return self._learned(args["action"])
         if cmd == "bench":
             return self._start_bench(args)
         self._not_building(cmd)
@@ -118,6 +126,13 @@ class Commands:
     def poll(self) -> list[Pending]:
         """Finish what completed since the last cycle (on the loop's thread)."""
         finished = []
+        self.learned.tick(self.loop.ctrl, self.loop.sup.state == State.RUNNING)
+        for pending, result, error in self.learned.finished():
+            if error:
+                pending.fail(error)
+            else:
+                pending.finish(result)
+            finished.append(pending)
         for _tag, ctrl, error in self.builder.done():
             pending, apply = self._build
             self._build = None
@@ -177,11 +192,41 @@ class Commands:
                                + _hint(sup))
 
         def apply(ctrl: Controller) -> dict:
+            said = self.learned.warm(ctrl)
             err = self.loop.arm_with(ctrl)
             if err:
                 raise CommandError(err + _hint(self.loop.sup))
-            return self.status()
+            self.log(said)
+            return {**self.status(), "learned": said}
         return self._later("arm", self.ctrl_config, apply)
+
+    # ---- learned state ---------------------------------------------------------------
+    def _learned(self, action: str) -> dict | Pending:
+        """save (now), load (into the armed controller), list, clear the learned states."""
+        from prc_control.edge.control import learned_state as LS
+
+        store, sup = self.learned, self.loop.sup
+        if not store.enabled:
+            raise CommandError(f"learned {action}: no learning.state_dir configured")
+        if action == "list":
+            return {"directory": str(store.directory),
+                    "states": LS.listing(store.directory, store.device),
+                    "current": LS.file_name(store.device, self.loop.ctrl.config)}
+        if action == "save":
+            pending = Pending("learned")
+            store.snapshot(self.loop.ctrl, "request", pending)
+            return pending
+        if sup.state == State.RUNNING:
+            raise CommandError(f"learned {action}: not while RUNNING; stop it first")
+        if action == "clear":
+            return {"removed": LS.clear(store.directory, store.device)}
+        if sup.state != State.ARMED:
+            raise CommandError(f"learned load: needs state ARMED (it loads into the armed "
+                               f"controller), state is {sup.state.name}")
+        said = store.warm(self.loop.ctrl)
+        if "refused" in said or said.startswith("no learned"):
+            raise CommandError(f"learned load: {said}")
+        return {**self.status(), "learned": said}
 
     # ---- controller ------------------------------------------------------------------
     def _set_gains(self, args: dict) -> dict:

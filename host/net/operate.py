@@ -71,7 +71,29 @@ def run_on(client, cmd: str, args: dict, label: str) -> tuple[bool, str]:
         return False, f"{device}: {label} refused: {why}" + (f"; {more}" if more else "")
     if cmd in ("get_config", "set_config"):
         return True, json.dumps({device: result["config"]}, indent=2)
+    if cmd == "learned":
+        return True, learned_text(device, args["action"], result)
     return True, line(device, result)
+
+
+def learned_text(device: str, action: str, result: dict) -> str:
+    """What a ``learned`` command did, for the operator."""
+    if action == "save":
+        return f"{device}: learned state saved to {result['saved']}"
+    if action == "clear":
+        return f"{device}: removed {len(result['removed'])} learned state(s)"
+    if action == "load":
+        return f"{device}: {result['learned']}"
+    lines = [f"{device}: {len(result['states'])} learned state(s) in {result['directory']} "
+             f"(this configuration's file: {result['current']})"]
+    for e in result["states"]:
+        if "refused" in e:
+            lines.append(f"  {e['file']}: {e['refused']}")
+        else:
+            mark = " (current)" if e["file"] == result["current"] else ""
+            lines.append(f"  {e['file']}{mark}: {e['method']}, {e['steps']} steps, saved on "
+                         f"{e['reason'] or 'request'}, {e['bytes']} bytes")
+    return "\n".join(lines)
 
 
 def devices_of(args, session) -> list[str]:
@@ -115,6 +137,9 @@ def _run(args: argparse.Namespace) -> int:
     elif args.command == "method":
         payload = {"method": args.method_name}
         payload.update({k: v for k, v in (("kp", args.kp), ("kd", args.kd)) if v is not None})
+    elif args.command == "learned":
+        label = f"learned {args.action}"
+        payload = {"action": args.action}
     elif args.command == "config":
         label = f"config {args.action}"
         cmd = "get_config" if args.action == "get" else "set_config"
@@ -193,6 +218,17 @@ def add_parsers(sub) -> None:
     m.add_argument("--kp", type=float, help="K_P, kPa/deg")
     m.add_argument("--kd", type=float, help="K_D, kPa s/deg")
     m.set_defaults(func=_run, edge_cmd="set_method")
+    ls = sub.add_parser("learned", help="the device's learned states: save, load, list, clear",
+                        formatter_class=argparse.RawDescriptionHelpFormatter,
+                        description="learned: the readout's learned state on the device "
+                                    "(learning.state_dir). save: now (any state); load: into "
+                                    "the armed controller (ARMED); list; clear (not "
+                                    "RUNNING). On arm the device loads the state of its "
+                                    "configuration by itself.",
+                        epilog="examples:\n  prc-host learned list edge-1\n"
+                               "  prc-host learned save edge-1\n  prc-host learned clear edge-1")
+    _targets(ls, (("action", {"choices": P.LEARNED_ACTIONS}),))
+    ls.set_defaults(func=_run, edge_cmd="learned")
     c = sub.add_parser("config", help="the device's configuration: get, or set keys",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        epilog="examples:\n  prc-host config get edge-1\n"

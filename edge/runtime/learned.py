@@ -1,0 +1,119 @@
+"""Warm start on the edge: the learned state saved on stop, on shutdown and at an
+interval, and loaded when a controller of the same configuration is armed.
+
+Saving takes a copy of the controller's arena and ints between cycles, on the loop's
+thread, and hands it to one writer thread (``edge/control/learned_state.py`` writes it
+atomically); the loop never waits on the disk. A save asked while one is being written
+replaces the queued one (the newest state wins).
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from pathlib import Path
+
+from prc_control.edge.control import learned_state as LS
+from prc_control.edge.control.controller import Controller
+
+
+class LearnedStore:
+    """The learned states of one device in ``learning.state_dir`` (empty: disabled)."""
+
+    def __init__(self, learning_cfg: dict, device: str, log) -> None:
+        self.directory = Path(learning_cfg["state_dir"]) if learning_cfg["state_dir"] else None
+        self.warm_start = learning_cfg["warm_start"]
+        self.interval_s = learning_cfg["save_interval_s"]
+        self.device = device
+        self.log = log
+        self.last_saved: dict = {}
+        self._next_s = time.monotonic() + self.interval_s
+        self._queue: queue.Queue = queue.Queue(maxsize=1)
+        self._done: list = []  # (pending, result or None, error) from the writer
+        self._lock = threading.Lock()
+        self._writer = threading.Thread(target=self._write_loop, daemon=True,
+                                        name="learned-state-writer")
+        if self.directory is not None:
+            self._writer.start()
+
+    @property
+    def enabled(self) -> bool:
+        return self.directory is not None
+
+    def warm(self, ctrl: Controller) -> str:
+        """Load the state of ``ctrl``'s configuration into it if there is one; say what
+        happened (a refused file is named with its reason; the controller stays fresh)."""
+        if not self.enabled or not self.warm_start:
+            return "warm start off: fresh controller"
+        path = LS.find(self.directory, self.device, ctrl.config)
+        if path is None:
+            return (f"no learned state for this configuration in {self.directory}: "
+                    f"fresh controller")
+        try:
+            header = LS.load_into(ctrl, path)
+        except LS.StateRefused as exc:
+            return f"learned state refused: {exc}; fresh controller"
+        return (f"warm start from {path} ({header['steps']} steps learned, saved on "
+                f"{header['reason'] or 'request'})")
+
+    def snapshot(self, ctrl: Controller, reason: str, pending=None) -> None:
+        """Queue a copy of ``ctrl``'s state for the writer (between cycles)."""
+        if not self.enabled:
+            return
+        item = (ctrl.config, ctrl.arena.copy(), ctrl.ints.copy(), reason, pending)
+        try:
+            self._queue.put_nowait(item)
+        except queue.Full:
+            try:
+                dropped = self._queue.get_nowait()
+                if dropped[4] is not None:
+                    self._finish(dropped[4], None, "superseded by a newer save")
+            except queue.Empty:
+                pass
+            self._queue.put_nowait(item)
+
+    def tick(self, ctrl: Controller, running: bool) -> None:
+        """Once per cycle: a periodic save while running (``save_interval_s``; 0: none)."""
+        if not (self.enabled and running and self.interval_s > 0):
+            return
+        now = time.monotonic()
+        if now >= self._next_s:
+            self._next_s = now + self.interval_s
+            self.snapshot(ctrl, "interval")
+
+    def finished(self) -> list:
+        """``(pending, result, error)`` of saves the writer completed since the last call."""
+        with self._lock:
+            out, self._done = self._done, []
+        return out
+
+    def _finish(self, pending, result, error) -> None:
+        with self._lock:
+            self._done.append((pending, result, error))
+
+    def _write_loop(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            config, arena, ints, reason, pending = item
+            try:
+                path = LS.save(self.directory, self.device, config, arena, ints, reason)
+                self.last_saved = {"file": str(path), "reason": reason,
+                                   "unix_s": time.time()}
+                if pending is not None:
+                    self._finish(pending, {"saved": str(path), "reason": reason}, "")
+            except OSError as exc:
+                self.log(f"warning: learned state not saved to {self.directory}: {exc}")
+                if pending is not None:
+                    self._finish(pending, None, f"learned save: {exc}")
+
+    def close(self, ctrl: Controller | None) -> None:
+        """Save ``ctrl``'s state (shutdown) and wait for the writer to finish."""
+        if not self.enabled or not self._writer.is_alive():
+            return
+        if ctrl is not None:
+            self.snapshot(ctrl, "shutdown")
+        self._queue.put(None)
+        self._writer.join(timeout=10.0)

@@ -1,0 +1,48 @@
+"""Warm start with real processes: the edge saves on stop, lists the state, and a new
+edge process arms with it; a changed configuration or a corrupt file starts fresh."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from prc_control.edge.control import learned_state as LS
+from tests.test_network import EDGE_CONFIG, _running_edge
+
+
+def _run_a_while(client, n: int = 600) -> None:
+    client.command("arm")
+    ref = 30.0 + 10.0 * np.sin(np.arange(n) * 2 * np.pi * 0.5 * 0.005)
+    client.send_reference(0, ref, end=n)
+    client.command("start")
+    deadline = time.monotonic() + 30.0
+    while client.command("status")["ref_index"] < n // 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    client.command("stop")
+
+
+def test_state_saved_on_stop_is_loaded_by_a_new_edge_process(tmp_path, monkeypatch):
+    states = tmp_path / "states"
+    text = EDGE_CONFIG + f'[learning]\nstate_dir = "{states}"\nsave_interval_s = 0.0\n'
+    monkeypatch.setattr("tests.test_network.EDGE_CONFIG", text)
+    with _running_edge(tmp_path) as (client, *_):
+        _run_a_while(client)
+        deadline = time.monotonic() + 10.0
+        listed = []
+        while time.monotonic() < deadline and not listed:
+            listed = client.command("learned", action="list")["states"]
+            time.sleep(0.1)
+        assert len(listed) == 1 and listed[0]["reason"] == "stop"
+        assert listed[0]["steps"] > 100
+    with _running_edge(tmp_path) as (client, *_):
+        said = client.command("arm")["learned"]
+        assert said.startswith("warm start from") and str(states) in said
+        client.command("disarm")
+        path = next(states.glob("*.prcstate"))
+        path.write_bytes(path.read_bytes()[:-10])  # corrupt: refused, fresh controller
+        said = client.command("arm")["learned"]
+        assert "refused" in said and "corrupt" in said and str(path) in said
+        assert client.command("learned", action="clear")["removed"] == [path.name]
+    assert not list(states.glob("*.prcstate"))
+    assert LS.FORMAT_VERSION == 1
