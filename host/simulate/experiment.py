@@ -197,9 +197,12 @@ def format_table(result: dict) -> str:
                         for m in methods)
         t = REFERENCES[r].table_i
         lines.append(f"{r:<12}{cells}   | {t['pd']:g} / {t['linear']:g} / {t['prc']:g}")
-    lines.append(f"peak |error| between {PEAK_WINDOW_S[0]:g} s and {PEAK_WINDOW_S[1]:g} s "
-                 f"(deg), largest over seeds (mean over seeds)")
-    for r, per in result["references"].items():
+    has_peaks = all("peak_1_10s_max" in m for per in result["references"].values()
+                    for m in per.values())  # a run over the network reports none
+    if has_peaks:
+        lines.append(f"peak |error| between {PEAK_WINDOW_S[0]:g} s and {PEAK_WINDOW_S[1]:g} s "
+                     f"(deg), largest over seeds (mean over seeds)")
+    for r, per in result["references"].items() if has_peaks else ():
         cells = "".join(f"{per[m]['peak_1_10s_max']:>9.3f} ({per[m]['peak_1_10s_mean']:<5.2f})"
                         for m in methods)
         lines.append(f"{r:<12}{cells}")
