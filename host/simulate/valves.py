@@ -35,14 +35,18 @@ from prc_control.host.simulate.experiment import (
 MODES = ("regulator", "flow_valve")
 
 
-def loop_config(mode: str, seed: int, method: str = "prc", rate_multiple: int = 5) -> dict:
-    """The embedded defaults with both outputs in ``mode``, no network, no real time."""
+def loop_config(mode: str, seed: int, method: str = "prc", rate_multiple: int = 5,
+                guard: str = "off") -> dict:
+    """The embedded defaults with both outputs in ``mode``, no network, no real time, and
+    the controller's ``guard`` (``off``: the paper's controller, as ``simulate
+    experiment`` runs it; the edge's own default is ``slew``)."""
     cfg = copy.deepcopy(load_config(None))
     for out in cfg["hardware"]["outputs"].values():
         out["mode"] = mode
     cfg["hardware"]["pressure_loop"]["rate_multiple"] = rate_multiple
     cfg["hardware"]["sim"]["seed"] = seed
     cfg["controller"]["method"] = method
+    cfg["controller"]["guard"] = guard
     cfg["zenoh"]["enabled"] = False
     cfg["loop"]["realtime"] = False
     cfg["loop"]["prewarm"] = False
@@ -82,7 +86,7 @@ def run_loop(ref_deg: np.ndarray, cfg: dict) -> dict[str, np.ndarray]:
 
 
 def compare(references: list[str], seeds: int, duration_s: float = DURATION_S,
-            rate_multiple: int = 5, method: str = "prc") -> dict:
+            rate_multiple: int = 5, method: str = "prc", guard: str = "off") -> dict:
     """RMSE of ``method`` in both valve modes on each reference, per seed."""
     t0 = time.perf_counter()
     n = int(round(duration_s / PERIOD_S))
@@ -94,7 +98,7 @@ def compare(references: list[str], seeds: int, duration_s: float = DURATION_S,
         for mode in MODES:
             values = []
             for seed in range(seeds):
-                out = run_loop(ref, loop_config(mode, seed, method, rate_multiple))
+                out = run_loop(ref, loop_config(mode, seed, method, rate_multiple, guard))
                 values.append(rmse_after(out["angle_meas_deg"], ref, skip))
             table[name][mode] = {"rmse_mean": float(np.mean(values)),
                                  "rmse_seeds": [float(v) for v in values]}

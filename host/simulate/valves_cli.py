@@ -6,6 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
+from prc_control.edge.control.kernel import GUARD_NAMES
 from prc_control.host.cliutil import split_choices
 from prc_control.host.simulate import valves as V
 
@@ -44,6 +45,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="PI updates per control period in flow-valve mode (default 5: 1 kHz; "
                         "a divisor of the profile's 10 sub-steps)")
     p.add_argument("--method", default="prc", choices=("prc", "linear", "pd", "esn", "esn2"))
+    p.add_argument("--guard", default="off", choices=GUARD_NAMES,
+                   help="the controller's guarded start (default off: the paper's "
+                        "controller, as simulate experiment; the edge's default is slew)")
     p.add_argument("--json", type=Path, metavar="PATH", help="write the metrics as JSON")
     p.set_defaults(func=run)
 
@@ -59,7 +63,8 @@ def run(args: argparse.Namespace) -> int:
     if args.rate_multiple not in (1, 2, 5, 10):
         raise SystemExit(f"{tool}: --rate-multiple {args.rate_multiple}: must divide the "
                          f"simulated plants' 10 sub-steps per period (1, 2, 5 or 10)")
-    result = V.compare(refs, args.seeds, args.duration, args.rate_multiple, args.method)
+    result = V.compare(refs, args.seeds, args.duration, args.rate_multiple, args.method,
+                       args.guard)
     print(V.format_table(result))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
