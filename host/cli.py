@@ -46,6 +46,8 @@ Host-side tools of the online-learning reservoir-computing controller
   certs             throwaway CA and certificates for a secured (TLS + ACL) deployment
   fake-edges        simulated edges publishing telemetry (for trying the tools)
   bench recorder    can the recorder keep up with N devices at 200 Hz?
+  bench warmstart   tracking after an edge restart: warm start against cold
+  simulate drift    re-convergence after simulated plant changes, per controller option
   simulate paper    the paper's Section 4 simulation study (ESN+PD, Linear+PD, PD)
   simulate characterize  loops, steps and memory capacity of the simulated plants
   simulate experiment  the paper's Section 5 experiment on the simulated actuator
