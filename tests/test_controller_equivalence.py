@@ -168,3 +168,43 @@ def test_invalid_configuration_names_the_field_and_value():
         ControllerConfig(method="rnn")
     with pytest.raises(ValueError, match="unknown controller field"):
         ControllerConfig().replace(gain=1.0)
+
+
+class DriftingToy(ToyPneumatics):
+    """The toy pneumatics whose angle gain drops by 30 % at step ``at``."""
+
+    def __init__(self, seed: int, at: int) -> None:
+        super().__init__(seed)
+        self.at, self.k = at, 0
+
+    def advance(self, u_kpa: float, p_in_cmd_kpa: float) -> None:
+        angle = self.angle_deg
+        super().advance(u_kpa, p_in_cmd_kpa)
+        if self.k >= self.at:
+            self.angle_deg = angle + 0.7 * (self.angle_deg - angle) - 0.3 * 0.2 * angle
+        self.k += 1
+
+
+@pytest.mark.parametrize("drift", ["forget", "reset"])
+def test_kernel_equals_reference_with_a_drift_response_that_fires(drift):
+    config = ControllerConfig(method="prc", drift=drift, drift_fast_s=0.05, drift_slow_s=2.0,
+                              drift_ratio=3.0, drift_hold_s=1.0, drift_p_add=0.1)
+    runs = {}
+    for name, ctrl in (("kernel", Controller(config)),
+                       ("reference", ReferenceController(config)),
+                       ("off", Controller(config.replace(drift="off")))):
+        plant = DriftingToy(11, at=1500)
+        ref = refs.windowed(refs.sine_deg(3000, 0.5, 10.0, 50.0), 50)
+        u = np.empty(3000)
+        for k in range(3000):
+            y_meas, p_out = plant.measure()
+            u[k] = ctrl.step(ref[k:k + 51], y_meas, p_out)
+            p_in = getattr(ctrl, "reservoir_command_kpa", None)
+            plant.advance(u[k], ctrl.p_in_kpa if p_in is None else p_in)
+        runs[name] = u
+    # A short memory (lambda 0.999 while detected) amplifies the last-bit differences of
+    # the re-associated RLS sums: a fixed lambda = 0.999 without any drift response gives
+    # the same ~2e-8 relative in this run, so the bound is looser than RTOL.
+    _assert_close(runs["kernel"], runs["reference"], 1e-7)
+    # The response acted: the commands differ from those of the same controller without it.
+    assert np.max(np.abs(runs["kernel"] - runs["off"])) > 1e-3

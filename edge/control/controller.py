@@ -92,6 +92,19 @@ class ControllerConfig:
     guard_slew_kpa_per_s: float = _param(5000.0, 1e-9, 1e9,
                                          doc="guard slew: largest rate of change of u_ff "
                                              "while the readout is younger than the window")
+    drift: str = _param("off", choices=K.DRIFT_NAMES,
+                        doc="response to a plant change, detected when the fast average of "
+                            "the readout's squared a-priori error exceeds drift_ratio times "
+                            "the slow one: forget (lambda = drift_forgetting while detected), "
+                            "reset (drift_p_add * I added to P once per detection), off")
+    drift_fast_s: float = _param(1.0, 1e-4, 1e4, doc="drift: time constant of the fast average")
+    drift_slow_s: float = _param(30.0, 1e-4, 1e5, doc="drift: time constant of the slow average")
+    drift_ratio: float = _param(4.0, 1.0, 1e6, doc="drift: fast / slow ratio that detects")
+    drift_forgetting: float = _param(0.999, 1e-9, 1.0,
+                                     doc="drift forget: lambda while a change is detected")
+    drift_hold_s: float = _param(5.0, 0.0, 1e4,
+                                 doc="drift: how long a detection holds after its last sign")
+    drift_p_add: float = _param(1e-2, 0.0, 1e6, doc="drift reset: c of P += c I on a detection")
 
     def __post_init__(self) -> None:
         errors = self.problems()
@@ -196,6 +209,13 @@ def pack_cfg(config: ControllerConfig) -> np.ndarray:
     cfg[K.C_GOPEN] = config.guard_open
     cfg[K.C_GSHUT] = config.guard_shut
     cfg[K.C_GSLEW] = config.guard_slew_kpa_per_s * config.period_s
+    cfg[K.C_DRIFT] = K.DRIFT_NAMES.index(config.drift)
+    cfg[K.C_DFAST] = min(1.0, config.period_s / config.drift_fast_s)
+    cfg[K.C_DSLOW] = min(1.0, config.period_s / config.drift_slow_s)
+    cfg[K.C_DRATIO] = config.drift_ratio
+    cfg[K.C_DLAM] = config.drift_forgetting
+    cfg[K.C_DHOLD] = round(config.drift_hold_s / config.period_s)
+    cfg[K.C_DPADD] = config.drift_p_add
     return cfg
 
 

@@ -51,11 +51,19 @@ C_PIN_MIN, C_PIN_MAX, C_LEARN = 16, 17, 18
 # The guarded start (``_guard``): which guard, the EMA coefficient (period / window), the
 # ratios at which the gate is fully open and shut, the slew limit per period.
 C_GUARD, C_GALPHA, C_GOPEN, C_GSHUT, C_GSLEW = 19, 20, 21, 22, 23
-N_CFG = 24
+# Drift (``_drift``): which response, the EMA coefficients of the fast and the slow
+# squared a-priori error, the ratio that detects a change, the forgetting factor while
+# one is detected, how many steps a detection holds, the P added on a detection.
+C_DRIFT, C_DFAST, C_DSLOW, C_DRATIO, C_DLAM, C_DHOLD, C_DPADD = 24, 25, 26, 27, 28, 29, 30
+N_CFG = 31
 
 # Guards: how much of the feed-forward acts while the readout is young.
 G_OFF, G_ERROR, G_INFO, G_SLEW = 0, 1, 2, 3
 GUARD_NAMES = ("off", "error", "info", "slew")
+
+# Responses to a detected plant change.
+D_OFF, D_FORGET, D_RESET = 0, 1, 2
+DRIFT_NAMES = ("off", "forget", "reset")
 
 # fst: mutable float64 scalars (also what telemetry reads).
 S_K, S_UBAR, S_UFF, S_EPREV, S_PBAR, S_UFB, S_U, S_PIN = 0, 1, 2, 3, 4, 5, 6, 7
@@ -65,7 +73,10 @@ S_PRIME = 8
 # The guard: the gate g in [0, 1] (the share of u_ff that acts), the EMAs of the readout's
 # squared a-priori error and of its squared target (guard ``error``).
 S_GATE, S_GERR, S_GTGT = 9, 10, 11
-N_FST = 12
+# Drift: the fast and slow EMAs of the squared a-priori error, the steps a detection
+# still holds.
+S_DFAST, S_DSLOW, S_DHOLD = 12, 13, 14
+N_FST = 15
 
 # cnt: int64 counters; 0..4 are the RLS counters of ``edge.control.rls``.
 CNT_BAD_INPUT = 5  # non-finite measurement or reference: step held, nothing changed
@@ -94,8 +105,60 @@ def _learn(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, k, delta, r, method):
     target = uh[(k - delta) % h]
     if int(cfg[C_GUARD]) == G_ERROR:
         _track_error(cfg, fst, w, phi, target, r + delta)
-    rls_update(w, P, hp, phi, target, cfg[C_LAM], cfg[C_ALPHA], cfg[C_DENMIN], cfg[C_TRMAX],
+    lam = cfg[C_LAM]
+    if int(cfg[C_DRIFT]) != D_OFF:
+        lam = _drift(cfg, fst, w, P, hp, phi, target, r + delta)
+    rls_update(w, P, hp, phi, target, lam, cfg[C_ALPHA], cfg[C_DENMIN], cfg[C_TRMAX],
                int(cfg[C_TRPOL]), work[0], cnt, r + delta)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _drift(cfg, fst, w, P, hp, phi, target, d):
+    """Detect a plant change from the readout's a-priori error; return this step's lambda.
+
+    A change is detected while the fast EMA of ``(w . phi - target)^2`` exceeds
+    ``C_DRATIO`` times the slow one (frozen while a detection holds, so that it keeps the
+    level from before the change). A detection holds ``C_DHOLD`` steps after the last
+    step that exceeded. ``forget``: lambda is ``C_DLAM`` while it holds. ``reset``: at the
+    start of a detection ``C_DPADD * I`` is added to P (bounded so that trace(P) stays at
+    most ``C_TRMAX``); lambda stays ``C_LAM``.
+    """
+    e = -target
+    for i in range(d):
+        e += w[i] * phi[i]
+    e2 = e * e
+    if not math.isfinite(e2):
+        return cfg[C_LAM]
+    if fst[S_DSLOW] == 0.0:
+        fst[S_DFAST] = e2
+        fst[S_DSLOW] = e2
+    else:
+        fst[S_DFAST] += cfg[C_DFAST] * (e2 - fst[S_DFAST])
+        if fst[S_DHOLD] <= 0.0:
+            fst[S_DSLOW] += cfg[C_DSLOW] * (e2 - fst[S_DSLOW])
+    if fst[S_DFAST] > cfg[C_DRATIO] * fst[S_DSLOW]:
+        if fst[S_DHOLD] <= 0.0 and int(cfg[C_DRIFT]) == D_RESET:
+            _add_to_p(cfg, P, hp, d)
+        fst[S_DHOLD] = cfg[C_DHOLD]
+    elif fst[S_DHOLD] > 0.0:
+        fst[S_DHOLD] -= 1.0
+    if fst[S_DHOLD] > 0.0 and int(cfg[C_DRIFT]) == D_FORGET:
+        return cfg[C_DLAM]
+    return cfg[C_LAM]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _add_to_p(cfg, P, hp, d):
+    """``P += c I`` on the first ``d`` rows, ``c = C_DPADD`` bounded by the trace bound;
+    with an update pending (``hp``'s factor f: P = (P_stored - h h^T) f) it adds c / f."""
+    f = hp[P.shape[0]]
+    tr = 0.0
+    for i in range(d):
+        tr += P[i, i] if f == 0.0 else (P[i, i] - hp[i] * hp[i]) * f
+    c = min(cfg[C_DPADD], max(0.0, (cfg[C_TRMAX] - tr) / d))
+    add = c if f == 0.0 else c / f
+    for i in range(d):
+        P[i, i] += add
 
 
 @njit(cache=True, nogil=True, inline="always")

@@ -15,6 +15,11 @@ import numpy as np
 from prc_control.edge.control.controller import ControllerConfig
 
 
+def c_drift(config: ControllerConfig) -> bool:
+    """Whether the controller responds to plant changes (``ControllerConfig.drift``)."""
+    return config.drift != "off"
+
+
 class ReferenceRLS:
     """RLS with forgetting: the paper's equations (no safeguards except the trace bound)."""
 
@@ -27,11 +32,12 @@ class ReferenceRLS:
         self.P = np.eye(size) / alpha
         self.w = np.zeros(size)
 
-    def update(self, phi: np.ndarray, target: float) -> None:
+    def update(self, phi: np.ndarray, target: float, lam: float | None = None) -> None:
+        lam = self.lam if lam is None else lam
         Pphi = self.P @ phi
         err = self.w @ phi - target
-        denom = self.lam + phi @ Pphi
-        self.P = (self.P - np.outer(Pphi, Pphi) / denom) / self.lam
+        denom = lam + phi @ Pphi
+        self.P = (self.P - np.outer(Pphi, Pphi) / denom) / lam
         self.w = self.w - err * (self.P @ phi)
         tr = np.trace(self.P)
         if tr > self.trace_max:
@@ -70,6 +76,8 @@ class ReferenceController:
         self.err2 = 0.0       # guard error: EMA of the squared a-priori error
         self.tgt2 = 0.0       # guard error: EMA of the squared target
         self.gate = 0.0
+        self.d_fast = self.d_slow = 0.0  # drift: EMAs of the squared a-priori error
+        self.d_hold = 0  # drift: steps the detection still holds
 
     def _learn(self, phi: np.ndarray, target: float) -> None:
         if self.c.guard == "error":
@@ -80,8 +88,30 @@ class ReferenceController:
                 a = min(1.0, self.c.period_s / self.c.guard_window_s)
                 self.err2 += a * (e * e - self.err2)
                 self.tgt2 += a * (target * target - self.tgt2)
-        self.rls.update(phi, target)
+        lam = self._drift(float(self.rls.w @ phi) - target) if c_drift(self.c) else None
+        self.rls.update(phi, target, lam)
         self.updates += 1
+
+    def _drift(self, e: float) -> float:
+        """This step's lambda under ``ControllerConfig.drift``, as the kernel's."""
+        c, e2 = self.c, e * e
+        if not math.isfinite(e2):
+            return c.forgetting
+        if self.d_slow == 0.0:
+            self.d_fast = self.d_slow = e2
+        else:
+            self.d_fast += min(1.0, c.period_s / c.drift_fast_s) * (e2 - self.d_fast)
+            if self.d_hold <= 0:
+                self.d_slow += min(1.0, c.period_s / c.drift_slow_s) * (e2 - self.d_slow)
+        if self.d_fast > c.drift_ratio * self.d_slow:
+            if self.d_hold <= 0 and c.drift == "reset":
+                n = len(self.rls.w)
+                room = max(0.0, (c.trace_max - float(np.trace(self.rls.P))) / n)
+                self.rls.P = self.rls.P + min(c.drift_p_add, room) * np.eye(n)
+            self.d_hold = round(c.drift_hold_s / c.period_s)
+        elif self.d_hold > 0:
+            self.d_hold -= 1
+        return c.drift_forgetting if self.d_hold > 0 and c.drift == "forget" else c.forgetting
 
     def _guard(self, u_ff: float) -> float:
         """The share of u_ff that acts (``ControllerConfig.guard``), as the kernel's."""
