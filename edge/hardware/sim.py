@@ -22,7 +22,13 @@ stuck_angle   bend sensor repeats the last value exactly
 nan_pressure  reservoir pressure sensor reads NaN
 delay         each read() blocks VALUE ms of wall time (default 20): overruns
 stall         one read() blocks VALUE s of wall time (default 5): a stalled loop
+angle_gain    the actuator's angle gain changes by VALUE % (default -15): drift
+pressure_lag  the valve's orifice areas change by VALUE % (default -50): slower pressure
+reservoir_leak  the reservoir's passive chamber loses VALUE % of its air (default -10)
 ============  ==================================================================
+
+The drift kinds (``edge/plants/drift.py``) change the plant from START_S (from the period
+after) until START_S + DURATION_S, when the parameter is restored.
 """
 
 from __future__ import annotations
@@ -45,10 +51,12 @@ from prc_control.edge.hardware.base import (
 )
 from prc_control.edge.plants import BendingActuator, DualPamReservoir, ProfileError, load_profile
 from prc_control.edge.plants.actuator import PN_PATM, SP_PABS, actuator_step
+from prc_control.edge.plants.drift import ACTUATOR, DRIFT_KINDS, factor
 from prc_control.edge.plants.reservoir import reservoir_step
 
 FAULT_KINDS = {"nan_angle": math.nan, "angle_high": 1000.0, "stuck_angle": math.nan,
-               "nan_pressure": math.nan, "delay": 20.0, "stall": 5.0}
+               "nan_pressure": math.nan, "delay": 20.0, "stall": 5.0,
+               **{k: d.default_pct for k, d in DRIFT_KINDS.items()}}
 
 
 @dataclass(frozen=True)
@@ -81,6 +89,8 @@ def parse_fault(text: str, where: str = "hardware.sim.faults") -> InjectedFault:
                             f"with numbers") from None
     if kind == "stall" and not dur_s:
         duration = 1e-9  # a stall happens once
+    if kind in DRIFT_KINDS and not -100.0 < value <= 1000.0:
+        raise HardwareError(f"{where}: {text!r}: a drift of {value:g} % must be in (-100, 1000]")
     if not (start >= 0 and duration > 0):
         raise HardwareError(f"{where}: {text!r}: start must be >= 0 and duration > 0")
     return InjectedFault(kind, start, duration, value)
@@ -111,6 +121,7 @@ class SimHardware(Hardware):
         self.cycles = 0
         self._cmd = np.full(2, float(safe_kpa))
         self._stalled: set[int] = set()
+        self._drifted: set[int] = set()  # drift faults applied to the plant now
 
     def _configure(self) -> None:
         try:
@@ -168,8 +179,23 @@ class SimHardware(Hardware):
             new[R_ANGLE], new[R_P_OUT] = self._inject(new[R_ANGLE], new[R_P_OUT])
             self._last_angle = new[R_ANGLE]
 
+    def _drift(self, i: int, f: InjectedFault) -> None:
+        """Apply (active) or undo (ended) drift fault ``i`` on the plant's parameters."""
+        on = f.active(self.t_s)
+        if on == (i in self._drifted):
+            return
+        kind = DRIFT_KINDS[f.kind]
+        prm = self._a[0] if kind.plant == ACTUATOR else self._r[0]
+        scale = factor(f.value) if on else 1.0 / factor(f.value)
+        for j in kind.indices:
+            prm[j] *= scale
+        (self._drifted.add if on else self._drifted.discard)(i)
+
     def _inject(self, angle: float, p_out: float) -> tuple[float, float]:
         for i, f in enumerate(self.faults):
+            if f.kind in DRIFT_KINDS:
+                self._drift(i, f)
+                continue
             if not f.active(self.t_s) and not (f.kind == "stall" and f.start_s <= self.t_s
                                                and i not in self._stalled):
                 continue

@@ -1,10 +1,10 @@
-"""Register ``prc-host simulate STUDY``: paper, characterize, experiment."""
+"""Register ``prc-host simulate STUDY``: paper, characterize, experiment, drift."""
 
 from __future__ import annotations
 
 import argparse
 
-from prc_control.host.simulate import characterize_cli, experiment_cli, paper_cli
+from prc_control.host.simulate import characterize_cli, drift_cli, experiment_cli, paper_cli
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -13,5 +13,5 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                          description="Offline simulations that call the same compiled "
                                      "kernels as the edge process.")
     studies = sim.add_subparsers(dest="study", metavar="STUDY", required=True)
-    for module in (paper_cli, characterize_cli, experiment_cli):
+    for module in (paper_cli, characterize_cli, experiment_cli, drift_cli):
         module.add_parser(studies)

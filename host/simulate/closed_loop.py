@@ -75,6 +75,37 @@ def run_pneumatic(arena, ints, a_prm, a_st, a_rng, r_prm, r_st, r_rng, drive_res
             p_out = reservoir_step(r_prm, r_st, r_rng, fst[S_PIN])
 
 
+@njit(cache=True, nogil=True)
+def run_pneumatic_drift(arena, ints, a_prm, a_st, a_rng, r_prm, r_st, r_rng, drive_reservoir,
+                        ref_padded, at_step, plant, index, factor, angle_meas_out, angle_out,
+                        u_out, p_out_out):
+    """``run_pneumatic`` with plant changes: before step ``at_step[j]`` (ascending) the
+    parameter ``index[j]`` of the actuator's (``plant[j] == 0``) or the reservoir's
+    (``1``) ``prm`` is multiplied by ``factor[j]`` (``edge.plants.drift``). The loop is
+    ``run_pneumatic``'s, which stays as it is (its results bitwise unchanged)."""
+    n = angle_out.shape[0]
+    delta = int(_view1(arena, ints, A_CFG)[C_DELTA])
+    fst = _view1(arena, ints, A_FST)
+    y_meas = actuator_step(a_prm, a_st, a_rng, 0.0)
+    p_out = reservoir_step(r_prm, r_st, r_rng, 0.0) if drive_reservoir else math.nan
+    j = 0
+    for k in range(n):
+        while j < at_step.shape[0] and at_step[j] <= k:
+            if plant[j] == 0:
+                a_prm[index[j]] *= factor[j]
+            else:
+                r_prm[index[j]] *= factor[j]
+            j += 1
+        angle_meas_out[k] = y_meas
+        angle_out[k] = a_st[SA_THETA]
+        p_out_out[k] = p_out
+        u = arena_step(arena, ints, ref_padded[k:k + delta + 1], y_meas, p_out)
+        u_out[k] = u
+        y_meas = actuator_step(a_prm, a_st, a_rng, u)
+        if drive_reservoir:
+            p_out = reservoir_step(r_prm, r_st, r_rng, fst[S_PIN])
+
+
 def run_pneumatic_python(controller, actuator, reservoir, ref_padded: np.ndarray,
                          n_steps: int) -> dict[str, np.ndarray]:
     """The same loop as ``run_pneumatic`` for plants that are plain Python objects.

@@ -1,0 +1,56 @@
+"""``prc-host simulate drift``: re-convergence after simulated plant changes, per option."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from prc_control.host.simulate import drift
+
+
+def _list(text: str, choices, what: str) -> list[str]:
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [t for t in items if t not in choices]
+    if bad or not items:
+        raise SystemExit(f"prc-host simulate drift: {what} {text!r}: choose from "
+                         f"{', '.join(choices)}")
+    return items
+
+
+def _run(args) -> int:
+    options = _list(args.options, drift.OPTIONS, "--options")
+    changes = _list(args.changes, drift.CHANGES, "--changes")
+    if not drift.PRE_S <= args.change_at < args.duration - drift.WINDOW_S:
+        raise SystemExit(f"prc-host simulate drift: --change-at {args.change_at:g} must be "
+                         f">= {drift.PRE_S:g} s and leave a {drift.WINDOW_S:g} s window before "
+                         f"--duration {args.duration:g}")
+    result = drift.study(args.method, options, changes, args.change_at, args.duration,
+                         args.seed)
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.json:
+        Path(args.json).write_text(text + "\n")
+    return 0
+
+
+def add_parser(studies) -> None:
+    p = studies.add_parser("drift", help="re-convergence after plant changes, per option",
+                           description=drift.__doc__,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--method", default="prc", choices=["prc", "esn", "linear"],
+                   help="controller method (default prc)")
+    p.add_argument("--options", default=",".join(drift.OPTIONS),
+                   help=f"comma list of {', '.join(drift.OPTIONS)} (default all)")
+    p.add_argument("--changes", default=",".join(drift.CHANGES),
+                   help=f"comma list of {', '.join(drift.CHANGES)} (default all)")
+    p.add_argument("--change-at", type=float, default=60.0, help="change time, s (default 60)")
+    p.add_argument("--duration", type=float, default=120.0, help="run length, s (default 120)")
+    p.add_argument("--seed", type=int, default=0, help="experiment seed (default 0)")
+    p.add_argument("--json", default="", metavar="PATH", help="also write the result here")
+    p.set_defaults(func=_run)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit("use prc-host simulate drift")
