@@ -46,6 +46,9 @@ def check_free(value: str, where: str) -> None:
     host = host.strip("[]")
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     with socket.socket(family, socket.SOCK_STREAM) as s:
+        # As zenoh binds: connections of a process that just ended (TIME_WAIT) do not
+        # hold the port, a socket listening on it does.
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind((host, int(port)))
         except OSError as exc:
