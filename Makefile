@@ -37,7 +37,7 @@ debian-deps:
 
 test: $(STAMP_TEST) debian-deps
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=15
 
 # Long runs (about 30 min): the full wire fuzz and the hostile one (100,000 payloads, its
 # report in soak-output/fuzz.json), 16 edges x 10 min, 24 simulated hours.
