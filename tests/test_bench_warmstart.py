@@ -23,6 +23,9 @@ def test_window_rmse_counts_running_rows_of_the_window_only():
         window_rmse(rows, fields, 5, 9)
 
 
+# Long (two edge processes and a minute of simulated learning: a load test, run by `make soak`;
+# tests/test_warm_start_network.py covers the warm start over the network in the default run).
+@pytest.mark.soak
 def test_bench_warmstart_short_run_warm_beats_cold(tmp_path):
     out = tmp_path / "warm.json"
     proc = subprocess.run([sys.executable, "-m", "prc_control.host.cli", "bench", "warmstart",

@@ -101,6 +101,8 @@ def test_bad_sizes_are_rejected_with_the_value(cli):
     assert proc.returncode != 0 and "--sizes '50,x'" in proc.stderr
 
 
+# Long (compiles two versions of the kernels from a cold cache: run by `make soak`).
+@pytest.mark.soak
 def test_ab_script_times_two_versions_side_by_side():
     # scripts/ab_step.py: HEAD's edge and the working tree's, imported together, alternating.
     import subprocess
