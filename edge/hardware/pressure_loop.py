@@ -34,6 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from prc_control.edge.control.pi import pi_volts
+
 REGULATOR, FLOW_VALVE = 0, 1
 MODES = {"regulator": REGULATOR, "flow_valve": FLOW_VALVE}
 OUTPUTS = ("actuator", "reservoir")
@@ -57,19 +59,8 @@ def _pi_volts(prm: np.ndarray, st: np.ndarray, measured_kpa: float) -> float:
         st[S_BAD] += 1.0
         st[S_INTEG] = 0.0
         return prm[P_VENT]
-    err_kpa = setpoint - measured_kpa
-    integ = st[S_INTEG] + prm[P_KI] * err_kpa * prm[P_DT]
-    u_v = prm[P_NEUTRAL] + prm[P_KP] * err_kpa + integ
-    if u_v > prm[P_VMAX]:
-        u_v = prm[P_VMAX]
-        if err_kpa < 0.0:
-            st[S_INTEG] = integ
-    elif u_v < prm[P_VMIN]:
-        u_v = prm[P_VMIN]
-        if err_kpa > 0.0:
-            st[S_INTEG] = integ
-    else:
-        st[S_INTEG] = integ
+    u_v, st[S_INTEG] = pi_volts(setpoint - measured_kpa, st[S_INTEG], prm[P_KP], prm[P_KI],
+                                prm[P_DT], prm[P_NEUTRAL], prm[P_VMIN], prm[P_VMAX])
     return u_v
 
 

@@ -23,6 +23,7 @@ import math
 import numpy as np
 from numba import njit
 
+from prc_control.edge.control.pi import pi_volts
 from prc_control.edge.plants.profile import Profile, load_profile
 
 # ---- prm: pneumatic parameters (shared with the reservoir) ------------------------------
@@ -117,19 +118,8 @@ def pneu_pi(prm: np.ndarray, st: np.ndarray, rng: np.ndarray, cmd_kpa: float) ->
     conditional integration (anti-windup). The spool target is ``(u - V_neutral) / span``.
     """
     meas_kpa = st[SP_PABS] - prm[PN_PATM] + prm[PN_PNOISE] * rng_normal(rng, st)
-    err_kpa = cmd_kpa - meas_kpa
-    integ = st[SP_INTEG] + prm[PN_KI] * err_kpa * prm[PN_PERIOD]
-    u_v = prm[PN_VNEU] + prm[PN_KP] * err_kpa + integ
-    if u_v > prm[PN_VMAX]:
-        u_v = prm[PN_VMAX]
-        if err_kpa < 0.0:
-            st[SP_INTEG] = integ
-    elif u_v < prm[PN_VMIN]:
-        u_v = prm[PN_VMIN]
-        if err_kpa > 0.0:
-            st[SP_INTEG] = integ
-    else:
-        st[SP_INTEG] = integ
+    u_v, st[SP_INTEG] = pi_volts(cmd_kpa - meas_kpa, st[SP_INTEG], prm[PN_KP], prm[PN_KI],
+                                 prm[PN_PERIOD], prm[PN_VNEU], prm[PN_VMIN], prm[PN_VMAX])
     st[SP_VALVE_V] = u_v
     st[SP_SPOOL_CMD] = min(max((u_v - prm[PN_VNEU]) / prm[PN_VSPAN], -1.0), 1.0)
 
