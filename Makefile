@@ -50,7 +50,7 @@ soak: $(STAMP_TEST)
 bench: $(STAMP_RUN)
 	$(BIN)/prc-edge bench step
 
-# Every benchmark into results/ (about 6 min), then docs/results.md from their JSON.
+# Every benchmark into results/ (about 8 min), then docs/results.md from their JSON.
 results: $(STAMP_RUN)
 	mkdir -p results
 	$(BIN)/prc-host simulate paper --json results/paper.json
@@ -58,6 +58,9 @@ results: $(STAMP_RUN)
 	$(BIN)/prc-edge bench cost --json results/cost.json
 	$(BIN)/prc-edge bench loop --seconds 60 --floor --json results/loop.json
 	$(BIN)/prc-host bench latency --seconds 20 --json results/latency.json
+	$(BIN)/prc-host bench warmstart --json results/warmstart.json
+	$(BIN)/prc-host bench warmstart --reference sine:freq=0.2,min=10,max=50 \
+	  --json results/warmstart_off_rest.json
 	$(BIN)/prc-host results results --out docs/results.md
 
 lint: $(STAMP_TEST)

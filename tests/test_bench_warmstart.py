@@ -39,6 +39,9 @@ def test_bench_warmstart_short_run_warm_beats_cold(tmp_path):
     assert result["ratio_warm_first_to_before_last"] == pytest.approx(
         result["warm_first_10s_rmse_deg"] / result["before_last_10s_rmse_deg"])
     assert len(result["warm_rmse_by_s_deg"]) == 10
+    assert len(result["no_restart_rmse_by_s_deg"]) == 10
+    # The restart loses nothing a plain stop and start in the same process keeps.
+    assert result["warm_first_10s_rmse_deg"] <= 1.25 * result["no_restart_first_10s_rmse_deg"]
 
 
 def test_bench_warmstart_refuses_too_short_windows():

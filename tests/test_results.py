@@ -29,3 +29,15 @@ def test_a_file_that_is_not_its_benchmarks_json_is_named(tmp_path):
     assert proc.returncode != 0 and "is not the JSON its benchmark writes" in proc.stderr
     proc = run_cli("prc-host", "results", str(tmp_path / "nowhere"), check=False)
     assert proc.returncode != 0 and "not a folder of benchmark JSON files" in proc.stderr
+
+
+def test_the_warm_start_section_shows_each_window_against_the_last_before(tmp_path):
+    doc = {"reference": "sine:freq=0.2,min=0,max=40", "learn_s": 120.0,
+           "target_ratio_max": 1.25, "before_last_10s_rmse_deg": 2.0,
+           "warm_first_10s_rmse_deg": 2.2, "no_restart_first_10s_rmse_deg": 2.1,
+           "cold_first_10s_rmse_deg": 8.0, "warm_rmse_by_s_deg": [3.0] + [2.0] * 9}
+    (tmp_path / "warmstart.json").write_text(json.dumps(doc))
+    text = run_cli("prc-host", "results", str(tmp_path)).stdout
+    assert "| first 10 s after the restart (warm) | 2.200 | 1.10 |" in text
+    assert "| first 10 s of a cold start | 8.000 | 4.00 |" in text
+    assert "warmstart_off_rest.json` is missing" in text

@@ -8,13 +8,20 @@ default, so a minute of learning takes seconds) and, with real processes over ze
    reference for ``--learn`` seconds and stops (the edge saves its learned state);
 2. ends that edge process (SIGTERM) and starts a new one on the same configuration;
 3. arms (the edge warm-starts from the saved file and says so) and streams the same
-   reference again for ``--after`` seconds.
+   reference again for ``--after`` seconds, stops;
+4. in that same process, starts the reference once more (no restart: the floor a restart
+   is compared with, since every start after a stop begins with the plant vented).
 
-Both runs start with the simulated plant at rest (a new process). RMSE is computed from
-the edge's telemetry (``angle_deg`` against ``ref_deg``, RUNNING rows only) over the first
-10 s after the restart, the last 10 s before it, and the first 10 s of the cold run
-(and the warm run's RMSE second by second, where a transient shows). Target:
+Every run starts with the plant at rest (vented: 0 deg). RMSE is computed from the edge's
+telemetry (``angle_deg`` against ``ref_deg``, RUNNING rows only) over the first 10 s after
+the restart, the last 10 s before it, the first 10 s of the cold run and of the run
+without a restart (and second by second, where a transient shows). Target:
 ``warm_first / before_last <= 1.25``.
+
+The default reference starts at the plant's rest angle. A reference that starts elsewhere
+(``sine:freq=0.2,min=10,max=50`` starts at 10 deg) opens every run with a step from rest,
+which the low-gain PD corrects slowly whatever was learned: it shows as the same excess in
+the first second after a restart and after a plain stop and start (step 4).
 """
 
 from __future__ import annotations
@@ -32,6 +39,7 @@ import numpy as np
 from prc_control.shared.references import make, parse_spec
 
 WINDOW_S = 10.0
+DEFAULT_REFERENCE = "sine:freq=0.2,min=0,max=40"
 PERIOD_S = 0.005  # the edge's default loop period (200 Hz); the config below keeps it
 EDGE_CONFIG = """\
 [device]
@@ -63,6 +71,12 @@ def window_rmse(rows: np.ndarray, fields: list[str], first_step: int, last_step:
     return float(np.sqrt(np.mean(err * err)))
 
 
+def _by_second(rows: np.ndarray, fields: list[str], per_s: int, k0: int = 0) -> list[float]:
+    """The RMSE (deg) of each of the first ``WINDOW_S`` seconds of a run from step ``k0``."""
+    return [round(window_rmse(rows, fields, k0 + i * per_s, k0 + (i + 1) * per_s), 3)
+            for i in range(int(WINDOW_S))]
+
+
 def _start_edge(config: Path, log: Path) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "prc_control.edge.cli", "run", "--config",
                              str(config)], stdout=subprocess.DEVNULL,
@@ -78,9 +92,10 @@ def _end_edge(edge: subprocess.Popen) -> None:
         edge.wait()
 
 
-def _run(client, tel, ref: np.ndarray, n_steps: int) -> np.ndarray:
+def _run(client, tel, ref: np.ndarray, n_steps: int, resume: bool = False) -> np.ndarray:
     """Arm (done by the caller), stream ``ref`` until ``n_steps`` are taken, stop; the
-    telemetry rows of the run."""
+    telemetry rows of the run. ``resume``: a ``start`` after a ``stop``, which continues
+    at the edge's ``ref_index`` (the samples below it are ignored by the edge)."""
     from prc_control.host.net.client import CommandFailed
     from prc_control.host.net.motion import stopping
 
@@ -94,11 +109,12 @@ def _run(client, tel, ref: np.ndarray, n_steps: int) -> np.ndarray:
             raise CommandFailed(f"edge faulted during the run: {st['fault']}: "
                                 f"{st['fault_detail']}")
 
+    k0 = client.command("status")["ref_index"] if resume else 0
     with stopping(client, "warmstart"):
-        client.send_reference(0, ref[:2000], end=ref.shape[0])
+        client.send_reference(k0, ref[k0:k0 + 2000], end=ref.shape[0])
         client.command("start")
         client.stream(ref, chunk=400, ahead=4000, on_progress=on_progress,
-                      should_stop=lambda: taken[0] >= n_steps)
+                      should_stop=lambda: taken[0] >= k0 + n_steps)
         client.command("stop")
     time.sleep(0.3)  # the last telemetry batches in flight
     return tel.take()
@@ -154,9 +170,13 @@ def run(reference: str, learn_s: float, after_s: float, time_scale: float,
                 out["warm_first_10s_rmse_deg"] = first
                 out["warm_last_10s_rmse_deg"] = window_rmse(rows, tel.fields, n - n_win, n)
                 out["warm_arm_said"] = said
-                out["warm_rmse_by_s_deg"] = [round(window_rmse(rows, tel.fields, i * per_s,
-                                                               (i + 1) * per_s), 3)
-                                             for i in range(int(WINDOW_S))]
+                out["warm_rmse_by_s_deg"] = _by_second(rows, tel.fields, per_s)
+                k0 = client.command("status")["ref_index"]
+                say(f"no restart: start again in the same process (at sample {k0})")
+                again = _run(client, tel, ref, n_win, resume=True)
+                out["no_restart_first_10s_rmse_deg"] = window_rmse(again, tel.fields, k0,
+                                                                   k0 + n_win)
+                out["no_restart_rmse_by_s_deg"] = _by_second(again, tel.fields, per_s, k0)
             out[f"{phase}_lost_telemetry"] = tel.lost
             tel.close()
         finally:
@@ -166,6 +186,8 @@ def run(reference: str, learn_s: float, after_s: float, time_scale: float,
                                               / out["before_last_10s_rmse_deg"])
     out["ratio_cold_first_to_before_last"] = (out["cold_first_10s_rmse_deg"]
                                               / out["before_last_10s_rmse_deg"])
+    out["ratio_no_restart_first_to_before_last"] = (out["no_restart_first_10s_rmse_deg"]
+                                                    / out["before_last_10s_rmse_deg"])
     out["target_ratio_max"] = 1.25
     out["target_met"] = bool(out["ratio_warm_first_to_before_last"] <= 1.25)
     return out
@@ -182,8 +204,15 @@ def _run_cli(args) -> int:
         parse_spec(args.reference)
     except ValueError as exc:
         raise SystemExit(f"prc-host bench warmstart: --reference: {exc}") from None
-    result = run(args.reference, args.learn, args.after, args.time_scale,
-                 progress=lambda m: print(f"[warmstart] {m}", file=sys.stderr, flush=True))
+    from prc_control.host.net.client import CommandFailed
+
+    try:
+        result = run(args.reference, args.learn, args.after, args.time_scale,
+                     progress=lambda m: print(f"[warmstart] {m}", file=sys.stderr, flush=True))
+    except (CommandFailed, RuntimeError) as exc:
+        hint = (" (a --time-scale this high may outrun the host's streaming)"
+                if "UNDERRUN" in str(exc) and args.time_scale > 10 else "")
+        raise SystemExit(f"prc-host bench warmstart: {exc}{hint}") from None
     text = json.dumps(result, indent=2)
     print(text)
     if args.json:
@@ -197,8 +226,9 @@ def add_parser(bench_sub) -> None:
     p = bench_sub.add_parser("warmstart", help="tracking after an edge restart, warm vs cold",
                              description=__doc__,
                              formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--reference", default="sine:freq=0.2,min=10,max=50",
-                   help="reference spec (default sine:freq=0.2,min=10,max=50)")
+    p.add_argument("--reference", default=DEFAULT_REFERENCE,
+                   help=f"reference spec (default {DEFAULT_REFERENCE}: it starts at the "
+                        "plant's rest angle)")
     p.add_argument("--learn", type=float, default=120.0,
                    help="simulated seconds of the learning run before the restart (default 120)")
     p.add_argument("--after", type=float, default=20.0,

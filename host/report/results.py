@@ -26,6 +26,11 @@ SOURCES = {
                   "The real-time loop (200 Hz, PRC+PD, simulated hardware)"),
     "latency.json": ("prc-host bench latency --seconds 20 --json",
                      "Reference-to-effect latency over zenoh on loopback"),
+    "warmstart.json": ("prc-host bench warmstart --json",
+                       "Warm start after an edge restart (real processes over zenoh)"),
+    "warmstart_off_rest.json": (
+        "prc-host bench warmstart --reference sine:freq=0.2,min=10,max=50 --json",
+        "Warm start, a reference that starts away from the rest angle"),
 }
 
 
@@ -103,8 +108,26 @@ def _latency(doc: dict) -> list[str]:
     return lines
 
 
+def _warmstart(doc: dict) -> list[str]:
+    before = doc["before_last_10s_rmse_deg"]
+    lines = [f"Reference `{doc['reference']}`; {doc['learn_s']:g} s of learning, then a "
+             f"restart; RMSE (deg) of 10 s windows, ratio to the last 10 s before the "
+             f"restart (target <= {doc['target_ratio_max']:g}).", "",
+             "| window | RMSE deg | ratio |", "|---|---:|---:|"]
+    for key, name in (("before_last_10s_rmse_deg", "last 10 s before the restart"),
+                      ("warm_first_10s_rmse_deg", "first 10 s after the restart (warm)"),
+                      ("no_restart_first_10s_rmse_deg",
+                       "first 10 s of a stop and start without a restart"),
+                      ("cold_first_10s_rmse_deg", "first 10 s of a cold start")):
+        lines.append(f"| {name} | {doc[key]:.3f} | {doc[key] / before:.2f} |")
+    lines += ["", "Warm start, RMSE of each of its first 10 s (deg): "
+              + ", ".join(f"{v:.2f}" for v in doc["warm_rmse_by_s_deg"]) + "."]
+    return lines
+
+
 RENDER = {"paper.json": _paper, "experiment.json": _experiment, "cost.json": _cost,
-          "loop.json": _loop, "latency.json": _latency}
+          "loop.json": _loop, "latency.json": _latency, "warmstart.json": _warmstart,
+          "warmstart_off_rest.json": _warmstart}
 
 
 def render(folder: Path) -> str:
