@@ -119,3 +119,24 @@ def test_a_kill_during_a_save_leaves_a_usable_file(tmp_path):
         header, _, _ = LS.read(path, config)  # never refused: the old or the new file
         seen.add(header["reason"])
     assert len(seen) > 1  # the kills fell on different saves
+
+
+@pytest.mark.parametrize("fault, kept", [("DRIVER_LOST", True), ("REFERENCE_UNDERRUN", True),
+                                         ("SENSOR_STUCK", False), ("RLS_DIVERGED", False)])
+def test_a_run_ended_by_a_fault_is_kept_only_when_the_fault_spares_the_readout(
+        tmp_path, fault, kept):
+    from prc_control.edge.runtime.learned import LearnedStore
+
+    store = LearnedStore({"state_dir": str(tmp_path), "warm_start": True,
+                          "save_interval_s": 0.0}, "t1", log=lambda *_: None)
+    ctrl = _trained(ex.controller_config("prc"))
+    store.tick(ctrl, "RUNNING")
+    store.tick(ctrl, "FAULT", fault)
+    store.tick(ctrl, "FAULT", fault)  # a latched fault saves once, on entry
+    store.close(None)
+    files = list(tmp_path.glob("*.prcstate"))
+    assert len(files) == (1 if kept else 0)
+    if kept:
+        fresh = Controller(ctrl.config)
+        assert LS.load_into(fresh, files[0])["reason"] == f"fault {fault}"
+        np.testing.assert_array_equal(fresh.arena, ctrl.arena)

@@ -46,3 +46,27 @@ def test_state_saved_on_stop_is_loaded_by_a_new_edge_process(tmp_path, monkeypat
         assert client.command("learned", action="clear")["removed"] == [path.name]
     assert not list(states.glob("*.prcstate"))
     assert LS.FORMAT_VERSION == 1
+
+
+def test_a_run_ended_by_a_reference_underrun_is_kept_for_the_next_arm(tmp_path, monkeypatch):
+    states = tmp_path / "states"
+    text = EDGE_CONFIG + f'[learning]\nstate_dir = "{states}"\nsave_interval_s = 0.0\n'
+    monkeypatch.setattr("tests.test_network.EDGE_CONFIG", text)
+    with _running_edge(tmp_path) as (client, *_):
+        client.command("arm")
+        n = 600  # sent; the edge is told more follow, which never come: an underrun
+        ref = 30.0 + 10.0 * np.sin(np.arange(n) * 2 * np.pi * 0.5 * 0.005)
+        client.send_reference(0, ref, end=100_000)
+        client.command("start")
+        deadline = time.monotonic() + 30.0
+        while client.command("status")["state"] != "FAULT" and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert client.command("status")["fault"] == "REFERENCE_UNDERRUN"
+        listed = []
+        while time.monotonic() < deadline and not listed:
+            listed = client.command("learned", action="list")["states"]
+            time.sleep(0.1)
+        assert listed and listed[0]["reason"] == "fault REFERENCE_UNDERRUN"
+        client.command("reset")
+        said = client.command("arm")["learned"]
+        assert said.startswith("warm start from") and "fault REFERENCE_UNDERRUN" in said

@@ -126,7 +126,7 @@ class Commands:
     def poll(self) -> list[Pending]:
         """Finish what completed since the last cycle (on the loop's thread)."""
         finished = []
-        self.learned.tick(self.loop.ctrl, self.loop.sup.state == State.RUNNING)
+        self.learned.tick(self.loop.ctrl, self.loop.sup.state.name, self.loop.sup.fault.name)
         for pending, result, error in self.learned.finished():
             if error:
                 pending.fail(error)

@@ -17,6 +17,12 @@ from pathlib import Path
 from prc_control.edge.control import learned_state as LS
 from prc_control.edge.control.controller import Controller
 
+#: Faults that say nothing against what was learned (the host, the network or the loop's
+#: timing, not the plant's data): a run they end is saved, so a crashed host or a cut
+#: network costs no learning. After a sensor or hardware fault the readout may have
+#: learned from bad readings, and a divergence is the readout's own: those are not kept.
+KEEP_ON_FAULT = frozenset({"REFERENCE_UNDERRUN", "OVERRUNS", "DRIVER_LOST"})
+
 
 class LearnedStore:
     """The learned states of one device in ``learning.state_dir`` (empty: disabled)."""
@@ -28,6 +34,7 @@ class LearnedStore:
         self.device = device
         self.log = log
         self.last_saved: dict = {}
+        self._state = "VENTED"
         self._next_s = time.monotonic() + self.interval_s
         self._queue: queue.Queue = queue.Queue(maxsize=1)
         self._done: list = []  # (pending, result or None, error) from the writer
@@ -73,9 +80,17 @@ class LearnedStore:
                 pass
             self._queue.put_nowait(item)
 
-    def tick(self, ctrl: Controller, running: bool) -> None:
-        """Once per cycle: a periodic save while running (``save_interval_s``; 0: none)."""
-        if not (self.enabled and running and self.interval_s > 0):
+    def tick(self, ctrl: Controller, state: str, fault: str = "NONE") -> None:
+        """Once per cycle, with the supervisor's state and fault names: a periodic save
+        while RUNNING (``save_interval_s``; 0: none), and a save when a fault of
+        ``KEEP_ON_FAULT`` ends a run."""
+        was, self._state = self._state, state
+        if not self.enabled:
+            return
+        if (state == "FAULT" and was == "RUNNING" and fault in KEEP_ON_FAULT
+                and ctrl.steps > ctrl.config.lookahead):
+            self.snapshot(ctrl, f"fault {fault}")
+        if state != "RUNNING" or self.interval_s <= 0:
             return
         now = time.monotonic()
         if now >= self._next_s:
