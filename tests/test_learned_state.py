@@ -140,3 +140,12 @@ def test_a_run_ended_by_a_fault_is_kept_only_when_the_fault_spares_the_readout(
         fresh = Controller(ctrl.config)
         assert LS.load_into(fresh, files[0])["reason"] == f"fault {fault}"
         np.testing.assert_array_equal(fresh.arena, ctrl.arena)
+
+
+def test_an_empty_state_dir_means_systemds_state_directory_or_nothing(tmp_path):
+    from prc_control.edge.runtime.learned import state_directory
+
+    assert state_directory(str(tmp_path / "x"), {"STATE_DIRECTORY": "/elsewhere"}) \
+        == tmp_path / "x"
+    assert state_directory("", {"STATE_DIRECTORY": f"{tmp_path}:/second"}) == tmp_path
+    assert state_directory("", {}) is None

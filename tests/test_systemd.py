@@ -95,6 +95,8 @@ def test_unit_content():
     assert s["ExecStart"] == [f"{EDGE} run --config {CONFIG}"]
     assert s["ExecStartPre"] == s["ExecStopPost"] == [f"{EDGE} vent --config {CONFIG}"]
     assert s["CacheDirectory"] == ["prc-edge"]
+    # systemd's $STATE_DIRECTORY is where the edge keeps its learned states (warm start).
+    assert s["StateDirectory"] == ["prc-edge"]
     assert "NUMBA_CACHE_DIR=/var/cache/prc-edge/numba" in " ".join(s["Environment"])
     assert s["LimitRTPRIO"] == ["90"] and s["LimitRTTIME"] == ["200ms:1s"]
     assert s["CapabilityBoundingSet"] == [""] and s["NoNewPrivileges"] == ["yes"]

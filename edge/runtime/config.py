@@ -115,11 +115,13 @@ SCHEMA: dict[str, Any] = {
     "controller": controller_section(),
     "learning": {
         "state_dir": Key(str, "", doc="directory of the learned-state files (warm start); "
-                                      "empty: nothing saved or loaded"),
+                                      "empty: systemd's $STATE_DIRECTORY if set, else "
+                                      "nothing saved or loaded"),
         "warm_start": Key(bool, True, doc="load the state of the same configuration on arm"),
         "save_interval_s": Key(float, 60.0, 0.0, 1e6,
                                doc="save while running every this many seconds; 0: only "
-                                   "on stop, disarm and shutdown"),
+                                   "on stop, disarm, shutdown and a fault of the host, "
+                                   "network or timing"),
     },
     "supervisor": {
         "reference_timeout_s": Key(float, 0.5, 0.0, 60.0, doc="underrun longer than this faults"),

@@ -9,6 +9,7 @@ replaces the queued one (the newest state wins).
 
 from __future__ import annotations
 
+import os
 import queue
 import threading
 import time
@@ -24,11 +25,22 @@ from prc_control.edge.control.controller import Controller
 KEEP_ON_FAULT = frozenset({"REFERENCE_UNDERRUN", "OVERRUNS", "DRIVER_LOST"})
 
 
+def state_directory(configured: str, environ=os.environ) -> Path | None:
+    """Where learned states live: ``learning.state_dir``, or when it is empty the first
+    of systemd's ``$STATE_DIRECTORY`` (``StateDirectory=`` of the shipped unit:
+    ``/var/lib/prc-edge``), so a deployed service keeps its learning across restarts and
+    reboots; otherwise ``None`` (nothing saved or loaded)."""
+    if configured:
+        return Path(configured)
+    systemd = environ.get("STATE_DIRECTORY", "").split(":")[0]
+    return Path(systemd) if systemd else None
+
+
 class LearnedStore:
     """The learned states of one device in ``learning.state_dir`` (empty: disabled)."""
 
     def __init__(self, learning_cfg: dict, device: str, log) -> None:
-        self.directory = Path(learning_cfg["state_dir"]) if learning_cfg["state_dir"] else None
+        self.directory = state_directory(learning_cfg["state_dir"])
         self.warm_start = learning_cfg["warm_start"]
         self.interval_s = learning_cfg["save_interval_s"]
         self.device = device
