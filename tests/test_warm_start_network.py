@@ -3,6 +3,7 @@ edge process arms with it; a changed configuration or a corrupt file starts fres
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -49,10 +50,12 @@ def test_state_saved_on_stop_is_loaded_by_a_new_edge_process(tmp_path, monkeypat
 
 
 def test_a_run_ended_by_a_reference_underrun_is_kept_for_the_next_arm(tmp_path, monkeypatch):
+    # No state_dir: the edge uses systemd's $STATE_DIRECTORY, as under the shipped unit.
     states = tmp_path / "states"
-    text = EDGE_CONFIG + f'[learning]\nstate_dir = "{states}"\nsave_interval_s = 0.0\n'
+    text = EDGE_CONFIG + '[learning]\nsave_interval_s = 0.0\n'
     monkeypatch.setattr("tests.test_network.EDGE_CONFIG", text)
-    with _running_edge(tmp_path) as (client, *_):
+    env = {**os.environ, "STATE_DIRECTORY": str(states)}
+    with _running_edge(tmp_path, env=env) as (client, *_):
         client.command("arm")
         n = 600  # sent; the edge is told more follow, which never come: an underrun
         ref = 30.0 + 10.0 * np.sin(np.arange(n) * 2 * np.pi * 0.5 * 0.005)
@@ -70,3 +73,4 @@ def test_a_run_ended_by_a_reference_underrun_is_kept_for_the_next_arm(tmp_path, 
         client.command("reset")
         said = client.command("arm")["learned"]
         assert said.startswith("warm start from") and "fault REFERENCE_UNDERRUN" in said
+    assert len(list(states.glob("t1-*.prcstate"))) == 1
