@@ -76,7 +76,10 @@ def run(app, commands, n: int = 500) -> np.ndarray:
 
 
 # (key, value, sections of all three runs, reference or None, observable in a short run)
-DRIFTING = {"drift": "forget", "drift_ratio": 1.0}  # detects early in a short run
+# Detects early in a short run: the detector arms once the slow average has seen a whole
+# time constant (drift_slow_s), and a ratio of 1 fires on any error above its average.
+FAST_ARMING = {"drift_ratio": 1.0, "drift_slow_s": 0.05}
+DRIFTING = {"drift": "forget", **FAST_ARMING}
 CASES = [
     ("controller", "method", "linear", {}, SINE, True),
     ("controller", "taps", 3, {}, SINE, True),
@@ -100,10 +103,11 @@ CASES = [
     ("controller", "guard_open", 0.2, {"controller": {"guard": "error"}}, SINE, True),
     ("controller", "guard_shut", 0.9, {"controller": {"guard": "error"}}, SINE, True),
     ("controller", "guard_slew_kpa_per_s", 100.0, {}, SINE, True),
-    ("controller", "drift", "forget", {"controller": {"drift_ratio": 1.0}}, SINE, True),
-    ("controller", "drift_fast_s", 0.001, {"controller": {"drift": "forget"}}, SINE, True),
+    ("controller", "drift", "forget", {"controller": FAST_ARMING}, SINE, True),
+    ("controller", "drift_fast_s", 0.001, {"controller": DRIFTING}, SINE, True),
     ("controller", "drift_slow_s", 0.001, {"controller": DRIFTING}, SINE, True),
-    ("controller", "drift_ratio", 1.0, {"controller": {"drift": "forget"}}, SINE, True),
+    ("controller", "drift_ratio", 1.0, {"controller": {"drift": "forget", "drift_slow_s": 0.05}},
+     SINE, True),
     ("controller", "drift_forgetting", 0.99, {"controller": DRIFTING}, SINE, True),
     ("controller", "drift_hold_s", 0.0, {"controller": DRIFTING}, SINE, True),
     ("controller", "drift_p_add", 1.0, {"controller": {**DRIFTING, "drift": "reset"}}, SINE,

@@ -1,5 +1,6 @@
 """Drift: plant changes in the offline loop and the simulated hardware; the controller's
-drift option re-converges where the paper's fixed lambda does not."""
+drift option re-converges where the paper's fixed lambda does not, and stays out of the
+way when nothing changes."""
 
 from __future__ import annotations
 
@@ -12,12 +13,23 @@ from prc_control.edge.plants.actuator import PA_SCALE
 from prc_control.host.simulate import drift
 
 
-def test_forget_reconverges_after_an_angle_gain_drop_where_fixed_lambda_does_not():
+def test_reset_reconverges_after_an_angle_gain_drop_where_fixed_lambda_does_not():
     fixed = drift.run_one("prc", drift.OPTIONS["fixed"], "angle_gain", -15.0, 40.0, 75.0)
-    forget = drift.run_one("prc", drift.OPTIONS["forget"], "angle_gain", -15.0, 40.0, 75.0)
+    reset = drift.run_one("prc", drift.OPTIONS["reset"], "angle_gain", -15.0, 40.0, 75.0)
     assert fixed["reconverged_s"] is None  # still > 20 % above the pre-change RMSE at 35 s
-    assert forget["reconverged_s"] is not None and forget["reconverged_s"] <= 20.0
-    assert forget["peak_window_rmse_deg"] > 1.5 * forget["pre_rmse_deg"]  # the change bit
+    assert reset["reconverged_s"] is not None and reset["reconverged_s"] <= 20.0
+    assert reset["peak_window_rmse_deg"] > 1.5 * reset["pre_rmse_deg"]  # the change bit
+    assert reset["detections"] == 1 and fixed["detections"] == 0
+
+
+@pytest.mark.parametrize("option", ["forget", "reset"])
+def test_the_detector_does_not_fire_while_the_readout_converges_nor_without_a_change(option):
+    # Before the fix, the slow average started at the first (tiny) error and froze while
+    # a detection held: the detector fired at 0.5 s and never let go.
+    out = drift.run_one("prc", drift.OPTIONS[option], "none", None, 0.0, 40.0)
+    base = drift.run_one("prc", drift.OPTIONS["fixed"], "none", None, 0.0, 40.0)
+    assert out["detections"] == 0
+    assert out["steady_rmse_deg"] == base["steady_rmse_deg"]
 
 
 def test_drift_fault_scales_the_plant_parameter_while_active_and_restores_it():
@@ -40,8 +52,11 @@ def test_bad_drift_fault_is_refused_naming_it(text):
         parse_fault(text)
 
 
-def test_study_reports_steady_ratio_against_fixed():
-    out = drift.study("prc", ["fixed", "forget"], ["none"], 30.0, 30.0)
-    r = out["runs"]["none"]
-    assert r["fixed"]["steady_vs_fixed"] == 1.0
-    assert np.isfinite(r["forget"]["steady_vs_fixed"])
+def test_study_summarises_every_seed_and_the_steady_ratio_against_fixed():
+    out = drift.study("prc", ["fixed", "forget"], ["none", "angle_gain"], 20.0, 30.0, seeds=2)
+    none, gain = out["runs"]["none"], out["runs"]["angle_gain"]
+    assert [r["steady_vs_fixed"] for r in none["fixed"]["seeds"]] == [1.0, 1.0]
+    assert np.isfinite(none["forget"]["steady_vs_fixed_max"])
+    assert len(gain["forget"]["seeds"]) == 2 and "within_target" in gain["forget"]
+    table = drift.format_table(out)
+    assert "| angle_gain | forget |" in table and "2 seed(s)" in table

@@ -327,6 +327,11 @@ class Controller:
         return 1.0 if self.config.guard == "off" else float(self._fst[K.S_GATE])
 
     @property
+    def drift_detections(self) -> int:
+        """Plant changes detected so far (``ControllerConfig.drift``; 0 with it off)."""
+        return int(self._cnt[K.CNT_DRIFT])
+
+    @property
     def reservoir_command_kpa(self) -> float:
         """``P_in`` for the physical reservoir's valve (``prc`` only)."""
         return float(self._fst[K.S_PIN])
@@ -359,5 +364,5 @@ class Controller:
 
     def counters(self) -> dict[str, int]:
         """RLS and input counters by name."""
-        names = (*COUNTER_NAMES, "bad_input")
+        names = (*COUNTER_NAMES, "bad_input", "drift_detections")
         return {name: int(self._cnt[i]) for i, name in enumerate(names)}

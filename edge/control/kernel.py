@@ -74,13 +74,15 @@ S_PRIME = 8
 # squared a-priori error and of its squared target (guard ``error``).
 S_GATE, S_GERR, S_GTGT = 9, 10, 11
 # Drift: the fast and slow EMAs of the squared a-priori error, the steps a detection
-# still holds.
+# still holds; the errors the averages have seen (they are plain means until then).
 S_DFAST, S_DSLOW, S_DHOLD = 12, 13, 14
-N_FST = 15
+S_DSEEN = 15
+N_FST = 16
 
 # cnt: int64 counters; 0..4 are the RLS counters of ``edge.control.rls``.
 CNT_BAD_INPUT = 5  # non-finite measurement or reference: step held, nothing changed
-N_CNT = 6
+CNT_DRIFT = 6  # plant changes detected (the starts of detections, ``_drift``)
+N_CNT = 7
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -107,38 +109,43 @@ def _learn(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, k, delta, r, method):
         _track_error(cfg, fst, w, phi, target, r + delta)
     lam = cfg[C_LAM]
     if int(cfg[C_DRIFT]) != D_OFF:
-        lam = _drift(cfg, fst, w, P, hp, phi, target, r + delta)
+        e = -target
+        for i in range(r + delta):
+            e += w[i] * phi[i]
+        lam = _drift(cfg, fst, cnt, P, hp, e, r + delta)
     rls_update(w, P, hp, phi, target, lam, cfg[C_ALPHA], cfg[C_DENMIN], cfg[C_TRMAX],
                int(cfg[C_TRPOL]), work[0], cnt, r + delta)
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _drift(cfg, fst, w, P, hp, phi, target, d):
-    """Detect a plant change from the readout's a-priori error; return this step's lambda.
+def _drift(cfg, fst, cnt, P, hp, e, d):
+    """Detect a plant change from the readout's a-priori error ``e``; return this step's
+    lambda.
 
-    A change is detected while the fast EMA of ``(w . phi - target)^2`` exceeds
-    ``C_DRATIO`` times the slow one (frozen while a detection holds, so that it keeps the
-    level from before the change). A detection holds ``C_DHOLD`` steps after the last
-    step that exceeded. ``forget``: lambda is ``C_DLAM`` while it holds. ``reset``: at the
-    start of a detection ``C_DPADD * I`` is added to P (bounded so that trace(P) stays at
-    most ``C_TRMAX``); lambda stays ``C_LAM``.
+    Both averages of ``e^2`` are plain means over the errors seen until they have seen
+    one time constant's worth (so neither starts from a single sample), exponential
+    after. A change is detected while the fast average exceeds ``C_DRATIO`` times the
+    slow one, and only once the slow average has seen a whole time constant: before,
+    the readout is still converging and its error falls by orders of magnitude. The slow
+    average keeps learning during a detection, so that a plant whose error stays higher
+    after a change ends the detection instead of latching it. A detection holds
+    ``C_DHOLD`` steps after the last step that exceeded; each start counts
+    ``CNT_DRIFT``. ``forget``: lambda is ``C_DLAM`` while it holds. ``reset``: at each
+    start ``C_DPADD * I`` is added to P (bounded so that trace(P) stays at most
+    ``C_TRMAX``); lambda stays ``C_LAM``.
     """
-    e = -target
-    for i in range(d):
-        e += w[i] * phi[i]
     e2 = e * e
     if not math.isfinite(e2):
         return cfg[C_LAM]
-    if fst[S_DSLOW] == 0.0:
-        fst[S_DFAST] = e2
-        fst[S_DSLOW] = e2
-    else:
-        fst[S_DFAST] += cfg[C_DFAST] * (e2 - fst[S_DFAST])
+    seen = fst[S_DSEEN] + 1.0
+    fst[S_DSEEN] = seen
+    fst[S_DFAST] += max(cfg[C_DFAST], 1.0 / seen) * (e2 - fst[S_DFAST])
+    fst[S_DSLOW] += max(cfg[C_DSLOW], 1.0 / seen) * (e2 - fst[S_DSLOW])
+    if seen * cfg[C_DSLOW] >= 1.0 and fst[S_DFAST] > cfg[C_DRATIO] * fst[S_DSLOW]:
         if fst[S_DHOLD] <= 0.0:
-            fst[S_DSLOW] += cfg[C_DSLOW] * (e2 - fst[S_DSLOW])
-    if fst[S_DFAST] > cfg[C_DRATIO] * fst[S_DSLOW]:
-        if fst[S_DHOLD] <= 0.0 and int(cfg[C_DRIFT]) == D_RESET:
-            _add_to_p(cfg, P, hp, d)
+            cnt[CNT_DRIFT] += 1
+            if int(cfg[C_DRIFT]) == D_RESET:
+                _add_to_p(cfg, P, hp, d)
         fst[S_DHOLD] = cfg[C_DHOLD]
     elif fst[S_DHOLD] > 0.0:
         fst[S_DHOLD] -= 1.0

@@ -78,6 +78,8 @@ class ReferenceController:
         self.gate = 0.0
         self.d_fast = self.d_slow = 0.0  # drift: EMAs of the squared a-priori error
         self.d_hold = 0  # drift: steps the detection still holds
+        self.d_seen = 0  # drift: errors the averages have seen
+        self.detections = 0  # drift: starts of detections
 
     def _learn(self, phi: np.ndarray, target: float) -> None:
         if self.c.guard == "error":
@@ -97,17 +99,18 @@ class ReferenceController:
         c, e2 = self.c, e * e
         if not math.isfinite(e2):
             return c.forgetting
-        if self.d_slow == 0.0:
-            self.d_fast = self.d_slow = e2
-        else:
-            self.d_fast += min(1.0, c.period_s / c.drift_fast_s) * (e2 - self.d_fast)
+        self.d_seen += 1
+        a_fast = min(1.0, c.period_s / c.drift_fast_s)
+        a_slow = min(1.0, c.period_s / c.drift_slow_s)
+        self.d_fast += max(a_fast, 1.0 / self.d_seen) * (e2 - self.d_fast)
+        self.d_slow += max(a_slow, 1.0 / self.d_seen) * (e2 - self.d_slow)
+        if self.d_seen * a_slow >= 1.0 and self.d_fast > c.drift_ratio * self.d_slow:
             if self.d_hold <= 0:
-                self.d_slow += min(1.0, c.period_s / c.drift_slow_s) * (e2 - self.d_slow)
-        if self.d_fast > c.drift_ratio * self.d_slow:
-            if self.d_hold <= 0 and c.drift == "reset":
-                n = len(self.rls.w)
-                room = max(0.0, (c.trace_max - float(np.trace(self.rls.P))) / n)
-                self.rls.P = self.rls.P + min(c.drift_p_add, room) * np.eye(n)
+                self.detections += 1
+                if c.drift == "reset":
+                    n = len(self.rls.w)
+                    room = max(0.0, (c.trace_max - float(np.trace(self.rls.P))) / n)
+                    self.rls.P = self.rls.P + min(c.drift_p_add, room) * np.eye(n)
             self.d_hold = round(c.drift_hold_s / c.period_s)
         elif self.d_hold > 0:
             self.d_hold -= 1

@@ -26,12 +26,13 @@ def _run(args) -> int:
         raise SystemExit(f"prc-host simulate drift: --change-at {args.change_at:g} must be "
                          f">= {drift.PRE_S:g} s and leave a {drift.WINDOW_S:g} s window before "
                          f"--duration {args.duration:g}")
+    if args.seeds < 1:
+        raise SystemExit(f"prc-host simulate drift: --seeds {args.seeds}: must be >= 1")
     result = drift.study(args.method, options, changes, args.change_at, args.duration,
-                         args.seed)
-    text = json.dumps(result, indent=2)
-    print(text)
+                         args.seeds, args.workers, progress=True)
+    print(drift.format_table(result))
     if args.json:
-        Path(args.json).write_text(text + "\n")
+        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
     return 0
 
 
@@ -47,8 +48,12 @@ def add_parser(studies) -> None:
                    help=f"comma list of {', '.join(drift.CHANGES)} (default all)")
     p.add_argument("--change-at", type=float, default=60.0, help="change time, s (default 60)")
     p.add_argument("--duration", type=float, default=120.0, help="run length, s (default 120)")
-    p.add_argument("--seed", type=int, default=0, help="experiment seed (default 0)")
-    p.add_argument("--json", default="", metavar="PATH", help="also write the result here")
+    p.add_argument("--seeds", type=int, default=3,
+                   help="experiment seeds 0..N-1 (ESN weights, plant noise; default 3)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="runs in parallel on this many threads (default 1)")
+    p.add_argument("--json", default="", metavar="PATH",
+                   help="also write every figure, per seed, here")
     p.set_defaults(func=_run)
 
 
