@@ -371,7 +371,7 @@ def decode_status(payload: bytes) -> dict:
 
 # ---- events and run annotations ---------------------------------------------------------
 #: The kinds of event an edge publishes on ``<prefix>/<device>/events`` (docs/protocol.md 6.1).
-EVENT_KINDS = ("state", "fault", "command", "rejection")
+EVENT_KINDS = ("state", "fault", "command", "rejection", "drift")
 
 
 def encode_event(event: dict) -> bytes:

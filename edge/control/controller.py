@@ -92,11 +92,12 @@ class ControllerConfig:
     guard_slew_kpa_per_s: float = _param(5000.0, 1e-9, 1e9,
                                          doc="guard slew: largest rate of change of u_ff "
                                              "while the readout is younger than the window")
-    drift: str = _param("off", choices=K.DRIFT_NAMES,
+    drift: str = _param("reset", choices=K.DRIFT_NAMES,
                         doc="response to a plant change, detected when the fast average of "
                             "the readout's squared a-priori error exceeds drift_ratio times "
-                            "the slow one: forget (lambda = drift_forgetting while detected), "
-                            "reset (drift_p_add * I added to P once per detection), off")
+                            "the slow one: reset (drift_p_add * I added to P once per "
+                            "detection), forget (lambda = drift_forgetting while detected), "
+                            "off (the paper)")
     drift_fast_s: float = _param(1.0, 1e-4, 1e4, doc="drift: time constant of the fast average")
     drift_slow_s: float = _param(30.0, 1e-4, 1e5, doc="drift: time constant of the slow average")
     drift_ratio: float = _param(4.0, 1.0, 1e6, doc="drift: fast / slow ratio that detects")

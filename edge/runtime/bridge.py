@@ -350,7 +350,10 @@ class ZenohBridge:
                 "trace_p": loop.ctrl.trace_p, "rss_mb": rss_mb(),
                 "compute_p50_us": finite_or_minus_one(loop.compute.percentile(50.0)),
                 "decode_max_us": self.decode_max_us, "decode_max_bytes": self.decode_max_bytes,
-                "decode_p99_us": finite_or_minus_one(self.decode.percentile(99.0))}
+                "decode_p99_us": finite_or_minus_one(self.decode.percentile(99.0)),
+                "drift": loop.ctrl.config.drift,
+                "drift_detections": self.events.drift_detections,
+                "drift_last_cycle": self.events.drift_last_cycle}
 
     def publish_status(self) -> None:
         try:

@@ -1,9 +1,9 @@
 """Events of the edge, published on ``<prefix>/<device>/events`` off the loop's thread.
 
 The loop's thread only notes what happened (a state change or a fault seen after a cycle,
-a command and its result, a rejected message) as one small dict appended to a bounded
-deque, and only when something happens: a cycle where nothing changes costs two integer
-comparisons. A publisher thread encodes and puts them every ``PUBLISH_PERIOD_S``. Every
+a command and its result, a rejected message, a plant change the controller detected) as
+one small dict appended to a bounded deque, and only when something happens: a cycle
+where nothing changes costs a few integer comparisons. A publisher thread encodes and puts them every ``PUBLISH_PERIOD_S``. Every
 event has a ``seq`` (+1 per event noted), so an event pushed out of the full deque, or a
 put that failed, shows as a gap, like telemetry. Rejections are noted at most once per
 ``REJECTION_EVERY_S`` per cause; the next one counts how many were ``suppressed``.
@@ -15,6 +15,7 @@ import collections
 import threading
 import time
 
+from prc_control.edge.control.kernel import CNT_DRIFT
 from prc_control.edge.runtime.supervisor import Fault, State
 from prc_control.shared import protocol as P
 
@@ -41,6 +42,10 @@ class EdgeEvents:
         self._state = int(loop.sup.state)
         self._fault = int(loop.sup.fault)
         self._fault_cycle = loop.sup.fault_cycle
+        self._ctrl = loop.ctrl
+        self._drift = int(loop.ctrl.ints[CNT_DRIFT])
+        self.drift_detections = 0  #: plant changes detected since the edge started
+        self.drift_last_cycle = -1  #: the cycle the latest one was seen in (-1: none)
         self._last_rejection: dict[str, float] = {}
         self._suppressed: dict[str, int] = {}
         self._halt = threading.Event()
@@ -56,8 +61,12 @@ class EdgeEvents:
         self.seq += 1
 
     def watch(self) -> None:
-        """After a cycle: note a state change and a newly latched fault."""
-        sup = self.loop.sup
+        """After a cycle: note a state change, a newly latched fault and a plant change
+        the controller detected."""
+        loop = self.loop
+        if loop.ctrl.ints[CNT_DRIFT] != self._drift or loop.ctrl is not self._ctrl:
+            self._watch_drift()
+        sup = loop.sup
         state, fault = int(sup.state), int(sup.fault)
         if state == self._state and fault == self._fault \
                 and sup.fault_cycle == self._fault_cycle:
@@ -69,6 +78,20 @@ class EdgeEvents:
             self._note("fault", fault=Fault(fault).name, detail=sup.fault_detail,
                        fault_cycle=sup.fault_cycle)
         self._state, self._fault, self._fault_cycle = state, fault, sup.fault_cycle
+
+    def _watch_drift(self) -> None:
+        ctrl = self.loop.ctrl
+        n = int(ctrl.ints[CNT_DRIFT])
+        if ctrl is not self._ctrl:  # a new controller (arm, a swap, a warm start) counts
+            self._ctrl, self._drift = ctrl, n  # from what it brings
+            return
+        if n > self._drift:
+            self.drift_detections += n - self._drift
+            self.drift_last_cycle = self.loop.cycles - 1
+            self._note("drift", response=ctrl.config.drift, detections=n,
+                       detail=f"plant change detected at cycle {self.loop.cycles - 1} "
+                              f"(response {ctrl.config.drift}, detection {n} of this run)")
+        self._drift = n
 
     def command(self, cmd: str, args: dict, ok: bool, error: str = "",
                 cause: str = "") -> None:

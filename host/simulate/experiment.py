@@ -61,9 +61,10 @@ REFERENCES: dict[str, Reference] = {
 
 
 def controller_config(method: str, seed: int = 0, **changes) -> ControllerConfig:
-    """The paper's experiment hyperparameters (the ``ControllerConfig`` defaults)."""
+    """The paper's experiment hyperparameters (the ``ControllerConfig`` defaults, without
+    the edge's drift response unless ``changes`` ask for one: the paper has none)."""
     return ControllerConfig(method=method, esn_size=50, esn_input_scaling=ESN_INPUT_SCALING,
-                            esn_seed=seed, **changes)
+                            esn_seed=seed, **{"drift": "off", **changes})
 
 
 def plant_seeds(seed: int) -> tuple[int, int]:

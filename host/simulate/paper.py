@@ -69,13 +69,14 @@ GUARD_SETTINGS = {"guard_slew_kpa_per_s": 10.0, "guard_window_s": 0.5}
 def controller_config(case: PaperCase, method: str, guard: str = "off",
                       **changes) -> ControllerConfig:
     """The paper's simulation hyperparameters for one case and method; ``guard`` other than
-    ``off`` adds a guarded start (not in the paper), ``changes`` any other field."""
+    ``off`` adds a guarded start (not in the paper), ``changes`` any other field (the
+    edge's drift response is off unless they set ``drift``: the paper has none)."""
     settings = {**GUARD_SETTINGS, **changes} if guard != "off" else changes
     return ControllerConfig(
         method=method, lookahead=LOOKAHEAD, esn_size=50, esn_leak=0.8,
         esn_spectral_radius=0.8, esn_input_scaling=1.0, kp=case.kp, kd=case.kd,
         period_s=5e-3, u_min_kpa=-math.inf, u_max_kpa=math.inf, forgetting=1.0 - 1e-6, alpha=1.0,
-        trace_max=math.inf, guard=guard, **settings)
+        trace_max=math.inf, guard=guard, **{"drift": "off", **settings})
 
 
 def run_one(case: PaperCase, method: str, seed: int, ref: np.ndarray,

@@ -39,7 +39,8 @@ def loop_config(mode: str, seed: int, method: str = "prc", rate_multiple: int = 
                 guard: str = "off") -> dict:
     """The embedded defaults with both outputs in ``mode``, no network, no real time, and
     the controller's ``guard`` (``off``: the paper's controller, as ``simulate
-    experiment`` runs it; the edge's own default is ``slew``)."""
+    experiment`` runs it; the edge's own default is ``slew``) and no drift response (the
+    edge's default is ``reset``)."""
     cfg = copy.deepcopy(load_config(None))
     for out in cfg["hardware"]["outputs"].values():
         out["mode"] = mode
@@ -47,6 +48,7 @@ def loop_config(mode: str, seed: int, method: str = "prc", rate_multiple: int = 
     cfg["hardware"]["sim"]["seed"] = seed
     cfg["controller"]["method"] = method
     cfg["controller"]["guard"] = guard
+    cfg["controller"]["drift"] = "off"  # as simulate experiment: the paper's controller
     cfg["zenoh"]["enabled"] = False
     cfg["loop"]["realtime"] = False
     cfg["loop"]["prewarm"] = False

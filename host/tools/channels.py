@@ -100,6 +100,8 @@ def event_text(event: dict) -> str:
     if kind == "command":
         result = "ok" if event.get("ok") else f"refused: {event.get('error', '')}"
         return f"cycle {cycle}: command {event.get('cmd')} {event.get('args') or ''}: {result}"
+    if kind == "drift":
+        return f"cycle {cycle}: {event.get('detail', 'plant change detected')}"
     more = f" (+{event['suppressed']} suppressed)" if event.get("suppressed") else ""
     return f"cycle {cycle}: rejected {event.get('what')}: {event.get('error', '')}{more}"
 
