@@ -35,10 +35,10 @@ max_consecutive_overruns = 0  # a loaded test machine must not fault the edge
 reference_timeout_s = 2.0
 [hardware.sim]
 time_scale = {time_scale}
-faults = ["angle_gain@%g:-15"]
+faults = ["angle_gain@CHANGE_S:-15"]
 [zenoh]
 listen = ["tcp/127.0.0.1:{port}"]
-""" % CHANGE_S
+""".replace("CHANGE_S", f"{CHANGE_S:g}")
 
 
 def _rmse(rows: np.ndarray, fields: list[str], t0_s: float, t1_s: float) -> float:

@@ -3,10 +3,11 @@
 The loop's thread only notes what happened (a state change or a fault seen after a cycle,
 a command and its result, a rejected message, a plant change the controller detected) as
 one small dict appended to a bounded deque, and only when something happens: a cycle
-where nothing changes costs a few integer comparisons. A publisher thread encodes and puts them every ``PUBLISH_PERIOD_S``. Every
-event has a ``seq`` (+1 per event noted), so an event pushed out of the full deque, or a
-put that failed, shows as a gap, like telemetry. Rejections are noted at most once per
-``REJECTION_EVERY_S`` per cause; the next one counts how many were ``suppressed``.
+where nothing changes costs a few integer comparisons. A publisher thread encodes and
+puts them every ``PUBLISH_PERIOD_S``. Every event has a ``seq`` (+1 per event noted), so
+an event pushed out of the full deque, or a put that failed, shows as a gap, like
+telemetry. Rejections are noted at most once per ``REJECTION_EVERY_S`` per cause; the
+next one counts how many were ``suppressed``.
 """
 
 from __future__ import annotations

@@ -30,6 +30,7 @@ from prc_control.shared import references as refs
 PERIOD_S = ex.PERIOD_S
 WINDOW_S, PRE_S, SKIP_S, TOLERANCE = 5.0, 10.0, 10.0, 0.20
 TARGET_S = 20.0  #: the re-convergence time the issue asks for
+REFERENCE = "sine:freq=0.2,min=10,max=50"
 CHANGES = ("none", *DRIFT_KINDS)
 #: The options compared: name -> ControllerConfig changes.
 OPTIONS = {
@@ -41,8 +42,7 @@ OPTIONS = {
 
 
 def run_one(method: str, option: dict, change: str, value_pct: float | None, change_s: float,
-            duration_s: float, seed: int = 0, reference: str = "sine:freq=0.2,min=10,max=50"
-            ) -> dict:
+            duration_s: float, seed: int = 0, reference: str = REFERENCE) -> dict:
     """One run; the measured angle, the reference and the figures."""
     n = int(round(duration_s / PERIOD_S))
     ref = refs.make(refs.parse_spec(reference), n, PERIOD_S)
@@ -88,7 +88,8 @@ def figures(angle_deg: np.ndarray, ref: np.ndarray, change_s: float | None) -> d
 
 
 def study(method: str, options: list[str], changes: list[str], change_s: float,
-          duration_s: float, seeds: int = 1, workers: int = 1, progress: bool = False) -> dict:
+          duration_s: float, seeds: int = 1, workers: int = 1, progress: bool = False,
+          reference: str = REFERENCE) -> dict:
     """Every (change, option) for seeds ``0 .. seeds - 1``; per seed and summarised.
 
     A summary gives the re-convergence time's worst seed (``reconverged_s_max``, None when
@@ -102,13 +103,14 @@ def study(method: str, options: list[str], changes: list[str], change_s: float,
     jobs = [(c, o, s) for c in changes for o in options for s in range(seeds)]
 
     def work(c: str, o: str, s: int) -> None:
-        runs[c][o][s] = run_one(method, OPTIONS[o], c, None, change_s, duration_s, s)
+        runs[c][o][s] = run_one(method, OPTIONS[o], c, None, change_s, duration_s, s,
+                                reference)
 
     run_parallel(work, jobs, max(1, min(workers, os.cpu_count() or 1)),
                  Progress(len(jobs), "drift") if progress else None)
     out: dict = {"method": method, "change_s": change_s, "duration_s": duration_s,
                  "window_s": WINDOW_S, "tolerance": TOLERANCE, "target_s": TARGET_S,
-                 "seeds": seeds, "runs": {}}
+                 "seeds": seeds, "reference": reference, "runs": {}}
     for c in changes:
         out["runs"][c] = {o: summarise(runs[c][o], runs[c].get("fixed")) for o in options}
     return out
@@ -141,7 +143,7 @@ def summarise(per_seed: list[dict], fixed: list[dict] | None) -> dict:
 def format_table(result: dict) -> str:
     """The study as a Markdown table: one row per (change, option)."""
     n = result["seeds"]
-    lines = [f"{result['method']}, change at {result['change_s']:g} s of "
+    lines = [f"{result['method']}, {result['reference']}, change at {result['change_s']:g} s of "
              f"{result['duration_s']:g} s, {n} seed(s); re-converged: within "
              f"{100 * result['tolerance']:.0f} % of the pre-change RMSE over a "
              f"{result['window_s']:g} s window",

@@ -29,7 +29,7 @@ def _run(args) -> int:
     if args.seeds < 1:
         raise SystemExit(f"prc-host simulate drift: --seeds {args.seeds}: must be >= 1")
     result = drift.study(args.method, options, changes, args.change_at, args.duration,
-                         args.seeds, args.workers, progress=True)
+                         args.seeds, args.workers, progress=True, reference=args.reference)
     print(drift.format_table(result))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
@@ -48,6 +48,8 @@ def add_parser(studies) -> None:
                    help=f"comma list of {', '.join(drift.CHANGES)} (default all)")
     p.add_argument("--change-at", type=float, default=60.0, help="change time, s (default 60)")
     p.add_argument("--duration", type=float, default=120.0, help="run length, s (default 120)")
+    p.add_argument("--reference", default=drift.REFERENCE,
+                   help=f"reference spec (default {drift.REFERENCE})")
     p.add_argument("--seeds", type=int, default=3,
                    help="experiment seeds 0..N-1 (ESN weights, plant noise; default 3)")
     p.add_argument("--workers", type=int, default=1,
