@@ -92,11 +92,12 @@ class ControllerConfig:
     guard_slew_kpa_per_s: float = _param(5000.0, 1e-9, 1e9,
                                          doc="guard slew: largest rate of change of u_ff "
                                              "while the readout is younger than the window")
-    drift: str = _param("off", choices=K.DRIFT_NAMES,
+    drift: str = _param("reset", choices=K.DRIFT_NAMES,
                         doc="response to a plant change, detected when the fast average of "
                             "the readout's squared a-priori error exceeds drift_ratio times "
-                            "the slow one: forget (lambda = drift_forgetting while detected), "
-                            "reset (drift_p_add * I added to P once per detection), off")
+                            "the slow one: reset (drift_p_add * I added to P once per "
+                            "detection), forget (lambda = drift_forgetting while detected), "
+                            "off (the paper)")
     drift_fast_s: float = _param(1.0, 1e-4, 1e4, doc="drift: time constant of the fast average")
     drift_slow_s: float = _param(30.0, 1e-4, 1e5, doc="drift: time constant of the slow average")
     drift_ratio: float = _param(4.0, 1.0, 1e6, doc="drift: fast / slow ratio that detects")
@@ -327,6 +328,11 @@ class Controller:
         return 1.0 if self.config.guard == "off" else float(self._fst[K.S_GATE])
 
     @property
+    def drift_detections(self) -> int:
+        """Plant changes detected so far (``ControllerConfig.drift``; 0 with it off)."""
+        return int(self._cnt[K.CNT_DRIFT])
+
+    @property
     def reservoir_command_kpa(self) -> float:
         """``P_in`` for the physical reservoir's valve (``prc`` only)."""
         return float(self._fst[K.S_PIN])
@@ -359,5 +365,5 @@ class Controller:
 
     def counters(self) -> dict[str, int]:
         """RLS and input counters by name."""
-        names = (*COUNTER_NAMES, "bad_input")
+        names = (*COUNTER_NAMES, "bad_input", "drift_detections")
         return {name: int(self._cnt[i]) for i, name in enumerate(names)}
