@@ -379,15 +379,19 @@ def encode_event(event: dict) -> bytes:
 
 
 def decode_event(payload: bytes) -> dict:
-    """An event map; ``ProtocolError`` without ``seq``, ``kind`` or ``cycle``."""
+    """An event map; ``ProtocolError`` without ``seq``, ``kind`` or ``cycle``. A ``kind``
+    not in ``EVENT_KINDS`` (from a newer edge) is kept, not refused."""
     msg = _unpack(payload, "event", HOST_LIMITS, prescan=False)
     for key in ("seq", "cycle"):
         if not isinstance(msg.get(key), int) or isinstance(msg.get(key), bool):
             raise ProtocolError("type" if key in msg else "missing_field",
                                 f"event.{key}: expected an integer")
-    if msg.get("kind") not in EVENT_KINDS:
-        raise ProtocolError("range", f"event.kind {msg.get('kind')!r}: choose from "
-                                     f"{', '.join(EVENT_KINDS)}")
+    kind = msg.get("kind")
+    # Kinds are only ever added: a host keeps an event of a kind newer than itself.
+    if not (isinstance(kind, str) and 0 < len(kind) <= 32):
+        raise ProtocolError("type" if "kind" in msg else "missing_field",
+                            f"event.kind: expected a name of up to 32 characters "
+                            f"({', '.join(EVENT_KINDS)}, or one added since)")
     return msg
 
 

@@ -227,3 +227,13 @@ def test_key_layout():
         "lab/rig-2/edge_1/reference", "lab/rig-2/edge_1/telemetry", "lab/rig-2/edge_1/status",
         "lab/rig-2/edge_1/command", "lab/rig-2/edge_1/alive")
     assert P.wildcard("prc", "telemetry") == "prc/*/telemetry"
+
+
+def test_an_event_of_a_kind_added_later_is_kept_and_a_malformed_one_refused():
+    base = {"seq": 3, "cycle": 40, "t_s": 0.2, "t_wall_s": 1.0, "text": "x"}
+    newer = P.decode_event(P.encode_event({**base, "kind": "thermal"}))
+    assert newer["kind"] == "thermal" and newer["cycle"] == 40
+    with pytest.raises(P.ProtocolError, match="event.kind: expected a name"):
+        P.decode_event(P.encode_event({**base, "kind": 7}))
+    with pytest.raises(P.ProtocolError, match="event.kind"):
+        P.decode_event(P.encode_event(base))

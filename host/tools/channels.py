@@ -56,7 +56,7 @@ def schema(kind: str) -> dict:
                  "kp": NUMBER, "kd": NUMBER, "rejections": {"type": "object"}}
         return _obj(TITLES[kind], props, ["device", "state", "fault", "cycle"])
     if kind == "events":
-        props = {"device": TEXT, "seq": INT, "kind": {"enum": list(P.EVENT_KINDS)},
+        props = {"device": TEXT, "seq": INT, "kind": {**TEXT, "examples": list(P.EVENT_KINDS)},
                  "cycle": INT, "t_s": NUMBER, "t_wall_s": NUMBER, "text": TEXT}
         return _obj(TITLES[kind], props, ["device", "seq", "kind", "cycle", "text"])
     if kind == "config":
