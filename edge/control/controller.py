@@ -105,6 +105,9 @@ class ControllerConfig:
     drift_hold_s: float = _param(5.0, 0.0, 1e4,
                                  doc="drift: how long a detection holds after its last sign")
     drift_p_add: float = _param(1e-2, 0.0, 1e6, doc="drift reset: c of P += c I on a detection")
+    guard_band_deg: float = _param(2.0, 0.0, 1e6,
+                                   doc="guard hold: how far the output may be past the "
+                                       "reference before u_ff may no longer push it further")
 
     def __post_init__(self) -> None:
         errors = self.problems()
@@ -216,6 +219,7 @@ def pack_cfg(config: ControllerConfig) -> np.ndarray:
     cfg[K.C_DLAM] = config.drift_forgetting
     cfg[K.C_DHOLD] = round(config.drift_hold_s / config.period_s)
     cfg[K.C_DPADD] = config.drift_p_add
+    cfg[K.C_GBAND] = config.guard_band_deg
     return cfg
 
 

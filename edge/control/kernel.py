@@ -55,11 +55,14 @@ C_GUARD, C_GALPHA, C_GOPEN, C_GSHUT, C_GSLEW = 19, 20, 21, 22, 23
 # squared a-priori error, the ratio that detects a change, the forgetting factor while
 # one is detected, how many steps a detection holds, the P added on a detection.
 C_DRIFT, C_DFAST, C_DSLOW, C_DRATIO, C_DLAM, C_DHOLD, C_DPADD = 24, 25, 26, 27, 28, 29, 30
-N_CFG = 31
+# Guard ``hold``: how far (output units) the output may be past the reference before u_ff
+# may no longer push it further.
+C_GBAND = 31
+N_CFG = 32
 
 # Guards: how much of the feed-forward acts while the readout is young.
-G_OFF, G_ERROR, G_INFO, G_SLEW = 0, 1, 2, 3
-GUARD_NAMES = ("off", "error", "info", "slew")
+G_OFF, G_ERROR, G_INFO, G_SLEW, G_HOLD = 0, 1, 2, 3, 4
+GUARD_NAMES = ("off", "error", "info", "slew", "hold")
 
 # Responses to a detected plant change.
 D_OFF, D_FORGET, D_RESET = 0, 1, 2
@@ -178,7 +181,7 @@ def _track_error(cfg, fst, w, phi, target, d):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _guard(cfg, fst, cnt, P, hp, u_ff, d):
+def _guard(cfg, fst, cnt, P, hp, u_ff, d, e):
     """The share of the readout's ``u_ff`` that acts (see ``ControllerConfig.guard``).
 
     ``error``/``info``: ``u_ff * g`` with ``g`` falling linearly from 1 at the ratio
@@ -189,10 +192,17 @@ def _guard(cfg, fst, cnt, P, hp, u_ff, d):
     young, out of the way of a mature one.
     """
     guard = int(cfg[C_GUARD])
-    if guard == G_SLEW:
+    if guard == G_SLEW or guard == G_HOLD:
         lim = cfg[C_GSLEW] * math.sqrt(max(1.0, cnt[CNT_UPDATES] * cfg[C_GALPHA]))
         prev = fst[S_UFF]
-        out = min(max(u_ff, prev - lim), prev + lim)
+        lo = prev - lim
+        hi = prev + lim
+        if guard == G_HOLD:
+            if e < -cfg[C_GBAND]:
+                hi = prev
+            elif e > cfg[C_GBAND]:
+                lo = prev
+        out = min(max(u_ff, lo), hi)
         fst[S_GATE] = 1.0 if out == u_ff else 0.0
         return out
     if guard == G_ERROR:
@@ -282,6 +292,7 @@ def controller_step(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, 
     _reservoir(cfg, fst, xh, x2, w_r_t, w_in, pre, work, ref_win, y_meas, p_out_kpa, k,
                delta, method)
     yh[k % delta] = y_meas
+    e = ref_win[0] - y_meas
     u_ff = 0.0
     if method != PD and k >= delta:
         if cfg[C_LEARN] != 0.0:
@@ -290,12 +301,11 @@ def controller_step(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, 
         if cfg[C_GUARD] != G_OFF:
             if fst[S_PRIME] != 0.0:
                 fst[S_UFF] = u_ff  # a slew starts from the new readout's value
-            u_ff = _guard(cfg, fst, cnt, P, hp, u_ff, r + delta)
+            u_ff = _guard(cfg, fst, cnt, P, hp, u_ff, r + delta, e)
         if fst[S_PRIME] != 0.0:
             fst[S_UFF] = u_ff
             fst[S_PRIME] = 0.0
 
-    e = ref_win[0] - y_meas
     e_prev = e if k == 0 else fst[S_EPREV]
     u_fb = cfg[C_KP] * e + cfg[C_KD] * (e - e_prev) / cfg[C_TAU]
     u = fst[S_UBAR] + u_ff - fst[S_UFF] + u_fb

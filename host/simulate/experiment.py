@@ -26,7 +26,7 @@ DURATION_S = 60.0
 SKIP_S = 10.0
 #: The start transient's window (s): the peak |error| between these times is reported.
 PEAK_WINDOW_S = (1.0, 10.0)
-GUARDS = ("off", "error", "info", "slew")
+GUARDS = ("off", "error", "info", "slew", "hold")
 METHODS = M.DISPLAY
 #: ESN input weights are scaled so the 10-50 deg reference gives pre-activations of order 1
 #: (chosen: the paper gives no ESN setting for the hardware; with scaling 1 a reference in
@@ -120,11 +120,13 @@ def label(method: str, guard: str) -> str:
 def run_experiment(references: list[str], methods: list[str], seeds: int,
                    workers: int | None = None, progress: bool = True,
                    duration_s: float = DURATION_S, plants: PlantFactory | None = None,
-                   guards: tuple[str, ...] = ("off",)) -> dict:
+                   guards: tuple[str, ...] = ("off",),
+                   guard_changes: dict[str, float] | None = None) -> dict:
     """Run every (reference, method, seed); return metrics and seed-averaged traces.
 
     Each guard other than ``off`` adds the methods with a feed-forward as
-    ``METHOD+GUARD``."""
+    ``METHOD+GUARD``; ``guard_changes`` sets guard fields (``guard_band_deg=1.0``) of
+    every guard but ``off``."""
     import os
 
     for g in guards:
@@ -155,7 +157,8 @@ def run_experiment(references: list[str], methods: list[str], seeds: int,
 
     def work(r: str, v: str, s: int) -> None:
         m, g = variants[v]
-        out = run_one(m, s, ref_arrays[r], plants, profile, guard=g)
+        changes = (guard_changes or {}) if g != "off" else {}
+        out = run_one(m, s, ref_arrays[r], plants, profile, guard=g, **changes)
         angles[r][v][s] = out["angle_meas_deg"]
         rmse[r][v][s] = rmse_after(out["angle_meas_deg"], ref_arrays[r], skip)
         peak[r][v][s] = peak_error(out["angle_meas_deg"], ref_arrays[r])
@@ -173,7 +176,7 @@ def run_experiment(references: list[str], methods: list[str], seeds: int,
               "traces": {r: {m: (angles[r][m].mean(axis=0), angles[r][m].std(axis=0))
                              for m in variants} for r in references},
               "reference_arrays": ref_arrays}
-    if "prc" in methods and "linear" in methods:
+    if "prc" in variants and "linear" in variants:  # the unguarded methods (--guard off)
         result["prc_vs_linear_reduction"] = prc_vs_linear_reduction(table)
     result["wall_s"] = time.perf_counter() - t0
     return result

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from prc_control.host.cliutil import split_choices
+from prc_control.host.cliutil import guard_settings, split_choices
 from prc_control.host.simulate import experiment as ex
 
 DESCRIPTION = """\
@@ -55,6 +55,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help=f"comma-separated guarded starts to compare, of {','.join(ex.GUARDS)} "
                         f"(default off, as the paper; the edge runs slew): each method with a "
                         f"feed-forward runs once per guard, as METHOD+GUARD")
+    p.add_argument("--guard-set", action="append", metavar="NAME=VALUE",
+                   help="a guard setting for every guard but off (repeatable), e.g. "
+                        "--guard-set guard_slew_kpa_per_s=5000")
     p.add_argument("--json", type=Path, metavar="PATH", help="write the metrics as JSON")
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="write one PNG per reference (tracking and errors) and CSV traces")
@@ -100,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
     refs = _split(args.references, "--references", ex.REFERENCES)
     methods = _split(args.methods, "--methods", ex.METHODS)
     guards = tuple(_split(args.guard, "--guard", ex.GUARDS))
+    changes = guard_settings(args.guard_set, "prc-host simulate experiment")
     if args.seeds < 1:
         raise SystemExit(f"prc-host simulate experiment: --seeds {args.seeds}: must be >= 1")
     if not args.duration > ex.SKIP_S:
@@ -110,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
     plants = load_plant_factory(args.plant) if args.plant else None
     result = ex.run_experiment(refs, methods, args.seeds, workers=args.workers,
                                progress=not args.quiet, duration_s=args.duration,
-                               plants=plants, guards=guards)
+                               plants=plants, guards=guards, guard_changes=changes)
     print(ex.format_table(result))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

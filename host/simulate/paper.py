@@ -60,7 +60,7 @@ CASES: dict[str, PaperCase] = {
 
 
 #: The guards the study compares (``--guard``); ``off`` is the paper's controller.
-GUARDS = ("off", "error", "info", "slew")
+GUARDS = ("off", "error", "info", "slew", "hold")
 #: The guards' settings for this plant: its input is unitless, of order 1 (the slew limit
 #: is the largest rate of change of u_ff, per second).
 GUARD_SETTINGS = {"guard_slew_kpa_per_s": 10.0, "guard_window_s": 0.5}
@@ -115,13 +115,15 @@ def _stats(values: np.ndarray) -> dict[str, float]:
 
 def run_study(cases: list[str], methods: list[str], seeds: int,
               workers: int | None = None, progress: bool = True,
-              n_steps: int = N_STEPS, guards: tuple[str, ...] = ("off",)) -> dict:
+              n_steps: int = N_STEPS, guards: tuple[str, ...] = ("off",),
+              guard_changes: dict[str, float] | None = None) -> dict:
     """Run every (case, method, seed); return metrics and seed-averaged traces.
 
     Returns a dict with ``wall_s``, ``cases`` (the JSON shape of ``prc-host simulate
     paper --json``) and ``traces[case][method] = (mean, std)`` plus ``references[case]``.
     With a guard other than ``off`` in ``guards`` the methods are named ``METHOD+GUARD``
-    (``esn+slew``), the paper's own ``METHOD`` for ``off``.
+    (``esn+slew``), the paper's own ``METHOD`` for ``off``. ``guard_changes`` overrides
+    guard fields of ``GUARD_SETTINGS`` (``guard_band_deg=1.0``) for every guard but ``off``.
     """
     for g in guards:
         if g not in GUARDS:
@@ -145,7 +147,8 @@ def run_study(cases: list[str], methods: list[str], seeds: int,
 
     def work(c: str, v: str, s: int) -> None:
         m, g = variants[v]
-        outputs[c][v][s] = run_one(CASES[c], m, s, references[c], n_steps, guard=g)
+        changes = (guard_changes or {}) if g != "off" else {}
+        outputs[c][v][s] = run_one(CASES[c], m, s, references[c], n_steps, guard=g, **changes)
 
     run_parallel(work, jobs, workers, bar)
     result: dict = {"cases": {}, "traces": {}, "references": references}

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from prc_control.host.cliutil import split_choices
+from prc_control.host.cliutil import guard_settings, split_choices
 from prc_control.host.simulate import paper
 
 DESCRIPTION = """\
@@ -51,6 +51,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help=f"comma-separated guarded starts to compare, of {','.join(paper.GUARDS)} "
                         f"(default off: the paper's controller; e.g. off,slew gives each "
                         f"method twice, METHOD and METHOD+slew)")
+    p.add_argument("--guard-set", action="append", metavar="NAME=VALUE",
+                   help="a guard setting for every guard but off, over this plant's "
+                        "(repeatable), e.g. --guard-set guard_band_deg=1")
     p.add_argument("--json", type=Path, metavar="PATH", help="write the metrics as JSON")
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="write one PNG per case and the seed-averaged traces as CSV")
@@ -68,12 +71,13 @@ def run(args: argparse.Namespace) -> int:
     cases = _split(args.cases, "--cases", paper.CASES)
     methods = _split(args.methods, "--methods", paper.METHODS)
     guards = tuple(_split(args.guard, "--guard", paper.GUARDS))
+    changes = guard_settings(args.guard_set, "prc-host simulate paper")
     if args.seeds < 1:
         raise SystemExit(f"prc-host simulate paper: --seeds {args.seeds}: must be >= 1")
     if args.workers is not None and args.workers < 1:
         raise SystemExit(f"prc-host simulate paper: --workers {args.workers}: must be >= 1")
     result = paper.run_study(cases, methods, args.seeds, workers=args.workers,
-                             progress=not args.quiet, guards=guards)
+                             progress=not args.quiet, guards=guards, guard_changes=changes)
     print(paper.format_table(result))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
