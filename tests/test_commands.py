@@ -100,6 +100,7 @@ CASES = [
     ("controller", "guard_open", 0.2, {"controller": {"guard": "error"}}, SINE, True),
     ("controller", "guard_shut", 0.9, {"controller": {"guard": "error"}}, SINE, True),
     ("controller", "guard_slew_kpa_per_s", 100.0, {}, SINE, True),
+    ("controller", "guard_band_deg", 0.0, {}, SINE, True),
     ("controller", "drift", "forget", {"controller": {"drift_ratio": 1.0}}, SINE, True),
     ("controller", "drift_fast_s", 0.001, {"controller": {"drift": "forget"}}, SINE, True),
     ("controller", "drift_slow_s", 0.001, {"controller": DRIFTING}, SINE, True),

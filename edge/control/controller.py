@@ -77,11 +77,13 @@ class ControllerConfig:
     p_in_max_kpa: float = _param(400.0, doc="reservoir drive upper bound", config=False)
     learning: bool = _param(True, doc="False freezes the readout (no RLS updates)",
                             config=False)
-    guard: str = _param("slew", choices=K.GUARD_NAMES,
-                        doc="guarded start: slew (u_ff's rate bounded, the bound widening "
-                            "with the readout's age), error (u_ff gated on the readout's "
-                            "relative a-priori error), info (gated on trace(P)/trace(P_0)), "
-                            "off (the paper)")
+    guard: str = _param("hold", choices=K.GUARD_NAMES,
+                        doc="guarded start: hold (slew, and u_ff held while the output is "
+                            "further than guard_band_deg past the reference and u_ff would "
+                            "push it further; the band widens as the slew bound), slew "
+                            "(u_ff's rate bounded, the bound widening with the readout's "
+                            "age), error (u_ff gated on the readout's relative a-priori "
+                            "error), info (gated on trace(P)/trace(P_0)), off (the paper)")
     guard_window_s: float = _param(0.25, 1e-4, 1e4,
                                    doc="guard: time constant of the error averages (error); "
                                        "age at which the slew bound starts to widen (slew)")
@@ -105,9 +107,11 @@ class ControllerConfig:
     drift_hold_s: float = _param(5.0, 0.0, 1e4,
                                  doc="drift: how long a detection holds after its last sign")
     drift_p_add: float = _param(1e-2, 0.0, 1e6, doc="drift reset: c of P += c I on a detection")
-    guard_band_deg: float = _param(2.0, 0.0, 1e6,
+    guard_band_deg: float = _param(1.0, 0.0, 1e6,
                                    doc="guard hold: how far the output may be past the "
-                                       "reference before u_ff may no longer push it further")
+                                       "reference before u_ff may no longer push it "
+                                       "further, while the readout is younger than the "
+                                       "window (widening as the slew bound)")
 
     def __post_init__(self) -> None:
         errors = self.problems()
@@ -161,6 +165,8 @@ class ControllerConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 out.append(f"{name}={v}: must be finite and > 0")
+        if not (math.isfinite(self.guard_band_deg) and self.guard_band_deg >= 0.0):
+            out.append(f"guard_band_deg={self.guard_band_deg}: must be finite and >= 0")
         return out
 
     @property

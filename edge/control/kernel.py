@@ -187,20 +187,28 @@ def _guard(cfg, fst, cnt, P, hp, u_ff, d, e):
     ``error``/``info``: ``u_ff * g`` with ``g`` falling linearly from 1 at the ratio
     ``C_GOPEN`` to 0 at ``C_GSHUT``; the ratio is the relative RMS a-priori error of the
     readout (``error``) or trace(P) / trace(P_0) (``info``). ``slew``: the applied u_ff
-    moves towards the readout's by at most ``C_GSLEW`` per period times the readout's age
-    in windows (accepted updates * ``C_GALPHA``, at least 1): tight while the readout is
-    young, out of the way of a mature one.
+    moves towards the readout's by at most ``C_GSLEW`` per period times ``a``, the square
+    root of the readout's age in windows (accepted updates * ``C_GALPHA``, at least 1):
+    tight while the readout is young, out of the way of a mature one. ``hold``: ``slew``,
+    and while the tracking error ``e = y^d_k - y~_k`` is beyond ``C_GBAND * a`` the
+    applied u_ff does not move in the direction that widens it (up while the output is
+    above the reference, down while below; the plant's gain is taken as positive, as the
+    PD's sign already takes it).
     """
     guard = int(cfg[C_GUARD])
     if guard == G_SLEW or guard == G_HOLD:
-        lim = cfg[C_GSLEW] * math.sqrt(max(1.0, cnt[CNT_UPDATES] * cfg[C_GALPHA]))
+        age = math.sqrt(max(1.0, cnt[CNT_UPDATES] * cfg[C_GALPHA]))
+        lim = cfg[C_GSLEW] * age
         prev = fst[S_UFF]
         lo = prev - lim
         hi = prev + lim
         if guard == G_HOLD:
-            if e < -cfg[C_GBAND]:
+            # The band widens with the slew bound: a young readout that would push the
+            # output further off is held, a mature one acts as the paper's.
+            band = cfg[C_GBAND] * age
+            if e < -band:
                 hi = prev
-            elif e > cfg[C_GBAND]:
+            elif e > band:
                 lo = prev
         out = min(max(u_ff, lo), hi)
         fst[S_GATE] = 1.0 if out == u_ff else 0.0

@@ -113,13 +113,18 @@ class ReferenceController:
             self.d_hold -= 1
         return c.drift_forgetting if self.d_hold > 0 and c.drift == "forget" else c.forgetting
 
-    def _guard(self, u_ff: float) -> float:
-        """The share of u_ff that acts (``ControllerConfig.guard``), as the kernel's."""
+    def _guard(self, u_ff: float, e: float) -> float:
+        """The share of u_ff that acts (``ControllerConfig.guard``), as the kernel's;
+        ``e`` is this step's tracking error ``y^d_k - y~_k``."""
         c = self.c
-        if c.guard == "slew":
-            age = max(1.0, self.updates * min(1.0, c.period_s / c.guard_window_s))
-            lim = c.guard_slew_kpa_per_s * c.period_s * math.sqrt(age)
-            return float(np.clip(u_ff, self.u_ff_prev - lim, self.u_ff_prev + lim))
+        if c.guard in ("slew", "hold"):
+            a = math.sqrt(max(1.0, self.updates * min(1.0, c.period_s / c.guard_window_s)))
+            lim = c.guard_slew_kpa_per_s * c.period_s * a
+            lo, hi = self.u_ff_prev - lim, self.u_ff_prev + lim
+            if c.guard == "hold" and abs(e) > c.guard_band_deg * a:
+                # no move that widens the error (output above: no rise; below: no fall)
+                lo, hi = (lo, self.u_ff_prev) if e < 0 else (self.u_ff_prev, hi)
+            return float(np.clip(u_ff, lo, hi))
         if c.guard == "error":
             ratio = math.sqrt(self.err2 / self.tgt2) if self.tgt2 > 0 else 1.0
         else:
@@ -150,6 +155,7 @@ class ReferenceController:
         self.states.append(self.x.copy())
         self.y_meas.append(y_meas)
 
+        e = ref_window[0] - y_meas
         u_ff = 0.0
         if self.method != "pd" and k >= delta:
             past_y = np.array(self.y_meas[k - delta + 1:k + 1])
@@ -164,9 +170,8 @@ class ReferenceController:
             x_now = self.x if self.method != "linear" else np.zeros(0)
             u_ff = self.rls.predict(np.concatenate((x_now, ref_window[1:delta + 1])))
             if c.guard != "off":
-                u_ff = self._guard(u_ff)
+                u_ff = self._guard(u_ff, e)
 
-        e = ref_window[0] - y_meas
         e_prev = e if k == 0 else self.e_prev
         u_fb = c.kp * e + c.kd * (e - e_prev) / c.period_s
         u_prev = self.u_bar[-1] if self.u_bar else 0.0

@@ -33,7 +33,8 @@ EPILOG = """\
 examples:
   prc-host simulate experiment                      # everything, 10 seeds
   prc-host simulate experiment --methods linear,prc --references complex --seeds 3
-  prc-host simulate experiment --methods linear,prc --guard off,slew,error,info
+  prc-host simulate experiment --methods linear,prc --guard off,slew,hold,error,info
+  prc-host simulate experiment --methods prc --guard slew --guard-set guard_slew_kpa_per_s=100
   prc-host simulate experiment --out results/ --json results/experiment.json
 """
 
@@ -53,7 +54,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         f"{ex.SKIP_S:g})")
     p.add_argument("--guard", default="off", metavar="LIST",
                    help=f"comma-separated guarded starts to compare, of {','.join(ex.GUARDS)} "
-                        f"(default off, as the paper; the edge runs slew): each method with a "
+                        f"(default off, as the paper; the edge runs hold): each method with a "
                         f"feed-forward runs once per guard, as METHOD+GUARD")
     p.add_argument("--guard-set", action="append", metavar="NAME=VALUE",
                    help="a guard setting for every guard but off (repeatable), e.g. "

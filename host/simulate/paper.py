@@ -62,8 +62,9 @@ CASES: dict[str, PaperCase] = {
 #: The guards the study compares (``--guard``); ``off`` is the paper's controller.
 GUARDS = ("off", "error", "info", "slew", "hold")
 #: The guards' settings for this plant: its input is unitless, of order 1 (the slew limit
-#: is the largest rate of change of u_ff, per second).
-GUARD_SETTINGS = {"guard_slew_kpa_per_s": 10.0, "guard_window_s": 0.5}
+#: is the largest rate of change of u_ff, per second); its output is unitless too, and the
+#: hold's band is ten times the measurement noise, so that noise alone never holds u_ff.
+GUARD_SETTINGS = {"guard_slew_kpa_per_s": 10.0, "guard_window_s": 0.5, "guard_band_deg": 1.0}
 
 
 def controller_config(case: PaperCase, method: str, guard: str = "off",

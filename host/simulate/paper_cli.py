@@ -22,16 +22,20 @@ median over seeds, for the whole run and for steps [2000, 8400); "|e|>20" is the
 fraction of seeds whose error ever exceeds 20 (the early ESN transient the paper shows),
 "max|e|" the largest error of any seed.
 
---guard adds the guarded start the edge uses (not in the paper): slew (the default on
-the edge: u_ff moves at a bounded rate that widens with the readout's age), error (u_ff
-gated on the readout's relative a-priori error), info (gated on trace(P)/trace(P_0)).
+--guard adds the guarded start the edge uses (not in the paper): hold (the default on
+the edge: slew, and u_ff may not push the output further past the reference than
+guard_band_deg, the band widening as the slew bound), slew (u_ff moves at a bounded rate
+that widens with the readout's age), error (u_ff gated on the readout's relative
+a-priori error), info (gated on trace(P)/trace(P_0)). --guard-set changes a guard
+setting of GUARD_SETTINGS (host/simulate/paper.py) for every guard but off.
 """
 
 EPILOG = """\
 examples:
   prc-host simulate paper                       # all cases, esn/linear/pd, 100 seeds
   prc-host simulate paper --seeds 10 --cases step,sine
-  prc-host simulate paper --guard off,slew,error,info   # the guarded starts compared
+  prc-host simulate paper --guard off,slew,hold,error,info   # the guarded starts compared
+  prc-host simulate paper --methods esn,linear --guard hold --guard-set guard_band_deg=2
   prc-host simulate paper --methods esn,esn2,linear,pd --out results/ --json results/paper.json
 """
 
