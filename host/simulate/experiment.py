@@ -112,6 +112,16 @@ def peak_error(angle_deg: np.ndarray, ref: np.ndarray, window_s=PEAK_WINDOW_S) -
     return float(np.max(err)) if np.all(np.isfinite(err)) else float("inf")
 
 
+def peak_time_s(angle_deg: np.ndarray, ref: np.ndarray, window_s=PEAK_WINDOW_S) -> float:
+    """The time (s) of ``peak_error``'s sample (of the first non-finite one if any)."""
+    a, b = (int(round(t / PERIOD_S)) for t in window_s)
+    with np.errstate(invalid="ignore"):
+        err = np.abs(angle_deg[a:b] - ref[a:b])
+    bad = ~np.isfinite(err)
+    k = int(np.argmax(bad)) if np.any(bad) else int(np.argmax(err))
+    return (a + k) * PERIOD_S
+
+
 def label(method: str, guard: str) -> str:
     """A study's name for a method with a guard: ``prc`` (unguarded) or ``prc+slew``."""
     return method if guard == "off" else f"{method}+{guard}"
@@ -151,6 +161,7 @@ def run_experiment(references: list[str], methods: list[str], seeds: int,
                 if not (g != "off" and m == "pd")}
     rmse = {r: {v: np.empty(seeds) for v in variants} for r in references}
     peak = {r: {v: np.empty(seeds) for v in variants} for r in references}
+    peak_at = {r: {v: np.empty(seeds) for v in variants} for r in references}
     angles = {r: {v: np.empty((seeds, n)) for v in variants} for r in references}
     jobs = [(r, v, s) for r in references for v in variants for s in range(seeds)]
     bar = Progress(len(jobs), "experiment") if progress else None
@@ -162,6 +173,7 @@ def run_experiment(references: list[str], methods: list[str], seeds: int,
         angles[r][v][s] = out["angle_meas_deg"]
         rmse[r][v][s] = rmse_after(out["angle_meas_deg"], ref_arrays[r], skip)
         peak[r][v][s] = peak_error(out["angle_meas_deg"], ref_arrays[r])
+        peak_at[r][v][s] = peak_time_s(out["angle_meas_deg"], ref_arrays[r])
 
     # Python plants hold the GIL: threads would only add contention.
     n_workers = 1 if plants is not None else (workers or os.cpu_count() or 1)
@@ -170,7 +182,10 @@ def run_experiment(references: list[str], methods: list[str], seeds: int,
                      "rmse_std": float(np.std(rmse[r][m])),
                      "rmse_seeds": [float(v) for v in rmse[r][m]],
                      "peak_1_10s_max": float(np.max(peak[r][m])),
-                     "peak_1_10s_mean": float(np.mean(peak[r][m]))} for m in variants}
+                     "peak_1_10s_mean": float(np.mean(peak[r][m])),
+                     "peak_1_10s_worst_seed": int(np.argmax(peak[r][m])),
+                     "peak_1_10s_worst_at_s": float(peak_at[r][m][np.argmax(peak[r][m])])}
+                 for m in variants}
              for r in references}
     result = {"references": table, "seeds": seeds, "steps": n, "workers": n_workers,
               "traces": {r: {m: (angles[r][m].mean(axis=0), angles[r][m].std(axis=0))
@@ -211,6 +226,13 @@ def format_table(result: dict) -> str:
         cells = "".join(f"{per[m]['peak_1_10s_max']:>9.3f} ({per[m]['peak_1_10s_mean']:<5.2f})"
                         for m in methods)
         lines.append(f"{r:<12}{cells}")
+    if has_peaks and all("peak_1_10s_worst_seed" in m for per in result["references"].values()
+                         for m in per.values()):
+        lines.append("the worst seed's peak: seed, time (s)")
+        for r, per in result["references"].items():
+            cells = "".join(f"{per[m]['peak_1_10s_worst_seed']:>8d} @"
+                            f"{per[m]['peak_1_10s_worst_at_s']:>7.3f}" for m in methods)
+            lines.append(f"{r:<12}{cells}")
     if "prc_vs_linear_reduction" in result:
         lines.append(f"PRC+PD vs Linear+PD: mean RMSE reduction "
                      f"{100 * result['prc_vs_linear_reduction']:.1f} % (paper: > 37 %)")

@@ -22,7 +22,8 @@ K_D 1e-4, saturation 0-400 kPa).
 RMSE is taken on the measured angle after the first 10 s, per seed (noise seeds of
 the actuator's bend sensor and the reservoir's pressure sensor), then mean and std
 over seeds, printed beside the paper's Table I; then the peak |error| between 1 s and
-10 s (the start transient), the largest over seeds and the mean.
+10 s (the start transient), the largest over seeds and the mean, and the seed with the
+largest and the time of its peak.
 
 References: sine_0.1hz and sine_0.2hz (10-50 deg), sine_0.5hz (25-35 deg), and
 complex: 30 - 20 (0.5 cos 2pi 0.0731 t + 0.3 cos 2pi 0.1737 t + 0.2 cos 2pi 0.3119 t)

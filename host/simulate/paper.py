@@ -158,13 +158,19 @@ def run_study(cases: list[str], methods: list[str], seeds: int,
         result["traces"][c] = {}
         for m in variants:
             y = outputs[c][m]
+            with np.errstate(invalid="ignore"):
+                abs_err = np.abs(y - references[c])
+            worst = np.unravel_index(np.argmax(np.where(np.isfinite(abs_err), abs_err, np.inf)),
+                                     abs_err.shape)
             metrics = np.array([seed_metrics(y[s], references[c]) for s in range(seeds)])
             result["cases"][c][m] = {
                 "all": _stats(metrics[:, 0]),
                 "after_2000": _stats(metrics[:, 1]),
                 "transient_fraction": float(np.mean(metrics[:, 2])),
                 "transient_seeds": int(np.sum(metrics[:, 2])),
-                "max_abs_error": float(np.max(np.abs(y - references[c]))),
+                "max_abs_error": float(np.max(abs_err)),
+                "max_abs_error_seed": int(worst[0]),
+                "max_abs_error_step": int(worst[1]),
             }
             with np.errstate(over="ignore", invalid="ignore"):
                 result["traces"][c][m] = (np.mean(y, axis=0), np.std(y, axis=0))
@@ -181,14 +187,16 @@ def format_table(result: dict) -> str:
     lines = [f"Paper simulation study (Section 4): {seeds} seed{'s' if seeds > 1 else ''} x "
              f"{result['steps']} steps, RMSE of the noise-free output",
              f"{'case':<20}{'method':<8}{'RMSE all (mean+-std)':>24}{'median':>9}"
-             f"{'RMSE k>=2000 (mean+-std)':>28}{'median':>9}{'|e|>20':>8}{'max|e|':>9}"]
+             f"{'RMSE k>=2000 (mean+-std)':>28}{'median':>9}{'|e|>20':>8}{'max|e|':>9}"
+             f"{'seed':>6}{'at k':>6}"]
     for c, per_method in result["cases"].items():
         for m, r in per_method.items():
             a, b = r["all"], r["after_2000"]
             lines.append(f"{c:<20}{m:<12}{a['mean']:>9.4g} +- {a['std']:<8.3g}"
                          f"{a['median']:>9.4g}{b['mean']:>17.4g} +- {b['std']:<8.3g}"
                          f"{b['median']:>9.4g}{r['transient_fraction']:>8.2f}"
-                         f"{r['max_abs_error']:>9.3g}")
+                         f"{r['max_abs_error']:>9.3g}{r.get('max_abs_error_seed', -1):>6d}"
+                         f"{r.get('max_abs_error_step', -1):>6d}")
     lines.append(f"wall time {result['wall_s']:.2f} s on {result['workers']} threads")
     return "\n".join(lines)
 

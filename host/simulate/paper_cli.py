@@ -20,7 +20,7 @@ Cases: step (Fig. 5), sine (Fig. 6), lorenz_z (Fig. 7), lorenz_y_high_gain (Fig.
 K_P = 1e-2, K_D = 1e-4). RMSE uses the noise-free output, per seed, then mean, std and
 median over seeds, for the whole run and for steps [2000, 8400); "|e|>20" is the
 fraction of seeds whose error ever exceeds 20 (the early ESN transient the paper shows),
-"max|e|" the largest error of any seed.
+"max|e|" the largest error of any seed, "seed" and "at k" that seed and its step.
 
 --guard adds the guarded start the edge uses (not in the paper): hold (the default on
 the edge: slew, and u_ff may not push the output further past the reference than
