@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from prc_control.host.cliutil import split_choices
+from prc_control.host.cliutil import guard_settings, split_choices
 from prc_control.host.simulate import experiment as ex
 
 DESCRIPTION = """\
@@ -22,7 +22,8 @@ K_D 1e-4, saturation 0-400 kPa).
 RMSE is taken on the measured angle after the first 10 s, per seed (noise seeds of
 the actuator's bend sensor and the reservoir's pressure sensor), then mean and std
 over seeds, printed beside the paper's Table I; then the peak |error| between 1 s and
-10 s (the start transient), the largest over seeds and the mean.
+10 s (the start transient), the largest over seeds and the mean, and the seed with the
+largest and the time of its peak.
 
 References: sine_0.1hz and sine_0.2hz (10-50 deg), sine_0.5hz (25-35 deg), and
 complex: 30 - 20 (0.5 cos 2pi 0.0731 t + 0.3 cos 2pi 0.1737 t + 0.2 cos 2pi 0.3119 t)
@@ -33,7 +34,8 @@ EPILOG = """\
 examples:
   prc-host simulate experiment                      # everything, 10 seeds
   prc-host simulate experiment --methods linear,prc --references complex --seeds 3
-  prc-host simulate experiment --methods linear,prc --guard off,slew,error,info
+  prc-host simulate experiment --methods linear,prc --guard off,slew,hold,error,info
+  prc-host simulate experiment --methods prc --guard slew --guard-set guard_slew_kpa_per_s=100
   prc-host simulate experiment --out results/ --json results/experiment.json
 """
 
@@ -53,8 +55,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         f"{ex.SKIP_S:g})")
     p.add_argument("--guard", default="off", metavar="LIST",
                    help=f"comma-separated guarded starts to compare, of {','.join(ex.GUARDS)} "
-                        f"(default off, as the paper; the edge runs slew): each method with a "
+                        f"(default off, as the paper; the edge runs hold): each method with a "
                         f"feed-forward runs once per guard, as METHOD+GUARD")
+    p.add_argument("--guard-set", action="append", metavar="NAME=VALUE",
+                   help="a guard setting for every guard but off (repeatable), e.g. "
+                        "--guard-set guard_slew_kpa_per_s=5000")
     p.add_argument("--json", type=Path, metavar="PATH", help="write the metrics as JSON")
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="write one PNG per reference (tracking and errors) and CSV traces")
@@ -100,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
     refs = _split(args.references, "--references", ex.REFERENCES)
     methods = _split(args.methods, "--methods", ex.METHODS)
     guards = tuple(_split(args.guard, "--guard", ex.GUARDS))
+    changes = guard_settings(args.guard_set, "prc-host simulate experiment")
     if args.seeds < 1:
         raise SystemExit(f"prc-host simulate experiment: --seeds {args.seeds}: must be >= 1")
     if not args.duration > ex.SKIP_S:
@@ -110,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
     plants = load_plant_factory(args.plant) if args.plant else None
     result = ex.run_experiment(refs, methods, args.seeds, workers=args.workers,
                                progress=not args.quiet, duration_s=args.duration,
-                               plants=plants, guards=guards)
+                               plants=plants, guards=guards, guard_changes=changes)
     print(ex.format_table(result))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

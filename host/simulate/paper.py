@@ -60,10 +60,11 @@ CASES: dict[str, PaperCase] = {
 
 
 #: The guards the study compares (``--guard``); ``off`` is the paper's controller.
-GUARDS = ("off", "error", "info", "slew")
+GUARDS = ("off", "error", "info", "slew", "hold")
 #: The guards' settings for this plant: its input is unitless, of order 1 (the slew limit
-#: is the largest rate of change of u_ff, per second).
-GUARD_SETTINGS = {"guard_slew_kpa_per_s": 10.0, "guard_window_s": 0.5}
+#: is the largest rate of change of u_ff, per second); its output is unitless too, and the
+#: hold's band is ten times the measurement noise, so that noise alone never holds u_ff.
+GUARD_SETTINGS = {"guard_slew_kpa_per_s": 10.0, "guard_window_s": 0.5, "guard_band_deg": 1.0}
 
 
 def controller_config(case: PaperCase, method: str, guard: str = "off",
@@ -116,13 +117,15 @@ def _stats(values: np.ndarray) -> dict[str, float]:
 
 def run_study(cases: list[str], methods: list[str], seeds: int,
               workers: int | None = None, progress: bool = True,
-              n_steps: int = N_STEPS, guards: tuple[str, ...] = ("off",)) -> dict:
+              n_steps: int = N_STEPS, guards: tuple[str, ...] = ("off",),
+              guard_changes: dict[str, float] | None = None) -> dict:
     """Run every (case, method, seed); return metrics and seed-averaged traces.
 
     Returns a dict with ``wall_s``, ``cases`` (the JSON shape of ``prc-host simulate
     paper --json``) and ``traces[case][method] = (mean, std)`` plus ``references[case]``.
     With a guard other than ``off`` in ``guards`` the methods are named ``METHOD+GUARD``
-    (``esn+slew``), the paper's own ``METHOD`` for ``off``.
+    (``esn+slew``), the paper's own ``METHOD`` for ``off``. ``guard_changes`` overrides
+    guard fields of ``GUARD_SETTINGS`` (``guard_band_deg=1.0``) for every guard but ``off``.
     """
     for g in guards:
         if g not in GUARDS:
@@ -146,7 +149,8 @@ def run_study(cases: list[str], methods: list[str], seeds: int,
 
     def work(c: str, v: str, s: int) -> None:
         m, g = variants[v]
-        outputs[c][v][s] = run_one(CASES[c], m, s, references[c], n_steps, guard=g)
+        changes = (guard_changes or {}) if g != "off" else {}
+        outputs[c][v][s] = run_one(CASES[c], m, s, references[c], n_steps, guard=g, **changes)
 
     run_parallel(work, jobs, workers, bar)
     result: dict = {"cases": {}, "traces": {}, "references": references}
@@ -155,13 +159,19 @@ def run_study(cases: list[str], methods: list[str], seeds: int,
         result["traces"][c] = {}
         for m in variants:
             y = outputs[c][m]
+            with np.errstate(invalid="ignore"):
+                abs_err = np.abs(y - references[c])
+            worst = np.unravel_index(np.argmax(np.where(np.isfinite(abs_err), abs_err, np.inf)),
+                                     abs_err.shape)
             metrics = np.array([seed_metrics(y[s], references[c]) for s in range(seeds)])
             result["cases"][c][m] = {
                 "all": _stats(metrics[:, 0]),
                 "after_2000": _stats(metrics[:, 1]),
                 "transient_fraction": float(np.mean(metrics[:, 2])),
                 "transient_seeds": int(np.sum(metrics[:, 2])),
-                "max_abs_error": float(np.max(np.abs(y - references[c]))),
+                "max_abs_error": float(np.max(abs_err)),
+                "max_abs_error_seed": int(worst[0]),
+                "max_abs_error_step": int(worst[1]),
             }
             with np.errstate(over="ignore", invalid="ignore"):
                 result["traces"][c][m] = (np.mean(y, axis=0), np.std(y, axis=0))
@@ -178,14 +188,16 @@ def format_table(result: dict) -> str:
     lines = [f"Paper simulation study (Section 4): {seeds} seed{'s' if seeds > 1 else ''} x "
              f"{result['steps']} steps, RMSE of the noise-free output",
              f"{'case':<20}{'method':<8}{'RMSE all (mean+-std)':>24}{'median':>9}"
-             f"{'RMSE k>=2000 (mean+-std)':>28}{'median':>9}{'|e|>20':>8}{'max|e|':>9}"]
+             f"{'RMSE k>=2000 (mean+-std)':>28}{'median':>9}{'|e|>20':>8}{'max|e|':>9}"
+             f"{'seed':>6}{'at k':>6}"]
     for c, per_method in result["cases"].items():
         for m, r in per_method.items():
             a, b = r["all"], r["after_2000"]
             lines.append(f"{c:<20}{m:<12}{a['mean']:>9.4g} +- {a['std']:<8.3g}"
                          f"{a['median']:>9.4g}{b['mean']:>17.4g} +- {b['std']:<8.3g}"
                          f"{b['median']:>9.4g}{r['transient_fraction']:>8.2f}"
-                         f"{r['max_abs_error']:>9.3g}")
+                         f"{r['max_abs_error']:>9.3g}{r.get('max_abs_error_seed', -1):>6d}"
+                         f"{r.get('max_abs_error_step', -1):>6d}")
     lines.append(f"wall time {result['wall_s']:.2f} s on {result['workers']} threads")
     return "\n".join(lines)
 

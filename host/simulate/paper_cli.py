@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from prc_control.host.cliutil import split_choices
+from prc_control.host.cliutil import guard_settings, split_choices
 from prc_control.host.simulate import paper
 
 DESCRIPTION = """\
@@ -20,18 +20,22 @@ Cases: step (Fig. 5), sine (Fig. 6), lorenz_z (Fig. 7), lorenz_y_high_gain (Fig.
 K_P = 1e-2, K_D = 1e-4). RMSE uses the noise-free output, per seed, then mean, std and
 median over seeds, for the whole run and for steps [2000, 8400); "|e|>20" is the
 fraction of seeds whose error ever exceeds 20 (the early ESN transient the paper shows),
-"max|e|" the largest error of any seed.
+"max|e|" the largest error of any seed, "seed" and "at k" that seed and its step.
 
---guard adds the guarded start the edge uses (not in the paper): slew (the default on
-the edge: u_ff moves at a bounded rate that widens with the readout's age), error (u_ff
-gated on the readout's relative a-priori error), info (gated on trace(P)/trace(P_0)).
+--guard adds the guarded start the edge uses (not in the paper): hold (the default on
+the edge: slew, and u_ff may not push the output further past the reference than
+guard_band_deg, the band widening as the slew bound), slew (u_ff moves at a bounded rate
+that widens with the readout's age), error (u_ff gated on the readout's relative
+a-priori error), info (gated on trace(P)/trace(P_0)). --guard-set changes a guard
+setting of GUARD_SETTINGS (host/simulate/paper.py) for every guard but off.
 """
 
 EPILOG = """\
 examples:
   prc-host simulate paper                       # all cases, esn/linear/pd, 100 seeds
   prc-host simulate paper --seeds 10 --cases step,sine
-  prc-host simulate paper --guard off,slew,error,info   # the guarded starts compared
+  prc-host simulate paper --guard off,slew,hold,error,info   # the guarded starts compared
+  prc-host simulate paper --methods esn,linear --guard hold --guard-set guard_band_deg=2
   prc-host simulate paper --methods esn,esn2,linear,pd --out results/ --json results/paper.json
 """
 
@@ -51,6 +55,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help=f"comma-separated guarded starts to compare, of {','.join(paper.GUARDS)} "
                         f"(default off: the paper's controller; e.g. off,slew gives each "
                         f"method twice, METHOD and METHOD+slew)")
+    p.add_argument("--guard-set", action="append", metavar="NAME=VALUE",
+                   help="a guard setting for every guard but off, over this plant's "
+                        "(repeatable), e.g. --guard-set guard_band_deg=1")
     p.add_argument("--json", type=Path, metavar="PATH", help="write the metrics as JSON")
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="write one PNG per case and the seed-averaged traces as CSV")
@@ -68,12 +75,13 @@ def run(args: argparse.Namespace) -> int:
     cases = _split(args.cases, "--cases", paper.CASES)
     methods = _split(args.methods, "--methods", paper.METHODS)
     guards = tuple(_split(args.guard, "--guard", paper.GUARDS))
+    changes = guard_settings(args.guard_set, "prc-host simulate paper")
     if args.seeds < 1:
         raise SystemExit(f"prc-host simulate paper: --seeds {args.seeds}: must be >= 1")
     if args.workers is not None and args.workers < 1:
         raise SystemExit(f"prc-host simulate paper: --workers {args.workers}: must be >= 1")
     result = paper.run_study(cases, methods, args.seeds, workers=args.workers,
-                             progress=not args.quiet, guards=guards)
+                             progress=not args.quiet, guards=guards, guard_changes=changes)
     print(paper.format_table(result))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
