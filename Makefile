@@ -50,7 +50,7 @@ soak: $(STAMP_TEST)
 bench: $(STAMP_RUN)
 	$(BIN)/prc-edge bench step
 
-# Every benchmark into results/ (about 8 min), then docs/results.md from their JSON.
+# Every benchmark into results/ (about 20 min), then docs/results.md from their JSON.
 results: $(STAMP_RUN)
 	mkdir -p results
 	$(BIN)/prc-host simulate paper --json results/paper.json
@@ -58,6 +58,11 @@ results: $(STAMP_RUN)
 	$(BIN)/prc-edge bench cost --json results/cost.json
 	$(BIN)/prc-edge bench loop --seconds 60 --floor --json results/loop.json
 	$(BIN)/prc-host bench latency --seconds 20 --json results/latency.json
+	$(BIN)/prc-host simulate paper --methods esn,linear --guard off,slew,hold \
+	  --json results/paper_guard.json
+	$(BIN)/prc-host simulate experiment --methods linear,prc --guard off,slew,hold --seeds 10 \
+	  --json results/experiment_guard.json
+	$(BIN)/prc-host simulate drift --json results/drift.json
 	$(BIN)/prc-host bench warmstart --json results/warmstart.json
 	$(BIN)/prc-host bench warmstart --reference sine:freq=0.2,min=10,max=50 \
 	  --json results/warmstart_off_rest.json

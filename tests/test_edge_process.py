@@ -142,6 +142,7 @@ def test_csv_reference_file(tmp_path):
 @pytest.mark.parametrize("text,expected", [
     ("[loop]\nrate_hz = 5000.0\n", "loop.rate_hz: 5000.0 is out of range [1, 1000]"),
     ("[loop]\nrate = 200\n", "loop.rate: unknown key"),
+    ("[controller]\nkpp = 0.1\n", "controller.kpp: unknown key (closest: kp"),
     ("[controller]\nmethod = 'rnn'\n", "controller.method: 'rnn' is not one of"),
     ("[supervisor]\nstuck_cycles = 'many'\n", "supervisor.stuck_cycles: expected int, got str"),
     ("[hardware]\nbackend = 'sim'\n[hardware.sim]\ntime_scale = true\n",

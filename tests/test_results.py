@@ -41,3 +41,17 @@ def test_the_warm_start_section_shows_each_window_against_the_last_before(tmp_pa
     assert "| first 10 s after the restart (warm) | 2.200 | 1.10 |" in text
     assert "| first 10 s of a cold start | 8.000 | 4.00 |" in text
     assert "warmstart_off_rest.json` is missing" in text
+
+
+def test_the_guard_and_drift_sections_render_what_their_studies_wrote(tmp_path):
+    run_cli("prc-host", "simulate", "experiment", "--seeds", "1", "--duration", "11",
+            "--references", "sine_0.5hz", "--methods", "prc", "--guard", "off,hold",
+            "--quiet", "--json", str(tmp_path / "experiment_guard.json"))
+    run_cli("prc-host", "simulate", "drift", "--seeds", "1", "--duration", "20",
+            "--change-at", "12", "--options", "reset", "--changes", "angle_gain",
+            "--json", str(tmp_path / "drift.json"))
+    doc = json.loads((tmp_path / "experiment_guard.json").read_text())
+    text = run_cli("prc-host", "results", str(tmp_path)).stdout
+    hold = doc["references"]["sine_0.5hz"]["prc+hold"]
+    assert f"| sine_0.5hz | prc+hold | {hold['peak_1_10s_max']:.3f} |" in text
+    assert "| angle_gain | reset |" in text

@@ -11,6 +11,7 @@ filled in. The schema is also the contract of the bridge's get/set configuration
 
 from __future__ import annotations
 
+import difflib
 import math
 import tomllib
 from dataclasses import dataclass, fields
@@ -219,6 +220,17 @@ def _check_value(key: Key, value: Any, path: str) -> str | None:
     return None
 
 
+def _known_hint(name: object, section: dict) -> str:
+    """The keys of ``section`` an unknown ``name`` may have meant: all of a small section,
+    else the closest few and how many there are (an error stays one readable line)."""
+    keys = sorted(section)
+    if len(keys) <= 8:
+        return f"known here: {', '.join(keys)}"
+    close = difflib.get_close_matches(str(name)[:MAX_SHOWN], keys, n=3, cutoff=0.5)
+    near = f"closest: {', '.join(close)}; " if close else ""
+    return f"{near}{len(keys)} keys known here, each in deploy/edge.toml"
+
+
 def merge(base: dict, data: dict, schema: dict | None = None, prefix: str = "") -> list[str]:
     """Validate ``data`` against ``schema`` and merge it into ``base`` in place.
 
@@ -233,8 +245,7 @@ def merge(base: dict, data: dict, schema: dict | None = None, prefix: str = "") 
         for name, value in dat.items():
             path = f"{pre}{name[:MAX_SHOWN] if isinstance(name, str) else brief(name)}"
             if name not in sch:
-                known = ", ".join(sorted(sch))
-                problems.append(f"{path}: unknown key (known here: {known})")
+                problems.append(f"{path}: unknown key ({_known_hint(name, sch)})")
                 continue
             spec = sch[name]
             if isinstance(spec, dict):

@@ -26,6 +26,12 @@ SOURCES = {
                   "The real-time loop (200 Hz, PRC+PD, simulated hardware)"),
     "latency.json": ("prc-host bench latency --seconds 20 --json",
                      "Reference-to-effect latency over zenoh on loopback"),
+    "paper_guard.json": ("prc-host simulate paper --methods esn,linear --guard off,slew,hold "
+                         "--json", "Guarded start: the paper's study"),
+    "experiment_guard.json": ("prc-host simulate experiment --methods linear,prc "
+                              "--guard off,slew,hold --seeds 10 --json",
+                              "Guarded start: the experiment"),
+    "drift.json": ("prc-host simulate drift --json", "Drift: re-convergence after a plant change"),
     "warmstart.json": ("prc-host bench warmstart --json",
                        "Warm start after an edge restart (real processes over zenoh)"),
     "warmstart_off_rest.json": (
@@ -41,15 +47,38 @@ def _f(v, spec: str = ".3g") -> str:
 def _paper(doc: dict) -> list[str]:
     lines = [f"{doc['seeds']} seeds x {doc['steps']} steps; RMSE of the noise-free output, "
              "mean +- std over seeds; last column: fraction of seeds with |e| > 20 ever.", "",
-             "| case | method | RMSE all | RMSE k >= 2000 | median k >= 2000 | abs(e) > 20 |",
-             "|---|---|---:|---:|---:|---:|"]
+             "| case | method | RMSE all | RMSE k >= 2000 | median k >= 2000 | abs(e) > 20 "
+             "| max abs(e) |", "|---|---|---:|---:|---:|---:|---:|"]
     for case, per in doc["cases"].items():
         for m, r in per.items():
             a, b = r["all"], r["after_2000"]
             lines.append(f"| {case} | {m} | {_f(a['mean'], '.4g')} +- {_f(a['std'], '.2g')} "
                          f"| {_f(b['mean'], '.4g')} +- {_f(b['std'], '.2g')} "
-                         f"| {_f(b['median'], '.4g')} | {r['transient_fraction']:.2f} |")
+                         f"| {_f(b['median'], '.4g')} | {r['transient_fraction']:.2f} "
+                         f"| {_f(r.get('max_abs_error'), '.3g')} |")
     return lines
+
+
+def _experiment_guard(doc: dict) -> list[str]:
+    lines = [f"{doc['seeds']} seed(s); per reference and variant: the worst seed's peak "
+             "abs(error) between 1 s and 10 s (deg, the seed and time of it) and the RMSE "
+             "after 10 s (deg, mean over seeds). `METHOD` is unguarded, `METHOD+GUARD` "
+             "guarded.", "",
+             "| reference | variant | worst peak 1-10 s | seed @ s | RMSE after 10 s |",
+             "|---|---|---:|---:|---:|"]
+    for ref, per in doc["references"].items():
+        for v, r in per.items():
+            at = (f"{r['peak_1_10s_worst_seed']} @ {r['peak_1_10s_worst_at_s']:.2f}"
+                  if "peak_1_10s_worst_seed" in r else "-")
+            lines.append(f"| {ref} | {v} | {_f(r.get('peak_1_10s_max'), '.3f')} | {at} "
+                         f"| {r['rmse_mean']:.3f} |")
+    return lines
+
+
+def _drift(doc: dict) -> list[str]:
+    from prc_control.host.simulate.drift import format_table
+
+    return format_table(doc).splitlines()
 
 
 def _experiment(doc: dict) -> list[str]:
@@ -126,7 +155,9 @@ def _warmstart(doc: dict) -> list[str]:
 
 
 RENDER = {"paper.json": _paper, "experiment.json": _experiment, "cost.json": _cost,
-          "loop.json": _loop, "latency.json": _latency, "warmstart.json": _warmstart,
+          "loop.json": _loop, "latency.json": _latency, "paper_guard.json": _paper,
+          "experiment_guard.json": _experiment_guard, "drift.json": _drift,
+          "warmstart.json": _warmstart,
           "warmstart_off_rest.json": _warmstart}
 
 
