@@ -185,11 +185,19 @@ class DriftingToy(ToyPneumatics):
         self.k += 1
 
 
+# The readout's error detects (``drift_ratio``), or only the tracking error does (the
+# readout's ratio out of reach).
+DETECTORS = {"apriori": {"drift_ratio": 3.0},
+             "tracking": {"drift_ratio": 1e6, "drift_track_ratio": 1.2,
+                          "drift_track_fast_s": 0.5, "drift_track_start_s": 1.0}}
+
+
+@pytest.mark.parametrize("detector", list(DETECTORS))
 @pytest.mark.parametrize("drift", ["forget", "reset"])
-def test_kernel_equals_reference_with_a_drift_response_that_fires(drift):
+def test_kernel_equals_reference_with_a_drift_response_that_fires(drift, detector):
     config = ControllerConfig(method="prc", drift=drift, drift_fast_s=0.05, drift_slow_s=2.0,
-                              drift_ratio=3.0, drift_hold_s=1.0, drift_p_add=0.1)
-    runs = {}
+                              drift_hold_s=1.0, drift_p_add=0.1, **DETECTORS[detector])
+    runs, counts = {}, {}
     for name, ctrl in (("kernel", Controller(config)),
                        ("reference", ReferenceController(config)),
                        ("off", Controller(config.replace(drift="off")))):
@@ -202,9 +210,11 @@ def test_kernel_equals_reference_with_a_drift_response_that_fires(drift):
             p_in = getattr(ctrl, "reservoir_command_kpa", None)
             plant.advance(u[k], ctrl.p_in_kpa if p_in is None else p_in)
         runs[name] = u
+        counts[name] = (ctrl.drift_detections if name != "reference" else ctrl.detections)
     # A short memory (lambda 0.999 while detected) amplifies the last-bit differences of
     # the re-associated RLS sums: a fixed lambda = 0.999 without any drift response gives
     # the same ~2e-8 relative in this run, so the bound is looser than RTOL.
     _assert_close(runs["kernel"], runs["reference"], 1e-7)
     # The response acted: the commands differ from those of the same controller without it.
     assert np.max(np.abs(runs["kernel"] - runs["off"])) > 1e-3
+    assert counts["kernel"] == counts["reference"] >= 1

@@ -105,7 +105,17 @@ class ControllerConfig:
                                      doc="drift forget: lambda while a change is detected")
     drift_hold_s: float = _param(5.0, 0.0, 1e4,
                                  doc="drift: how long a detection holds after its last sign")
-    drift_p_add: float = _param(1e-2, 0.0, 1e6, doc="drift reset: c of P += c I on a detection")
+    drift_p_add: float = _param(1e-5, 0.0, 1e6, doc="drift reset: c of P += c I on a detection")
+    drift_track_ratio: float = _param(1.2, 0.0, 1e6,
+                                      doc="drift: also detected when the fast average of "
+                                          "the squared tracking error exceeds this times "
+                                          "its slow one (0: the readout's error only)")
+    drift_track_fast_s: float = _param(5.0, 1e-4, 1e4,
+                                       doc="drift: time constant of the tracking error's "
+                                           "fast average (two stages of half of it)")
+    drift_track_start_s: float = _param(15.0, 0.0, 1e5,
+                                        doc="drift: when the tracking error's slow average "
+                                            "starts (after the start's transient)")
 
     def __post_init__(self) -> None:
         errors = self.problems()
@@ -217,6 +227,9 @@ def pack_cfg(config: ControllerConfig) -> np.ndarray:
     cfg[K.C_DLAM] = config.drift_forgetting
     cfg[K.C_DHOLD] = round(config.drift_hold_s / config.period_s)
     cfg[K.C_DPADD] = config.drift_p_add
+    cfg[K.C_DTRATIO] = config.drift_track_ratio
+    cfg[K.C_DTFAST] = min(1.0, 2.0 * config.period_s / config.drift_track_fast_s)
+    cfg[K.C_DTSTART] = round(config.drift_track_start_s / config.period_s)
     return cfg
 
 

@@ -55,7 +55,11 @@ C_GUARD, C_GALPHA, C_GOPEN, C_GSHUT, C_GSLEW = 19, 20, 21, 22, 23
 # squared a-priori error, the ratio that detects a change, the forgetting factor while
 # one is detected, how many steps a detection holds, the P added on a detection.
 C_DRIFT, C_DFAST, C_DSLOW, C_DRATIO, C_DLAM, C_DHOLD, C_DPADD = 24, 25, 26, 27, 28, 29, 30
-N_CFG = 31
+# Drift from the tracking error (``_drift_track``): the ratio that detects (0: never), the
+# EMA coefficient of each of the fast average's two stages, the step from which the slow
+# average starts.
+C_DTRATIO, C_DTFAST, C_DTSTART = 31, 32, 33
+N_CFG = 34
 
 # Guards: how much of the feed-forward acts while the readout is young.
 G_OFF, G_ERROR, G_INFO, G_SLEW = 0, 1, 2, 3
@@ -77,7 +81,10 @@ S_GATE, S_GERR, S_GTGT = 9, 10, 11
 # still holds; the errors the averages have seen (they are plain means until then).
 S_DFAST, S_DSLOW, S_DHOLD = 12, 13, 14
 S_DSEEN = 15
-N_FST = 16
+# Drift from the tracking error: the two stages of the fast average of the squared
+# tracking error, its slow average, the errors the fast and the slow one have seen.
+S_DTF1, S_DTF2, S_DTSLOW, S_DTSEEN, S_DTSSEEN = 16, 17, 18, 19, 20
+N_FST = 21
 
 # cnt: int64 counters; 0..4 are the RLS counters of ``edge.control.rls``.
 CNT_BAD_INPUT = 5  # non-finite measurement or reference: step held, nothing changed
@@ -141,7 +148,10 @@ def _drift(cfg, fst, cnt, P, hp, e, d):
     fst[S_DSEEN] = seen
     fst[S_DFAST] += max(cfg[C_DFAST], 1.0 / seen) * (e2 - fst[S_DFAST])
     fst[S_DSLOW] += max(cfg[C_DSLOW], 1.0 / seen) * (e2 - fst[S_DSLOW])
-    if seen * cfg[C_DSLOW] >= 1.0 and fst[S_DFAST] > cfg[C_DRATIO] * fst[S_DSLOW]:
+    apriori = seen * cfg[C_DSLOW] >= 1.0 and fst[S_DFAST] > cfg[C_DRATIO] * fst[S_DSLOW]
+    tracking = (cfg[C_DTRATIO] > 0.0 and fst[S_DTSSEEN] * cfg[C_DSLOW] >= 1.0
+                and fst[S_DTF2] > cfg[C_DTRATIO] * fst[S_DTSLOW])
+    if apriori or tracking:
         if fst[S_DHOLD] <= 0.0:
             cnt[CNT_DRIFT] += 1
             if int(cfg[C_DRIFT]) == D_RESET:
@@ -152,6 +162,31 @@ def _drift(cfg, fst, cnt, P, hp, e, d):
     if fst[S_DHOLD] > 0.0 and int(cfg[C_DRIFT]) == D_FORGET:
         return cfg[C_DLAM]
     return cfg[C_LAM]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _drift_track(cfg, fst, e):
+    """Average the squared tracking error ``e`` (deg) for ``_drift``.
+
+    The fast average is two EMA stages in series (coefficient ``C_DTFAST`` each, plain
+    means until they have seen one time constant): one stage passes too much of the
+    swing a periodic reference puts into the error within its period. The slow average
+    (``C_DSLOW``) starts at step ``C_DTSTART``, after the start's transient, whose
+    error is many times the steady one and would hide a change for several slow time
+    constants; it is a plain mean until it has seen one time constant.
+    """
+    e2 = e * e
+    if not math.isfinite(e2):
+        return
+    seen = fst[S_DTSEEN] + 1.0
+    fst[S_DTSEEN] = seen
+    a = max(cfg[C_DTFAST], 1.0 / seen)
+    fst[S_DTF1] += a * (e2 - fst[S_DTF1])
+    fst[S_DTF2] += a * (fst[S_DTF1] - fst[S_DTF2])
+    if seen > cfg[C_DTSTART]:
+        s = fst[S_DTSSEEN] + 1.0
+        fst[S_DTSSEEN] = s
+        fst[S_DTSLOW] += max(cfg[C_DSLOW], 1.0 / s) * (e2 - fst[S_DTSLOW])
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -303,6 +338,8 @@ def controller_step(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, 
             fst[S_PRIME] = 0.0
 
     e = ref_win[0] - y_meas
+    if cfg[C_DRIFT] != D_OFF and cfg[C_DTRATIO] > 0.0:
+        _drift_track(cfg, fst, e)
     e_prev = e if k == 0 else fst[S_EPREV]
     u_fb = cfg[C_KP] * e + cfg[C_KD] * (e - e_prev) / cfg[C_TAU]
     u = fst[S_UBAR] + u_ff - fst[S_UFF] + u_fb

@@ -80,6 +80,9 @@ class ReferenceController:
         self.d_hold = 0  # drift: steps the detection still holds
         self.d_seen = 0  # drift: errors the averages have seen
         self.detections = 0  # drift: starts of detections
+        self.t_fast1 = self.t_fast2 = 0.0  # drift: the tracking error's fast average
+        self.t_slow = 0.0  # drift: the tracking error's slow average
+        self.t_seen = self.t_slow_seen = 0  # drift: tracking errors the averages have seen
 
     def _learn(self, phi: np.ndarray, target: float) -> None:
         if self.c.guard == "error":
@@ -104,7 +107,10 @@ class ReferenceController:
         a_slow = min(1.0, c.period_s / c.drift_slow_s)
         self.d_fast += max(a_fast, 1.0 / self.d_seen) * (e2 - self.d_fast)
         self.d_slow += max(a_slow, 1.0 / self.d_seen) * (e2 - self.d_slow)
-        if self.d_seen * a_slow >= 1.0 and self.d_fast > c.drift_ratio * self.d_slow:
+        apriori = self.d_seen * a_slow >= 1.0 and self.d_fast > c.drift_ratio * self.d_slow
+        tracking = (c.drift_track_ratio > 0.0 and self.t_slow_seen * a_slow >= 1.0
+                    and self.t_fast2 > c.drift_track_ratio * self.t_slow)
+        if apriori or tracking:
             if self.d_hold <= 0:
                 self.detections += 1
                 if c.drift == "reset":
@@ -115,6 +121,20 @@ class ReferenceController:
         elif self.d_hold > 0:
             self.d_hold -= 1
         return c.drift_forgetting if self.d_hold > 0 and c.drift == "forget" else c.forgetting
+
+    def _drift_track(self, e: float) -> None:
+        """The tracking error's averages for ``_drift``, as the kernel's."""
+        c, e2 = self.c, e * e
+        if not math.isfinite(e2):
+            return
+        self.t_seen += 1
+        a = max(min(1.0, 2.0 * c.period_s / c.drift_track_fast_s), 1.0 / self.t_seen)
+        self.t_fast1 += a * (e2 - self.t_fast1)
+        self.t_fast2 += a * (self.t_fast1 - self.t_fast2)
+        if self.t_seen > round(c.drift_track_start_s / c.period_s):
+            self.t_slow_seen += 1
+            a_slow = max(min(1.0, c.period_s / c.drift_slow_s), 1.0 / self.t_slow_seen)
+            self.t_slow += a_slow * (e2 - self.t_slow)
 
     def _guard(self, u_ff: float) -> float:
         """The share of u_ff that acts (``ControllerConfig.guard``), as the kernel's."""
@@ -170,6 +190,8 @@ class ReferenceController:
                 u_ff = self._guard(u_ff)
 
         e = ref_window[0] - y_meas
+        if c_drift(c) and c.drift_track_ratio > 0.0:
+            self._drift_track(e)
         e_prev = e if k == 0 else self.e_prev
         u_fb = c.kp * e + c.kd * (e - e_prev) / c.period_s
         u_prev = self.u_bar[-1] if self.u_bar else 0.0
