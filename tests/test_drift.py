@@ -32,6 +32,31 @@ def test_the_detector_does_not_fire_while_the_readout_converges_nor_without_a_ch
     assert out["steady_rmse_deg"] == base["steady_rmse_deg"]
 
 
+def test_reset_catches_a_slower_pressure_from_the_tracking_error_where_fixed_lambda_lags():
+    # A slower pressure barely changes the readout's error; only the tracking error's
+    # detector sees it (before it, the edge's default did not detect this change at all).
+    fixed = drift.run_one("prc", drift.OPTIONS["fixed"], "pressure_lag", -50.0, 50.0, 75.0)
+    reset = drift.run_one("prc", drift.OPTIONS["reset"], "pressure_lag", -50.0, 50.0, 75.0)
+    no_track = drift.run_one("prc", {"drift": "reset", "drift_track_ratio": 0.0},
+                             "pressure_lag", -50.0, 50.0, 75.0)
+    assert fixed["reconverged_s"] is None or fixed["reconverged_s"] > 20.0
+    assert reset["reconverged_s"] is not None and reset["reconverged_s"] <= 20.0
+    assert reset["detections"] == 1 and no_track["detections"] == 0
+
+
+@pytest.mark.parametrize("reference", ["sine:freq=0.1,min=10,max=50",
+                                       "sine:freq=0.2,min=10,max=50"])
+def test_the_tracking_detector_does_not_fire_without_a_change(reference):
+    # 120 s: the tracking error's detector is armed from 45 s (its slow average starts at
+    # 15 s and must have seen 30 s), so a shorter run would not test it.
+    out = drift.run_one("prc", drift.OPTIONS["reset"], "none", None, 0.0, 120.0,
+                        reference=reference)
+    base = drift.run_one("prc", drift.OPTIONS["fixed"], "none", None, 0.0, 120.0,
+                         reference=reference)
+    assert out["detections"] == 0
+    assert out["steady_rmse_deg"] == base["steady_rmse_deg"]
+
+
 def test_drift_fault_scales_the_plant_parameter_while_active_and_restores_it():
     sim = SimHardware({"time_scale": 1.0, "seed": 0, "profile": "",
                        "faults": ["angle_gain@0.01+0.02:-20"]}, 0.005)
