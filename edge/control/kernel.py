@@ -82,9 +82,10 @@ S_GATE, S_GERR, S_GTGT = 9, 10, 11
 S_DFAST, S_DSLOW, S_DHOLD = 12, 13, 14
 S_DSEEN = 15
 # Drift from the tracking error: the two stages of the fast average of the squared
-# tracking error, its slow average, the errors the fast and the slow one have seen.
-S_DTF1, S_DTF2, S_DTSLOW, S_DTSEEN, S_DTSSEEN = 16, 17, 18, 19, 20
-N_FST = 21
+# tracking error, its slow average, the errors the fast and the slow one have seen,
+# the steps the tracking error's own detection still holds.
+S_DTF1, S_DTF2, S_DTSLOW, S_DTSEEN, S_DTSSEEN, S_DTHOLD = 16, 17, 18, 19, 20, 21
+N_FST = 22
 
 # cnt: int64 counters; 0..4 are the RLS counters of ``edge.control.rls``.
 CNT_BAD_INPUT = 5  # non-finite measurement or reference: step held, nothing changed
@@ -151,15 +152,23 @@ def _drift(cfg, fst, cnt, P, hp, e, d):
     apriori = seen * cfg[C_DSLOW] >= 1.0 and fst[S_DFAST] > cfg[C_DRATIO] * fst[S_DSLOW]
     tracking = (cfg[C_DTRATIO] > 0.0 and fst[S_DTSSEEN] * cfg[C_DSLOW] >= 1.0
                 and fst[S_DTF2] > cfg[C_DTRATIO] * fst[S_DTSLOW])
-    if apriori or tracking:
-        if fst[S_DHOLD] <= 0.0:
-            cnt[CNT_DRIFT] += 1
-            if int(cfg[C_DRIFT]) == D_RESET:
-                _add_to_p(cfg, P, hp, d)
+    # Each signal holds its own detection. One from the readout's error starts even while
+    # one from the tracking error holds: a reference's swing detected just before a real
+    # change would otherwise swallow that change's response.
+    if (apriori and fst[S_DHOLD] <= 0.0) or (tracking and fst[S_DHOLD] <= 0.0
+                                              and fst[S_DTHOLD] <= 0.0):
+        cnt[CNT_DRIFT] += 1
+        if int(cfg[C_DRIFT]) == D_RESET:
+            _add_to_p(cfg, P, hp, d)
+    if apriori:
         fst[S_DHOLD] = cfg[C_DHOLD]
     elif fst[S_DHOLD] > 0.0:
         fst[S_DHOLD] -= 1.0
-    if fst[S_DHOLD] > 0.0 and int(cfg[C_DRIFT]) == D_FORGET:
+    if tracking:
+        fst[S_DTHOLD] = cfg[C_DHOLD]
+    elif fst[S_DTHOLD] > 0.0:
+        fst[S_DTHOLD] -= 1.0
+    if (fst[S_DHOLD] > 0.0 or fst[S_DTHOLD] > 0.0) and int(cfg[C_DRIFT]) == D_FORGET:
         return cfg[C_DLAM]
     return cfg[C_LAM]
 

@@ -77,7 +77,8 @@ class ReferenceController:
         self.tgt2 = 0.0       # guard error: EMA of the squared target
         self.gate = 0.0
         self.d_fast = self.d_slow = 0.0  # drift: EMAs of the squared a-priori error
-        self.d_hold = 0  # drift: steps the detection still holds
+        self.d_hold = 0  # drift: steps the readout's error's detection still holds
+        self.t_hold = 0  # drift: steps the tracking error's detection still holds
         self.d_seen = 0  # drift: errors the averages have seen
         self.detections = 0  # drift: starts of detections
         self.t_fast1 = self.t_fast2 = 0.0  # drift: the tracking error's fast average
@@ -110,17 +111,18 @@ class ReferenceController:
         apriori = self.d_seen * a_slow >= 1.0 and self.d_fast > c.drift_ratio * self.d_slow
         tracking = (c.drift_track_ratio > 0.0 and self.t_slow_seen * a_slow >= 1.0
                     and self.t_fast2 > c.drift_track_ratio * self.t_slow)
-        if apriori or tracking:
-            if self.d_hold <= 0:
-                self.detections += 1
-                if c.drift == "reset":
-                    n = len(self.rls.w)
-                    room = max(0.0, (c.trace_max - float(np.trace(self.rls.P))) / n)
-                    self.rls.P = self.rls.P + min(c.drift_p_add, room) * np.eye(n)
-            self.d_hold = round(c.drift_hold_s / c.period_s)
-        elif self.d_hold > 0:
-            self.d_hold -= 1
-        return c.drift_forgetting if self.d_hold > 0 and c.drift == "forget" else c.forgetting
+        hold = round(c.drift_hold_s / c.period_s)
+        if (apriori and self.d_hold <= 0) or (tracking and self.d_hold <= 0
+                                              and self.t_hold <= 0):
+            self.detections += 1
+            if c.drift == "reset":
+                n = len(self.rls.w)
+                room = max(0.0, (c.trace_max - float(np.trace(self.rls.P))) / n)
+                self.rls.P = self.rls.P + min(c.drift_p_add, room) * np.eye(n)
+        self.d_hold = hold if apriori else max(0, self.d_hold - 1)
+        self.t_hold = hold if tracking else max(0, self.t_hold - 1)
+        held = self.d_hold > 0 or self.t_hold > 0
+        return c.drift_forgetting if held and c.drift == "forget" else c.forgetting
 
     def _drift_track(self, e: float) -> None:
         """The tracking error's averages for ``_drift``, as the kernel's."""
