@@ -80,6 +80,14 @@ def run(app, commands, n: int = 500) -> np.ndarray:
 # time constant (drift_slow_s), and a ratio of 1 fires on any error above its average.
 FAST_ARMING = {"drift_ratio": 1.0, "drift_slow_s": 0.05}
 DRIFTING = {"drift": "forget", **FAST_ARMING}
+# Only the tracking error's detector, armed at once and quick (the readout's one never fires).
+TRACKING = {"drift": "forget", "drift_ratio": 1e6, "drift_slow_s": 0.05,
+            "drift_track_start_s": 0.0, "drift_track_fast_s": 0.01, "drift_track_ratio": 1.0}
+
+
+def _tracking_without(key: str) -> dict:
+    return {"controller": {k: v for k, v in TRACKING.items() if k != key}}
+
 CASES = [
     ("controller", "method", "linear", {}, SINE, True),
     ("controller", "taps", 3, {}, SINE, True),
@@ -112,6 +120,12 @@ CASES = [
     ("controller", "drift_forgetting", 0.99, {"controller": DRIFTING}, SINE, True),
     ("controller", "drift_hold_s", 0.0, {"controller": DRIFTING}, SINE, True),
     ("controller", "drift_p_add", 1.0, {"controller": {**DRIFTING, "drift": "reset"}}, SINE,
+     True),
+    ("controller", "drift_track_ratio", 1.0, _tracking_without("drift_track_ratio"), SINE,
+     True),
+    ("controller", "drift_track_fast_s", 0.01, _tracking_without("drift_track_fast_s"), SINE,
+     True),
+    ("controller", "drift_track_start_s", 0.0, _tracking_without("drift_track_start_s"), SINE,
      True),
     ("supervisor", "reference_timeout_s", 0.1, {}, None, True),
     ("supervisor", "angle_min_deg", 15.0, {}, SINE, True),
