@@ -35,9 +35,12 @@ debian-deps:
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq systemd; } || \
 	  echo "warning: systemd-analyze missing; install the Debian package systemd"
 
+# Test files run on TEST_WORKERS processes (pytest-xdist), each file whole on one of them;
+# TEST_WORKERS=0 runs them in this process, one after another.
+TEST_WORKERS ?= 2
 test: $(STAMP_TEST) debian-deps
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q --durations=15
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=15
 
 # Long runs (about 30 min): the full wire fuzz and the hostile one (100,000 payloads, its
 # report in soak-output/fuzz.json), 16 edges x 10 min, 24 simulated hours.
