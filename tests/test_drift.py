@@ -85,3 +85,22 @@ def test_study_summarises_every_seed_and_the_steady_ratio_against_fixed():
     assert len(gain["forget"]["seeds"]) == 2 and "within_target" in gain["forget"]
     table = drift.format_table(out)
     assert "| angle_gain | forget |" in table and "2 seed(s)" in table
+
+
+def test_a_new_run_rearms_the_detector_and_keeps_what_was_learned():
+    from prc_control.edge.control import kernel as K
+    from prc_control.edge.control.controller import Controller
+    from prc_control.host.simulate import experiment as ex
+    from prc_control.shared import references as refs
+
+    ctrl = Controller(ex.controller_config("prc", drift="reset"))
+    ref = refs.windowed(refs.sine_deg(3000, 0.5, 10.0, 50.0), 50)
+    for k in range(3000):
+        ctrl.step(ref[k:k + 51], 20.0 + 0.005 * k, 150.0)
+    fst = ctrl.arrays["fst"]
+    assert fst[K.S_DSEEN] > 0 and fst[K.S_DTSEEN] > 0
+    weights = ctrl.arrays["w"].copy()
+    ctrl.rearm_drift()
+    for slot in (K.S_DSEEN, K.S_DHOLD, K.S_DTSEEN, K.S_DTSSEEN, K.S_DTHOLD):
+        assert fst[slot] == 0.0
+    np.testing.assert_array_equal(ctrl.arrays["w"], weights)

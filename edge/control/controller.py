@@ -355,6 +355,18 @@ class Controller:
         """Plant changes detected so far (``ControllerConfig.drift``; 0 with it off)."""
         return int(self._cnt[K.CNT_DRIFT])
 
+    def rearm_drift(self) -> None:
+        """Re-arm the drift detector for a new run (the edge calls it on every ``start``).
+
+        A run starts from a vented plant, and its first seconds track far worse than the
+        steady state; a detector carried over from the last run, or from a warm start,
+        would take that for a plant change. Its averages start again as plain means, and
+        nothing is detected before they have seen the start out (``drift_track_start_s``)
+        and ``drift_slow_s`` of the run, as for a fresh controller. What was learned is
+        untouched."""
+        for slot in (K.S_DSEEN, K.S_DHOLD, K.S_DTSEEN, K.S_DTSSEEN, K.S_DTHOLD):
+            self._fst[slot] = 0.0
+
     @property
     def reservoir_command_kpa(self) -> float:
         """``P_in`` for the physical reservoir's valve (``prc`` only)."""

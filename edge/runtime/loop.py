@@ -171,7 +171,10 @@ class ControlLoop:
         return err
 
     def start(self) -> str | None:
-        return self.sup.start()
+        err = self.sup.start()
+        if err is None:
+            self._ctrl.rearm_drift()  # between cycles, on the loop's thread
+        return err
 
     def _event(self, text: str) -> None:
         self.events.append(f"cycle {self.cycles}: {text}")
