@@ -35,9 +35,10 @@ debian-deps:
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq systemd; } || \
 	  echo "warning: systemd-analyze missing; install the Debian package systemd"
 
-# Test files run on TEST_WORKERS processes (pytest-xdist), each file whole on one of them;
-# TEST_WORKERS=0 runs them in this process, one after another.
-TEST_WORKERS ?= 2
+# TEST_WORKERS=2 runs the test files on two processes (pytest-xdist, each file whole on
+# one): faster on two cores, but a controller build and a mid-run method switch are then
+# timed under the other worker's load. The default, 0, runs them one after another.
+TEST_WORKERS ?= 0
 test: $(STAMP_TEST) debian-deps
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=15

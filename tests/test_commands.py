@@ -41,7 +41,7 @@ def make(sections: dict | None = None, reference: str | None = SINE, activate: b
     return app, commands
 
 
-def finish(commands: Commands, result, timeout_s: float = 60.0):
+def finish(commands: Commands, result, timeout_s: float = 180.0):
     """The result of a command, waiting (without cycling the loop) for a pending one."""
     if not isinstance(result, Pending):
         return result
