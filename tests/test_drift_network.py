@@ -17,6 +17,7 @@ from prc_control.edge.runtime.config import load_config
 from prc_control.edge.runtime.events import EdgeEvents
 from prc_control.host.net.experiment import TelemetryCollector
 from prc_control.shared import protocol as P
+from tests.test_network import EDGE_CONFIG as NETWORK_EDGE_CONFIG
 from tests.test_network import _running_edge
 
 PERIOD_S = 0.005
@@ -25,20 +26,11 @@ PERIOD_S = 0.005
 # default) has seen a whole time constant of learning, so the run must start at least
 # that long before the change.
 CHANGE_S, END_S, ARMING_S = 75.0, 100.0, 30.0
-EDGE_CONFIG = """
-[device]
-name = "{name}"
-[loop]
-realtime = false
-max_consecutive_overruns = 0  # a loaded test machine must not fault the edge
-[supervisor]
-reference_timeout_s = 2.0
-[hardware.sim]
-time_scale = {time_scale}
-faults = ["angle_gain@CHANGE_S:-15"]
-[zenoh]
-listen = ["tcp/127.0.0.1:{port}"]
-""".replace("CHANGE_S", f"{CHANGE_S:g}")
+# The network tests' edge, with the plant change and a longer underrun timeout.
+EDGE_CONFIG = (NETWORK_EDGE_CONFIG
+               .replace("reference_timeout_s = {timeout}", "reference_timeout_s = 2.0")
+               .replace("time_scale = {time_scale}\n",
+                        f'time_scale = {{time_scale}}\nfaults = ["angle_gain@{CHANGE_S:g}:-15"]\n'))
 
 
 def _rmse(rows: np.ndarray, fields: list[str], t0_s: float, t1_s: float) -> float:
