@@ -12,10 +12,14 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 from prc_control.host.net.client import CommandFailed, EdgeClient, open_session
-from prc_control.host.net.motion import check_reference, grown_rejections, stopping
+from prc_control.host.net.motion import (
+    check_reference,
+    faulted_channels,
+    grown_rejections,
+    stopping,
+)
+from prc_control.host.net.references import make_reference  # noqa: F401 - its home before
 from prc_control.host.simulate import experiment as ex
 from prc_control.shared import references as R
 from prc_control.shared.endpoints import free_port
@@ -32,15 +36,6 @@ def add_connection_args(p: argparse.ArgumentParser, device: bool = True) -> None
         p.add_argument("--device", default="edge-1", help="device name (default edge-1)")
 
 
-def make_reference(spec: str, duration_s: float, period_s: float = 5e-3) -> np.ndarray:
-    """The samples of a ``--reference`` spec (``shared.references.SPEC_HELP``; deg, one
-    per period), ``duration_s`` long unless the spec gives its own ``duration``."""
-    parsed = R.parse_spec(spec, "--reference")
-    if parsed.duration_s is not None:
-        duration_s = parsed.duration_s
-    return R.make(parsed, int(round(duration_s / period_s)), period_s)
-
-
 # ---- send -------------------------------------------------------------------------------
 SEND_HELP = """\
 Stream a reference to one edge: arm, send the first chunks, start, keep the edge's
@@ -52,27 +47,46 @@ References (deg, one sample per 5 ms period):
   lorenz:component=z,min=10,max=50     csv:PATH (first column)
 Each also takes duration=S (instead of --duration). The edge's own source
 (reference.source, prc-edge run --reference) reads the same grammar.
+
+An edge with several channels (fingers, segments): --reference goes to every channel;
+--channel NAME=SPEC (repeatable) gives a channel its own (--reference is then for the
+channels not named); --reference csv:PATH whose header row names channels sends each
+column to its channel. Every channel needs a reference, all of one length.
 """
 
 
 def _send(args: argparse.Namespace) -> int:
-    try:
-        ref = make_reference(args.reference, args.duration)
+    from prc_control.host.net import references as REF
+
+    try:  # the specs are checked before anything connects
+        if args.reference is not None:
+            R.parse_spec(args.reference, "--reference")
+        for name, spec in REF.parse_channel_args(args.channel).items():
+            R.parse_spec(spec, f"--channel {name}")
+        if args.reference is None and not args.channel:
+            raise ValueError("give --reference SPEC (every channel) or --channel NAME=SPEC "
+                             "(one per channel)")
     except ValueError as exc:
         raise SystemExit(f"prc-host send: {exc}") from None
     session = open_session(args.zenoh_config, args.connect)
     try:
         client = EdgeClient(session, args.device, args.prefix)
-        check_reference(client, ref, "prc-host send")  # a refusal leaves the device as it is
+        st = client.command("status")
+        try:
+            refs = REF.plan(args.reference, args.channel, REF.channel_names(st),
+                            args.duration)
+        except ValueError as exc:
+            raise SystemExit(f"prc-host send: {exc}") from None
+        check_reference(client, refs, "prc-host send")  # a refusal leaves the device as it is
         if args.reset:
             client.command("reset")
-        st = client.command("status")
+            st = client.command("status")
         if st["state"] == "RUNNING":
             client.command("stop")
         if st["state"] in ("RUNNING", "ARMED"):
             client.command("disarm")
         with stopping(client, "prc-host send"):
-            _drive(client, args, ref, client.command("status"))
+            _drive(client, args, refs, client.command("status"))
     except CommandFailed as exc:
         print(f"prc-host send: {exc}", file=sys.stderr)
         return 1
@@ -81,13 +95,15 @@ def _send(args: argparse.Namespace) -> int:
     return 0
 
 
-def _drive(client, args: argparse.Namespace, ref, before: dict) -> None:
-    """Arm, start and stream ``ref``, showing progress; raises CommandFailed on a fault,
-    naming the rejections counted since ``before`` (a status)."""
+def _drive(client, args: argparse.Namespace, refs: dict, before: dict) -> None:
+    """Arm, start and stream ``refs`` (``{channel or None: samples}``), showing progress;
+    raises CommandFailed on a fault, naming the rejections counted since ``before``."""
     said = client.command("arm", **({"fresh": True} if args.fresh else {})).get("learned", "")
     if said:
         print(f"[send] {args.device}: {said}", file=sys.stderr, flush=True)
-    client.send_reference(0, ref[:2000], end=ref.shape[0])
+    n = next(iter(refs.values())).shape[0]
+    for channel, ref in refs.items():
+        client.send_reference(0, ref[:2000], end=n, channel=channel)
     client.command("start")
 
     tty = sys.stderr.isatty()
@@ -103,15 +119,17 @@ def _drive(client, args: argparse.Namespace, ref, before: dict) -> None:
             sys.stderr.flush()
         if st["state"] == "FAULT":
             raise CommandFailed(f"edge faulted: {st['fault']}: {st['fault_detail']}"
-                                f"{grown_rejections(before, st)}; clear it with "
-                                f"`prc-host reset {args.device}`")
+                                f"{faulted_channels(st)}{grown_rejections(before, st)}; "
+                                f"clear it with `prc-host reset {args.device}`")
 
-    client.stream(ref, on_progress=show)
+    client.stream(refs, on_progress=show)
     sys.stderr.write("\n")
     if args.disarm:
         client.command("disarm")
-    print(f"sent {ref.shape[0]} samples to {args.device}; state "
-          f"{client.command('status')['state']}")
+    per = [c for c in refs if c is not None]
+    print(f"sent {n} samples to {args.device}" + (f" (to each of {', '.join(per)})"
+                                                  if per else "")
+          + f"; state {client.command('status')['state']}")
 
 
 # ---- experiment -------------------------------------------------------------------------
@@ -142,10 +160,18 @@ def _experiment(args: argparse.Namespace) -> int:
         return 1
     finally:
         session.close()
-    print(ex.format_table(result).replace("Experiment in simulation", "Experiment over zenoh"))
+    table = ex.format_table(result).replace("Experiment in simulation", "Experiment over zenoh")
+    if result.get("channels"):
+        table = table.replace("one seed", f"mean over {len(result['channels'])} "
+                                          f"channels")
+    print(table)
+    if result.get("channels"):
+        print(net_experiment.format_channels(result))
     print(f"telemetry batches lost: {result['telemetry_lost']}")
     if args.json:
         doc = ex.to_json(result)
+        if result.get("channels"):
+            doc["channels"] = result["channels"]
         doc["telemetry_lost"] = result["telemetry_lost"]
         doc["provenance"] = result["provenance"]
         args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -241,7 +267,11 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                        epilog="example: prc-host send --device edge-1 --reference "
                               "sine:freq=0.2,min=10,max=50 --duration 30")
     add_connection_args(p)
-    p.add_argument("--reference", required=True, metavar="SPEC")
+    p.add_argument("--reference", metavar="SPEC",
+                   help="the reference of every channel (or, with --channel, of the channels "
+                        "not named)")
+    p.add_argument("--channel", action="append", default=[], metavar="NAME=SPEC",
+                   help="the reference of channel NAME of a multi-channel edge (repeatable)")
     p.add_argument("--duration", type=float, default=60.0, metavar="S")
     p.add_argument("--reset", action="store_true", help="reset a latched fault first")
     p.add_argument("--disarm", action="store_true", help="disarm when the reference ends")

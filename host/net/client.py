@@ -111,26 +111,35 @@ class EdgeClient:
             time.sleep(0.1)
         return False
 
-    def send_reference(self, start: int, samples_deg: np.ndarray, end: int | None = None) -> None:
-        self.ref_pub.put(P.encode_reference(start, samples_deg, end))
+    def send_reference(self, start: int, samples_deg: np.ndarray, end: int | None = None,
+                       channel: str | None = None) -> None:
+        """One reference chunk: for ``channel`` alone, or (None) for every channel."""
+        if channel is None:  # the chunk of an edge without channels, byte for byte
+            self.ref_pub.put(P.encode_reference(start, samples_deg, end))
+        else:
+            self.ref_pub.put(P.encode_reference(start, samples_deg, end, channel=channel))
 
-    def stream(self, samples_deg: np.ndarray, chunk: int = 200, ahead: int = 2000,
+    def stream(self, samples_deg, chunk: int = 200, ahead: int = 2000,
                poll_s: float = 0.02, on_progress=None, should_stop=None) -> None:
         """Stream a whole reference, keeping ``ahead`` samples buffered on the edge.
 
-        Pacing follows the edge's reported buffer level (``status``), so the edge's
-        sample clock, not the host's, sets the rate: faster-than-real-time simulated
-        edges are fed as fast as they consume.
+        ``samples_deg`` is one array (sent to every channel) or ``{channel: array}`` of
+        one length (``host.net.references.plan``; the key None: every channel). Pacing
+        follows the edge's reported consumption (``status``; of the channel furthest
+        behind), so the edge's sample clock, not the host's, sets the rate:
+        faster-than-real-time simulated edges are fed as fast as they consume.
         """
-        n = samples_deg.shape[0]
+        refs = samples_deg if isinstance(samples_deg, dict) else {None: samples_deg}
+        n = next(iter(refs.values())).shape[0]
         ahead = max(ahead, chunk)
         sent = 0
         while True:
             st = self.command("status")
-            consumed = st["ref_index"]
+            consumed = consumed_of(st, refs)
             while sent < n and sent - consumed < ahead:
                 m = min(chunk, n - sent)
-                self.send_reference(sent, samples_deg[sent:sent + m], end=n)
+                for channel, samples in refs.items():
+                    self.send_reference(sent, samples[sent:sent + m], end=n, channel=channel)
                 sent += m
             if on_progress is not None:
                 on_progress(consumed, n, st)
@@ -139,3 +148,13 @@ class EdgeClient:
             if should_stop is not None and should_stop():
                 return
             time.sleep(poll_s)
+
+
+def consumed_of(status: dict, refs: dict) -> int:
+    """Samples consumed of the streamed channels, the least of them (``ref_index`` of the
+    status's ``channels`` entries; of the status itself on an edge without channels)."""
+    per = {c["name"]: int(c["ref_index"]) for c in status.get("channels") or ()}
+    names = [c for c in refs if c is not None] or list(per)
+    if not names:
+        return int(status["ref_index"])
+    return min(per.get(c, int(status["ref_index"])) for c in names)

@@ -166,3 +166,14 @@ def table(header: list[str], rows: list[list]) -> str:
 
 def now_s() -> float:
     return time.monotonic()
+
+
+def by_channel(rows, fields: list[str]) -> dict[int, object]:
+    """Telemetry rows split by their ``channel`` column (the channel's index),
+    ascending; every row under 0 when there is no such column (an edge older than
+    channels). Rows whose column is not a whole number are in none."""
+    if "channel" not in fields:
+        return {0: rows}
+    col = rows[:, fields.index("channel")]
+    return {int(c): rows[col == c] for c in sorted(set(col.tolist()))
+            if c == c and c == int(c)}

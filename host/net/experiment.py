@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from prc_control.host.net import common as C
 from prc_control.host.net.client import CommandFailed, EdgeClient
 from prc_control.host.simulate import experiment as ex
 from prc_control.shared import protocol as P
@@ -68,12 +69,20 @@ def _ready(client: EdgeClient) -> None:
 
 def run_one(client: EdgeClient, tel: TelemetryCollector, method: str, ref: np.ndarray,
             time_scale: float, progress=None, kp: float = 1e-2, kd: float = 1e-4,
-            reference_name: str = "") -> dict:
+            reference_name: str = "", channels: dict | None = None) -> dict:
     """One run with the PD gains ``kp`` (kPa/deg) and ``kd`` (kPa s/deg); return its
     telemetry rows (RUNNING cycles) and RMSE after 10 s. A run annotation names it
-    ``<device>/<reference_name>/<method>``."""
+    ``<device>/<reference_name>/<method>``.
+
+    ``channels`` (a multi-channel edge: ``{name: (kp, kd)}`` in index order) runs every
+    channel at once, each with its gains; the result then has each channel's RMSE and
+    steps under ``channels`` and their mean under ``rmse``."""
     _ready(client)
-    client.command("set_method", method=method, kp=kp, kd=kd)
+    if channels:
+        for name, (ch_kp, ch_kd) in channels.items():
+            client.command("set_method", method=method, kp=ch_kp, kd=ch_kd, channel=name)
+    else:
+        client.command("set_method", method=method, kp=kp, kd=kd)
     time.sleep(SETTLE_S / time_scale)
     armed = client.command("arm", fresh=True)  # every run learns from zero, as the paper's
     before = client.command("status")
@@ -90,10 +99,11 @@ def run_one(client: EdgeClient, tel: TelemetryCollector, method: str, ref: np.nd
         if progress:
             progress(consumed, n)
         if st["state"] == "FAULT":
-            from prc_control.host.net.motion import grown_rejections
+            from prc_control.host.net.motion import faulted_channels, grown_rejections
 
             raise CommandFailed(f"{method}: edge faulted during the run: {st['fault']}: "
-                                f"{st['fault_detail']}{grown_rejections(before, st)}; "
+                                f"{st['fault_detail']}{faulted_channels(st)}"
+                                f"{grown_rejections(before, st)}; "
                                 f"clear it with `prc-host reset {client.keys.device}`")
 
     client.stream(ref, chunk=400, ahead=4000, on_progress=on_progress)
@@ -102,11 +112,24 @@ def run_one(client: EdgeClient, tel: TelemetryCollector, method: str, ref: np.nd
     client.command("disarm")
     f = {name: i for i, name in enumerate(tel.fields)}
     run = rows[rows[:, f["state"]] == 2]  # RUNNING
+    if not channels:
+        return {"rows": run, "fields": tel.fields, **score(run, f)}
+    split = C.by_channel(run, tel.fields)
+    per = {name: {**score(split.get(i, run[:0]), f), "rows": split.get(i, run[:0])}
+           for i, name in enumerate(channels)}
+    return {"rows": per[next(iter(per))]["rows"], "fields": tel.fields, "channels": per,
+            "rmse": float(np.mean([c["rmse"] for c in per.values()])),
+            "steps": min(c["steps"] for c in per.values())}
+
+
+def score(run: np.ndarray, f: dict) -> dict:
+    """RMSE of the measured angle after 10 s (deg) and the steps of one channel's
+    RUNNING rows (``f``: column of each field)."""
     # ref_index counts steps taken, so the row of step k carries k + 1.
     step = run[:, f["ref_index"]] - 1
     late = run[step >= int(round(ex.SKIP_S / ex.PERIOD_S))]
     err = late[:, f["angle_deg"]] - late[:, f["ref_deg"]]
-    return {"rows": run, "fields": tel.fields, "rmse": float(np.sqrt(np.mean(err * err))),
+    return {"rmse": float(np.sqrt(np.mean(err * err))),
             "steps": int(step.max() + 1) if len(step) else 0}
 
 
@@ -121,6 +144,7 @@ def run_experiment(client: EdgeClient, session, references: list[str], methods: 
     from prc_control.host.net.provenance import provenance
 
     origin = provenance(client)
+    gains = channel_gains(origin, kp, kd)  # None for a one-channel edge
     kp = origin["config"]["controller"]["kp"] if kp is None else kp
     kd = origin["config"]["controller"]["kd"] if kd is None else kd
 
@@ -149,13 +173,18 @@ def run_experiment(client: EdgeClient, session, references: list[str], methods: 
                         sys.stderr.write(f"\r[experiment] run {done + 1}/{total} {r}/{m}: "
                                          f"{consumed}/{n_all} samples   ")
                         sys.stderr.flush()
-                out = run_one(client, tel, m, refs[r], time_scale, show, kp, kd, r)
+                out = run_one(client, tel, m, refs[r], time_scale, show, kp, kd, r, gains)
                 done += 1
                 if progress and not tty:
                     print(f"[experiment] run {done}/{total} {r}/{m}: RMSE {out['rmse']:.3f} deg "
                           f"({time.perf_counter() - t0:.1f} s)", file=sys.stderr, flush=True)
                 table[r][m] = {"rmse_mean": out["rmse"], "rmse_std": 0.0,
                                "rmse_seeds": [out["rmse"]], "steps": out["steps"]}
+                if gains:  # each channel is a plant of its own seed: like seeds
+                    per = [c["rmse"] for c in out["channels"].values()]
+                    table[r][m].update(rmse_std=float(np.std(per)), rmse_seeds=per,
+                                       channels={n: {"rmse": c["rmse"], "steps": c["steps"]}
+                                                 for n, c in out["channels"].items()})
                 f = {name: i for i, name in enumerate(out["fields"])}
                 angle = np.full(n, np.nan)
                 idx = out["rows"][:, f["ref_index"]].astype(int) - 1
@@ -177,10 +206,28 @@ def run_experiment(client: EdgeClient, session, references: list[str], methods: 
     result = {"references": table, "seeds": 1, "steps": n, "workers": 1,
               "traces": traces, "reference_arrays": refs, "telemetry_lost": lost,
               "device": client.keys.device, "provenance": {**origin, "kp": kp, "kd": kd}}
+    if gains:
+        result["channels"] = list(gains)
     if "prc" in methods and "linear" in methods:
         result["prc_vs_linear_reduction"] = ex.prc_vs_linear_reduction(table)
     result["wall_s"] = time.perf_counter() - t0
     return result
+
+
+def format_channels(result: dict) -> str:
+    """Each channel's RMSE (deg) per reference and method: the table of a multi-channel
+    device ("" for a device of one channel)."""
+    names = result.get("channels")
+    if not names:
+        return ""
+    width = max(9, *(len(n) + 2 for n in names))
+    lines = [f"per channel: RMSE of the measured angle after {ex.SKIP_S:g} s (deg)",
+             f"{'reference':<12}{'method':<8}" + "".join(f"{n:>{width}}" for n in names)]
+    for r, per in result["references"].items():
+        for m, cell in per.items():
+            lines.append(f"{r:<12}{m:<8}" + "".join(
+                f"{cell['channels'][n]['rmse']:>{width}.3f}" for n in names))
+    return "\n".join(lines)
 
 
 def run_wall_s(duration_s: float, time_scale: float) -> float:
@@ -196,29 +243,63 @@ def _runs_note(total: int, duration_s: float, time_scale: float) -> None:
           f"about {minutes:.1f} min", file=sys.stderr, flush=True)
 
 
+def channel_gains(origin: dict, kp: float | None, kd: float | None) -> dict | None:
+    """``{channel: (kp, kd)}`` of a multi-channel device (its provenance), in index
+    order: each channel's own gains where ``kp`` / ``kd`` is None; None for a device
+    of one channel."""
+    channels = origin.get("channels") or []
+    if len(channels) < 2:
+        return None
+    return {c["name"]: (float(c["kp"]) if kp is None else kp,
+                        float(c["kd"]) if kd is None else kd) for c in channels}
+
+
 def _configured(origin: dict) -> tuple[str, float, float]:
     """The method and gains the device had before the experiment (its provenance)."""
     return origin["method"], float(origin["kp"]), float(origin["kd"])
 
 
+def _before(origin: dict) -> dict:
+    """``{channel or None: (method, kp, kd)}`` the device had before the experiment."""
+    channels = origin.get("channels") or []
+    if len(channels) < 2:
+        return {None: _configured(origin)}
+    return {c["name"]: (c["method"], float(c["kp"]), float(c["kd"])) for c in channels}
+
+
 def restore(client: EdgeClient, origin: dict) -> str:
     """Put the device back on the method and gains it had before the experiment (vented,
-    disarmed); one line saying what was done, or that it was not and how to do it."""
-    method, kp, kd = _configured(origin)
+    disarmed; each channel on its own); one line saying what was done, or that it was
+    not and how to do it."""
     device = client.keys.device
     try:
         _ready(client)
         st = client.command("status")
-        if (st["method"], float(st["kp"]), float(st["kd"])) == (method, kp, kd):
-            return f"{device} is on {method} kp={kp:g} kd={kd:g}, as before the experiment"
-        client.command("set_method", timeout_s=60.0, method=method, kp=kp, kd=kd)
+        now = {c["name"]: c for c in st.get("channels") or ()}
+        changed = False
+        for channel, (method, kp, kd) in _before(origin).items():
+            cur = now.get(channel, st)
+            if (cur["method"], float(cur["kp"]), float(cur["kd"])) == (method, kp, kd):
+                continue
+            extra = {"channel": channel} if channel is not None else {}
+            client.command("set_method", timeout_s=60.0, method=method, kp=kp, kd=kd, **extra)
+            changed = True
     except CommandFailed as exc:
         return f"{exc}; {not_restored(client, origin)}"
-    return f"{device} restored to {method} kp={kp:g} kd={kd:g}, as before the experiment"
+    return f"{device} {'restored to' if changed else 'is on'} {_said(origin)}, as before the " \
+           f"experiment"
+
+
+def _said(origin: dict) -> str:
+    before = _before(origin)
+    return "; ".join((f"{c}: " if c is not None else "") + f"{m} kp={kp:g} kd={kd:g}"
+                     for c, (m, kp, kd) in before.items())
 
 
 def not_restored(client: EdgeClient, origin: dict) -> str:
-    method, kp, kd = _configured(origin)
     device = client.keys.device
+    cmds = [f"prc-host method {m} {device} --kp {kp:g} --kd {kd:g}"
+            + (f" --channel {c}" if c is not None else "")
+            for c, (m, kp, kd) in _before(origin).items()]
     return (f"{device} was NOT restored to the method and gains it had before: "
-            f"`prc-host method {method} {device} --kp {kp:g} --kd {kd:g}`")
+            + "; ".join(f"`{c}`" for c in cmds))

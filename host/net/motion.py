@@ -78,20 +78,45 @@ def stop_text(client) -> str:
 
 def check_reference(client, samples_deg, what: str) -> None:
     """Refuse, before anything is sent, a reference outside the device's angle limits
-    (its ``supervisor`` section): ``SystemExit`` naming the first bad sample."""
+    (its ``supervisor`` section, with a channel's own ``[channels.<name>.supervisor]``):
+    ``SystemExit`` naming the first bad sample. ``samples_deg``: one array (every
+    channel) or ``{channel: array}`` (``host.net.references.plan``)."""
     import numpy as np
 
-    sup = client.command("get_config")["config"]["supervisor"]
-    lo, hi = float(sup["angle_min_deg"]), float(sup["angle_max_deg"])
-    ref = np.asarray(samples_deg, dtype=float)
-    bad = np.flatnonzero(~np.isfinite(ref) | (ref < lo) | (ref > hi))
-    if bad.size:
-        i = int(bad[0])
-        limit = f"below angle_min_deg {lo:g}" if ref[i] < lo else (
-            f"above angle_max_deg {hi:g}" if ref[i] > hi else "not finite")
-        raise SystemExit(f"{what}: reference sample {i} is {ref[i]:g} deg, {limit} of "
-                         f"{client.keys.device} ({bad.size} of {ref.size} samples out of "
-                         f"[{lo:g}, {hi:g}]); nothing was sent")
+    config = client.command("get_config")["config"]
+    refs = samples_deg if isinstance(samples_deg, dict) else {None: samples_deg}
+    for channel, samples in refs.items():
+        for name in [channel] if channel is not None else configured_channels(config):
+            sup = {**config["supervisor"], **channel_section(config, name, "supervisor")}
+            lo, hi = float(sup["angle_min_deg"]), float(sup["angle_max_deg"])
+            ref = np.asarray(samples, dtype=float)
+            bad = np.flatnonzero(~np.isfinite(ref) | (ref < lo) | (ref > hi))
+            if bad.size:
+                i = int(bad[0])
+                limit = f"below angle_min_deg {lo:g}" if ref[i] < lo else (
+                    f"above angle_max_deg {hi:g}" if ref[i] > hi else "not finite")
+                of = client.keys.device + (f" channel {name}" if name is not None else "")
+                raise SystemExit(f"{what}: reference sample {i} is {ref[i]:g} deg, {limit} "
+                                 f"of {of} ({bad.size} of {ref.size} samples out of "
+                                 f"[{lo:g}, {hi:g}]); nothing was sent")
+
+
+def configured_channels(config: dict) -> list:
+    """The channel names of a device's configuration (``[channels.<name>]``); ``[None]``
+    for a configuration without channels."""
+    channels = config.get("channels") or {}
+    names = [c.get("name") for c in channels] if isinstance(channels, list) else list(channels)
+    return names or [None]
+
+
+def channel_section(config: dict, name: str | None, section: str) -> dict:
+    """A channel's own overrides of ``section`` in a device's configuration (empty for
+    none, or for ``name`` None)."""
+    channels = config.get("channels") or {}
+    if isinstance(channels, list):
+        channels = {c.get("name"): c for c in channels}
+    entry = channels.get(name) if name is not None else None
+    return dict(entry.get(section) or {}) if isinstance(entry, dict) else {}
 
 
 def grown_rejections(before: dict, now: dict) -> str:
@@ -100,3 +125,10 @@ def grown_rejections(before: dict, now: dict) -> str:
             for c, n in now.get("rejections", {}).items()}
     text = ", ".join(f"{c} +{d}" for c, d in sorted(grew.items()) if d > 0)
     return f" (rejections since the start: {text})" if text else ""
+
+
+def faulted_channels(status: dict) -> str:
+    """`` (channel finger2: SENSOR_RANGE)`` for the channels of a status in FAULT."""
+    bad = [f"{c['name']}: {c['fault']}" for c in status.get("channels") or ()
+           if c.get("state") == "FAULT" and c.get("fault") not in (None, "NONE")]
+    return f" (channel {'; '.join(bad)})" if bad else ""

@@ -150,9 +150,11 @@ def _run(args: argparse.Namespace) -> int:
         payload = {k: v for k, v in (("kp", args.kp), ("kd", args.kd)) if v is not None}
         if not payload:
             raise SystemExit("prc-host gains: give --kp and/or --kd")
+        payload.update({"channel": args.channel} if args.channel else {})
     elif args.command == "method":
         payload = {"method": args.method_name}
         payload.update({k: v for k, v in (("kp", args.kp), ("kd", args.kd)) if v is not None})
+        payload.update({"channel": args.channel} if args.channel else {})
     elif args.command == "learned":
         label = f"learned {args.action}"
         payload = {"action": args.action}
@@ -224,6 +226,11 @@ def _targets(p: argparse.ArgumentParser, first: tuple = ()) -> None:
     p.add_argument("--all", action="store_true", help="every live device under the prefix")
 
 
+def _channel_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--channel", metavar="NAME",
+                   help="only this channel of a multi-channel edge (default: every channel)")
+
+
 def add_parsers(sub) -> None:
     for name, what in SIMPLE.items():
         p = sub.add_parser(name, help=what, description=f"{name}: {what}.",
@@ -243,6 +250,7 @@ def add_parsers(sub) -> None:
     _targets(g)
     g.add_argument("--kp", type=float, help="K_P, kPa/deg")
     g.add_argument("--kd", type=float, help="K_D, kPa s/deg")
+    _channel_arg(g)
     g.set_defaults(func=_run, edge_cmd="set_gains")
     m = sub.add_parser("method", help="a new controller of another method",
                        epilog="example: prc-host method prc edge-1")
@@ -250,6 +258,7 @@ def add_parsers(sub) -> None:
                                   "help": f"one of {', '.join(P.METHODS)}"}),))
     m.add_argument("--kp", type=float, help="K_P, kPa/deg")
     m.add_argument("--kd", type=float, help="K_D, kPa s/deg")
+    _channel_arg(m)
     m.set_defaults(func=_run, edge_cmd="set_method")
     ls = sub.add_parser("learned", help="the device's learned states: save, load, list, clear",
                         formatter_class=argparse.RawDescriptionHelpFormatter,

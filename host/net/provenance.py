@@ -1,8 +1,8 @@
 """Where a result came from: written into every result file the host makes.
 
 ``provenance(client)``: the device's full configuration as its edge reports it
-(``get_config``), its method and gains, the versions of the edge and of this host, the
-time, and the host's and device's names.
+(``get_config``), its method and gains (and each channel's, on a device of several), the
+versions of the edge and of this host, the time, and the host's and device's names.
 """
 
 from __future__ import annotations
@@ -23,7 +23,13 @@ def provenance(client) -> dict:
             "host": platform.node(),
             "time_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
             "method": st["method"], "kp": st["kp"], "kd": st["kd"],
-            "rate_hz": st["rate_hz"], "time_scale": st["time_scale"], "config": cfg}
+            "rate_hz": st["rate_hz"], "time_scale": st["time_scale"], "config": cfg,
+            **({"channels": [{k: c.get(k) for k in CHANNEL_KEYS} for c in st["channels"]]}
+               if len(st.get("channels") or ()) > 1 else {})}
+
+
+#: What the provenance of a multi-channel device keeps of each channel.
+CHANNEL_KEYS = ("name", "index", "group", "method", "readout", "kp", "kd")
 
 
 def metadata(session, prefix: str, device: str) -> dict[str, str]:
