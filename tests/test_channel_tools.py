@@ -4,6 +4,9 @@ telemetry rows split by their ``channel`` column."""
 
 from __future__ import annotations
 
+import csv
+import json
+
 import numpy as np
 import pytest
 
@@ -100,3 +103,150 @@ def test_rows_split_by_their_channel_column():
     assert [r[:, fields.index("cycle")].tolist() for r in split.values()] == [[5, 6]] * 3
     without = [f for f in fields if f != "channel"]
     assert list(by_channel(rows[:, :len(without)], without)) == [0]  # an older edge
+
+
+# ---- recordings: a topic per channel -------------------------------------------------
+class _Sample:
+    """What the relay reads of a zenoh sample: its key and payload."""
+
+    def __init__(self, key: str, payload: bytes) -> None:
+        self.key_expr = key
+
+        class _Payload:
+            def to_bytes(self, data=payload) -> bytes:
+                return data
+
+        self.payload = _Payload()
+
+
+def _batches(fields: list[str], channels: int, n_batches: int, rows_per: int = 4):
+    """Telemetry batches of a device of ``channels`` channels: ``rows_per`` cycles each,
+    one row per channel per cycle, channel ``i``'s angle ``10 i + cycle``."""
+    from prc_control.shared import protocol as P
+
+    f = {name: i for i, name in enumerate(fields)}
+    out = []
+    for seq in range(n_batches):
+        rows = np.zeros((rows_per * channels, len(fields)))
+        for k in range(rows_per):
+            cycle = seq * rows_per + k
+            for i in range(channels):
+                r = rows[k * channels + i]
+                r[f["cycle"]], r[f["t_wall_s"]], r[f["state"]] = cycle, 1.0 + cycle / 200, 2
+                r[f["angle_deg"]] = 10 * i + cycle
+                if "channel" in f:
+                    r[f["channel"]] = i
+        out.append(P.encode_telemetry(seq, tuple(fields), rows))
+    return out
+
+
+def _record(tmp_path, device: str, names: list[str], fields: list[str]):
+    """A real recorder (zenoh session, Foxglove SDK MCAP writer) fed a status and
+    telemetry batches of ``device``; the file's path."""
+    from prc_control.host.net.client import open_session
+    from prc_control.host.tools.record import TelemetryRecorder
+    from prc_control.shared import protocol as P
+
+    session = open_session(connect=[f"tcp/127.0.0.1:{free_port()}"])
+    path = tmp_path / "run.mcap"
+    try:
+        rec = TelemetryRecorder(session, str(path), device=device, query_timeout_s=0.2)
+        status = {"state": "RUNNING", "fault": "NONE", "cycle": 0, "method": "prc",
+                  "kp": 0.01, "kd": 0.0001,
+                  "channels": [{"name": n, "index": i, "method": "prc"}
+                               for i, n in enumerate(names)]}
+        rec._write("status", _Sample(f"prc/{device}/status", P.encode_status(status)))
+        for batch in _batches(fields, len(names), 3):
+            rec._write("telemetry", _Sample(f"prc/{device}/telemetry", batch))
+        rec.close()
+    finally:
+        session.close()
+    return path
+
+
+def free_port() -> int:
+    from prc_control.shared.endpoints import free_port as free
+
+    return free()
+
+
+def _fields() -> list[str]:
+    return list(FIELDS) if "channel" in FIELDS else [*FIELDS, "channel"]
+
+
+def test_a_recording_has_a_telemetry_topic_per_channel_and_exports_each(tmp_path):
+    pytest.importorskip("foxglove")
+    from mcap.reader import make_reader
+
+    from tests.conftest import run_cli
+
+    path = _record(tmp_path, "grip", FINGERS, _fields())
+    by_topic: dict[str, list] = {}
+    with open(path, "rb") as fh:
+        for _s, ch, m in make_reader(fh).iter_messages():
+            by_topic.setdefault(ch.topic, []).append((ch.metadata, json.loads(m.data)))
+    tel = {t: msgs for t, msgs in by_topic.items() if t.endswith("/telemetry")}
+    assert sorted(tel) == [f"/grip/{n}/telemetry" for n in FINGERS]
+    for i, name in enumerate(FINGERS):
+        msgs = tel[f"/grip/{name}/telemetry"]
+        assert [m["cycle"] for _meta, m in msgs] == list(range(12))
+        assert [m["angle_deg"] for _meta, m in msgs] == [10 * i + c for c in range(12)]
+        assert {m["channel_name"] for _meta, m in msgs} == {name}
+        assert msgs[0][0]["channel"] == name and msgs[0][0]["device"] == "grip"
+    out = tmp_path / "run.csv"
+    npz = tmp_path / "run.npz"
+    proc = run_cli("prc-host", "export", str(path), "--csv", str(out), "--npz", str(npz))
+    with out.open() as fh:
+        lines = list(csv.DictReader(fh))
+    assert [r["device"] for r in lines] == [f"grip/{n}" for n in FINGERS for _ in range(12)]
+    assert [float(r["angle_deg"]) for r in lines if r["device"] == "grip/finger3"] == \
+        [20.0 + c for c in range(12)]
+    arrays = np.load(npz)
+    assert sorted(arrays.files) == [f"grip/{n}" for n in FINGERS]
+    assert arrays["grip/finger2"]["angle_deg"].tolist() == [10.0 + c for c in range(12)]
+    table = [line.split() for line in proc.stdout.splitlines()]
+    assert ["grip/finger1", "3", "12", "0", "0", "0", "0"] in table  # 3 batches, none lost
+
+
+def test_a_one_channel_device_keeps_its_one_telemetry_topic(tmp_path):
+    pytest.importorskip("foxglove")
+    from mcap.reader import make_reader
+
+    path = _record(tmp_path, "solo", ["main"], _fields())
+    with open(path, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert sorted(c.topic for c in summary.channels.values()) == ["/solo/status",
+                                                                  "/solo/telemetry"]
+
+
+# ---- the Foxglove layout: a panel per channel ----------------------------------------
+def test_the_layout_files_are_what_the_generator_writes():
+    from prc_control.host.tools.foxglove_layout import layout_text
+    from tests.conftest import ROOT
+
+    deploy = ROOT / "deploy" / "foxglove"
+    assert (deploy / "prc-layout.json").read_text() == layout_text("edge-1")
+    assert (deploy / "prc-gripper-layout.json").read_text() == layout_text("gripper", FINGERS)
+
+
+def test_a_layout_of_several_channels_has_an_angle_panel_per_channel():
+    from prc_control.host.tools.channels import schema
+    from prc_control.host.tools.foxglove_layout import layout
+
+    doc = layout("gripper", FINGERS)
+    panels = doc["configById"]
+    angle = [k for k in panels if k.startswith("Plot!angle")]
+    assert angle == [f"Plot!angle-{n}" for n in FINGERS]
+    for name in FINGERS:
+        values = [p["value"] for p in panels[f"Plot!angle-{name}"]["paths"]]
+        assert values == [f"/gripper/{name}/telemetry.ref_deg",
+                          f"/gripper/{name}/telemetry.angle_deg"]
+    props = schema("telemetry")["properties"]
+    for panel in panels.values():
+        for p in panel.get("paths", []):
+            topic, _, field = p["value"].partition(".")
+            parts = topic.split("/")
+            assert parts[1] == "gripper" and parts[2] in FINGERS and parts[3] == "telemetry"
+            assert field in props, p["value"]
+    tree = json.dumps(doc["layout"])
+    assert all(f'"{key}"' in tree for key in panels)  # every panel is placed

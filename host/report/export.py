@@ -37,6 +37,9 @@ Turn a recording into
                   REFERENCE_UNDERRUN), then method and run_id (empty where not recorded);
   --npz OUT.npz   one structured array per device (np.load(OUT)["edge-1"]["angle_deg"]),
                   with the same columns except device.
+A device of several channels has rows per channel: its channels are named
+<device>/<channel> where the above says device (edge-1/finger2 in the CSV's device
+column, np.load(OUT)["edge-1/finger2"]); the event counts on their lines are the device's.
 The recording is an MCAP file of `prc-host record` (this version's JSON channels or an
 older version's msgpack batches) or a record file of `prc-edge run --record FILE.tel`
 (the device is then named after the file). Lost telemetry batches and events (gaps in
@@ -101,8 +104,10 @@ class Recording:
 
     @property
     def devices(self) -> dict[str, DeviceRows]:
-        """Each device's rows: its JSON telemetry, or else its msgpack batches."""
-        out = dict(self.raw_rows)
+        """Each device's rows (each channel's, ``<device>/<channel>``, for a device of
+        several): its JSON telemetry, or else its msgpack batches."""
+        has_json = {d.split("/")[0] for d in self.json_rows}
+        out = {d: r for d, r in self.raw_rows.items() if d not in has_json}
         out.update(self.json_rows)
         return out
 
@@ -134,7 +139,8 @@ def _add_json(rec: Recording, device: str, kind: str, data: bytes, last: dict) -
         last[device] = seq
     rows = rec.json_rows.setdefault(device, DeviceRows())
     values = {k: v for k, v in msg.items() if k not in ("device", "seq", "state_name",
-                                                        "fault_name", "method", "run_id")}
+                                                        "fault_name", "method", "run_id",
+                                                        "channel_name")}
     rows.add(seq, last["_log_time_s"], values, msg.get("method", ""), msg.get("run_id", ""))
 
 
@@ -153,6 +159,8 @@ def read_recording(path: str) -> Recording:
     for schema, channel, message in iter_messages(path, rec):
         device = channel.metadata.get("device") or channel.topic
         kind = channel.topic.rsplit("/", 1)[-1]
+        if channel.metadata.get("channel") and kind == "telemetry":  # one of several
+            device = f"{device}/{channel.metadata['channel']}"
         name = schema.name if schema is not None else ""
         try:
             if channel.message_encoding == "json" and name in ("prc.Telemetry", "prc.Event"):
@@ -280,7 +288,7 @@ def run(args: argparse.Namespace) -> int:
               f" -> {args.npz}")
     rows = []
     for d, r in devices.items():
-        t, ev = rec.tracker(d), rec.events.get(d, C.SeqTracker())
+        t, ev = rec.tracker(d), rec.events.get(d.split("/")[0], C.SeqTracker())
         rows.append([d, t.received, r.n, t.lost, t.restarts, ev.received, ev.lost])
     if rows:
         print(C.table(["DEVICE", "BATCHES", "ROWS", "LOST", "RESTARTS", "EVENTS",

@@ -9,6 +9,9 @@ encodings Foxglove, Lichtblick and PlotJuggler decode):
   ``fault_name``, the controller ``method`` and the ``run_id`` that cycle belongs to;
   ``log_time`` is the edge's ``t_wall_s`` moved onto the UNIX epoch by one offset per edge
   (fixed at its first batch), so the edge's own spacing of cycles is kept.
+  A device of several channels (docs/protocol.md 7) has this channel per channel,
+  ``/<device>/<channel>/telemetry``, its messages also naming the channel
+  (``channel_name``); a device of one channel keeps ``/<device>/telemetry``.
 * ``/<device>/status`` (``prc.Status``), ``/<device>/events`` (``prc.Event``),
   ``/<device>/config`` (``prc.Config``: the whole configuration, at start and at every
   change) and ``/<device>/annotation`` (``prc.Annotation``: a run begins).
@@ -50,6 +53,8 @@ def schema(kind: str) -> dict:
         props = {f: {**NUMBER, "description": f"unit: {UNITS.get(f, '?')}"} for f in FIELDS}
         props.update({k: {**(INT if k == "seq" else TEXT), "description": d}
                       for k, d in TELEMETRY_EXTRA.items()})
+        props["channel_name"] = {**TEXT, "description": "name of the channel (a device of "
+                                                        "several channels)"}
         return _obj(TITLES[kind], props, [*FIELDS, *TELEMETRY_EXTRA])
     if kind == "status":
         props = {"device": TEXT, "state": TEXT, "fault": TEXT, "cycle": INT, "method": TEXT,
@@ -69,8 +74,9 @@ def schema(kind: str) -> dict:
     raise ValueError(f"channel kind {kind!r}: choose from {', '.join(KINDS)}")
 
 
-def topic(device: str, kind: str) -> str:
-    return f"/{device}/{kind}"
+def topic(device: str, kind: str, channel: str | None = None) -> str:
+    """``/<device>/<kind>``, or ``/<device>/<channel>/<kind>`` for one channel's."""
+    return f"/{device}/{kind}" if channel is None else f"/{device}/{channel}/{kind}"
 
 
 def _clean(value):
@@ -128,6 +134,8 @@ class DeviceTrack:
         self.arms = 0
         self._arm_cycles: list[int] = []
         self.last_status: dict = {}
+        self.channel_names: list[str] = []  # in index order, from the status (several)
+        self._channel_methods: dict[str, tuple[list[int], list[str]]] = {}
 
     # ---- segments by cycle -----------------------------------------------------------
     @staticmethod
@@ -150,9 +158,24 @@ class DeviceTrack:
     def set_run(self, cycle: int, run_id: str) -> None:
         self._set(self._run_at, self._runs, cycle, run_id)
 
+    def channel_of(self, index: float) -> str | None:
+        """The name of the channel of a row's ``channel`` column; None for a device of one
+        channel. A channel the status has not named yet is called by its index."""
+        if len(self.channel_names) < 2 and index == 0:
+            return None
+        i = int(index) if index == index else -1
+        return self.channel_names[i] if 0 <= i < len(self.channel_names) else f"channel{i}"
+
+    def method_of(self, channel: str | None, cycle: float) -> str:
+        """The method of ``channel`` (None: the device's) at ``cycle``."""
+        at, values = self._channel_methods.get(channel, (self._method_at, self._methods))
+        return self._get(at, values, cycle)
+
     # ---- messages --------------------------------------------------------------------
-    def telemetry(self, payload: bytes, recv_ns: int) -> list[tuple[int, dict]]:
-        """``(log_time_ns, message)`` per row of one batch (``ProtocolError`` if invalid)."""
+    def telemetry(self, payload: bytes, recv_ns: int) -> list[tuple[int, dict, str | None]]:
+        """``(log_time_ns, message, channel)`` per row of one batch; ``channel`` is the
+        row's channel name on a device of several, else None (``ProtocolError`` if the
+        batch is invalid)."""
         seq, fields, rows = P.decode_telemetry(payload)
         restarts = self.tel.restarts
         self.tel.add(seq)
@@ -167,12 +190,16 @@ class DeviceTrack:
         for row in values:
             msg = dict(zip(fields, row, strict=True))
             cycle = row[col["cycle"]] if "cycle" in col else 0.0
+            channel = self.channel_of(row[col["channel"]]) if "channel" in col else None
             msg.update(device=self.device, seq=seq,
                        state_name=code_name(STATE_NAMES, msg.get("state", math.nan)),
                        fault_name=code_name(FAULT_NAMES, msg.get("fault", math.nan)),
-                       method=self._get(self._method_at, self._methods, cycle),
+                       method=self.method_of(channel, cycle),
                        run_id=self._get(self._run_at, self._runs, cycle))
-            out.append((self.edge_time_ns(row[wall] if wall >= 0 else math.nan, recv_ns), msg))
+            if channel is not None:
+                msg["channel_name"] = channel
+            out.append((self.edge_time_ns(row[wall] if wall >= 0 else math.nan, recv_ns), msg,
+                        channel))
         return out
 
     def edge_time_ns(self, t_wall_s: float, recv_ns: int) -> int:
@@ -186,11 +213,25 @@ class DeviceTrack:
         msg["device"] = self.device
         if isinstance(msg.get("cycle"), int) and isinstance(msg.get("method"), str):
             self.set_method(msg["cycle"], msg["method"])
+        self._channels(msg)
         prev = self.last_status.get("state")
         if prev == "VENTED" and msg.get("state") == "ARMED":
             self._armed(msg.get("cycle", 0))
         self.last_status = msg
         return recv_ns, msg
+
+    def _channels(self, status: dict) -> None:
+        """Channel names and methods from a status's ``channels`` (a device of several)."""
+        channels = status.get("channels")
+        if not isinstance(channels, list) or not all(isinstance(c, dict) for c in channels):
+            return
+        ordered = sorted(channels, key=lambda c: c.get("index", 0))
+        self.channel_names = [str(c.get("name")) for c in ordered]
+        cycle = status.get("cycle")
+        for c in ordered if isinstance(cycle, int) and len(ordered) > 1 else ():
+            if isinstance(c.get("method"), str):
+                at, values = self._channel_methods.setdefault(str(c["name"]), ([], []))
+                self._set(at, values, cycle, c["method"])
 
     def _armed(self, cycle: int) -> None:
         """A new run at ``cycle`` (its status and its event both report it: once)."""

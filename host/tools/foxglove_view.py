@@ -29,8 +29,9 @@ DESCRIPTION = """\
 Serve every device (or one) live to Foxglove or Lichtblick: open the app, "Open
 connection" -> "Foxglove WebSocket" -> ws://HOST:PORT, and import the layout
 deploy/foxglove/prc-layout.json (made for the device edge-1: rename the topics for
-another). Channels per device: /<device>/telemetry (one message per control cycle),
-/status, /events, /config, /annotation. Services per device: arm, start, stop, disarm,
+another, or write one with --write-layout). Channels per device: /<device>/telemetry
+(one message per control cycle; /<device>/<channel>/telemetry per channel of a device of
+several), /status, /events, /config, /annotation. Services per device: arm, start, stop, disarm,
 reset, vent (disarm whatever runs). Parameters per device: kp and kd (the PD gains, set
 in place). A device started from here stops when this command stops (Ctrl-C, SIGTERM),
 and its edge stops it (DRIVER_LOST) if this process dies or loses its network."""
@@ -38,6 +39,7 @@ and its edge stops it (DRIVER_LOST) if this process dies or loses its network.""
 EXAMPLES = """\
   prc-host foxglove                                  # every device, ws://127.0.0.1:8765
   prc-host foxglove --device edge-1 --port 8766
+  prc-host foxglove --device gripper --write-layout gripper-layout.json  # a panel per channel
   prc-host foxglove --host 0.0.0.0 --connect tcp/192.168.1.20:7447   # reachable on the LAN
 """
 
@@ -197,8 +199,38 @@ def _listener(view: FoxgloveView):
     return Listener()
 
 
+def write_layout(args: argparse.Namespace, prefix: str) -> int:
+    """``--write-layout FILE``: the layout of ``--device`` (a panel per channel of a
+    device of several), from its status; then exit."""
+    from prc_control.host.net.references import channel_names
+    from prc_control.host.tools.foxglove_layout import layout_text
+
+    if args.device in (None, "all"):
+        raise SystemExit("prc-host foxglove: --write-layout needs --device NAME (a layout "
+                         "is made for one device)")
+    session = C.open_from_args(args)
+    try:
+        st = EdgeClient(session, args.device, prefix).command("status")
+    except CommandFailed as exc:
+        raise SystemExit(f"prc-host foxglove: --write-layout: {exc}") from None
+    finally:
+        session.close()
+    names = channel_names(st)
+    try:
+        with open(args.write_layout, "w") as fh:
+            fh.write(layout_text(args.device, names))
+    except OSError as exc:
+        raise SystemExit(f"prc-host foxglove: --write-layout {args.write_layout}: "
+                         f"{exc.strerror}") from None
+    what = f"channels {', '.join(names)}" if names and len(names) > 1 else "one channel"
+    print(f"foxglove: wrote the layout of {args.device} ({what}) to {args.write_layout}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     prefix = C.check_prefix(args.prefix)
+    if args.write_layout:
+        return write_layout(args, prefix)
     if not 0 <= args.port <= 65535:
         raise SystemExit(f"prc-host foxglove: --port {args.port}: must be 0 .. 65535")
     if args.seconds is not None and not args.seconds > 0:
@@ -235,5 +267,8 @@ def add_parser(sub) -> None:
                    help="address the WebSocket server listens on (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8765, help="its port (default 8765; 0: any)")
     p.add_argument("--seconds", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--write-layout", metavar="FILE.json",
+                   help="write a layout for --device (a panel per channel of a device of "
+                        "several) from its status, and exit")
     C.add_zenoh_args(p)
     p.set_defaults(func=run, needs=("foxglove",))

@@ -1,5 +1,6 @@
 """From zenoh to Foxglove channels: every device's telemetry, status, events, configuration
-and run annotations as the JSON channels of ``host/tools/channels.py``.
+and run annotations as the JSON channels of ``host/tools/channels.py`` (the telemetry of a
+device of several channels on a topic per channel).
 
 ``DeviceRelay`` subscribes (zenoh ``RingChannel``s drained by the caller's thread: no
 Python callback thread, and a stalled relay drops the oldest samples, counted as loss from
@@ -57,7 +58,7 @@ class DeviceRelay:
         self.key = C.key_for(prefix, device, "telemetry")
         self.raw_msgpack = raw_msgpack
         self.query_timeout_s = query_timeout_s
-        self.channels: dict[tuple[str, str], object] = {}
+        self.channels: dict[tuple[str, str, str | None], object] = {}
         self.tracks: dict[str, CH.DeviceTrack] = {}
         self.configs: dict[str, dict] = {}
         self._config_due: dict[str, str] = {}
@@ -84,25 +85,29 @@ class DeviceRelay:
         return {d: t.tel for d, t in self.tracks.items() if t.tel.received}
 
     # ---- channels --------------------------------------------------------------------
-    def _channel(self, device: str, kind: str):
-        ch = self.channels.get((device, kind))
+    def _channel(self, device: str, kind: str, channel: str | None = None):
+        """The Foxglove channel of a device's ``kind`` (of one of its channels, for
+        telemetry of a device of several)."""
+        ch = self.channels.get((device, kind, channel))
         if ch is None:
             import foxglove
 
-            meta = {"device": device, "prefix": self.prefix}
+            meta = {"device": device, "prefix": self.prefix,
+                    **({"channel": channel} if channel is not None else {})}
             if kind == "telemetry_msgpack":
                 ch = self.ctx._create_channel(CH.topic(device, kind),
                                               message_encoding=RAW_ENCODING, schema=None,
                                               metadata={**meta, "payload": "telemetry batch "
                                                         "of docs/protocol.md, as received"})
             else:
-                ch = foxglove.Channel(CH.topic(device, kind), schema=CH.schema(kind),
+                ch = foxglove.Channel(CH.topic(device, kind, channel), schema=CH.schema(kind),
                                       context=self.ctx, metadata=meta)
-            self.channels[(device, kind)] = ch
+            self.channels[(device, kind, channel)] = ch
         return ch
 
-    def _log(self, device: str, kind: str, log_ns: int, msg: dict) -> None:
-        self._channel(device, kind).log(CH.json_bytes(msg), log_time=log_ns)
+    def _log(self, device: str, kind: str, log_ns: int, msg: dict,
+             channel: str | None = None) -> None:
+        self._channel(device, kind, channel).log(CH.json_bytes(msg), log_time=log_ns)
 
     def _track(self, device: str) -> CH.DeviceTrack:
         track = self.tracks.get(device)
@@ -163,8 +168,8 @@ class DeviceRelay:
             restarts = track.tel.restarts
         try:
             if kind == "telemetry":
-                for log_ns, msg in track.telemetry(payload, recv_ns):
-                    self._log(device, kind, log_ns, msg)
+                for log_ns, msg, channel in track.telemetry(payload, recv_ns):
+                    self._log(device, kind, log_ns, msg, channel)
                 if track.tel.restarts != restarts:
                     self._config_due[device] = "edge restarted"
                 return
