@@ -1,0 +1,100 @@
+"""Several channels on one edge, driven by the host tools: real ``prc-edge run --channels
+N`` processes, the real ``prc-host`` commands, zenoh on loopback (issue 28)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from prc_control.host.net.common import by_channel
+from prc_control.host.net.experiment import TelemetryCollector
+from tests.conftest import run_cli
+from tests.test_network import EDGE_CONFIG
+
+# Real edge processes on their real-time schedule (time_scale 10), as tests/test_network.py.
+pytestmark = pytest.mark.quiet
+
+
+@pytest.fixture
+def gripper(tmp_path):
+    """A simulated edge of three channels; yields (client, session, port)."""
+    from prc_control.host.net.client import EdgeClient, open_session
+    from prc_control.shared.endpoints import free_port
+    from tests.edges import running_edge
+
+    port = free_port()
+    cfg = tmp_path / "edge.toml"
+    cfg.write_text(EDGE_CONFIG.format(name="g1", port=port, time_scale=10.0, timeout=0.5))
+    with running_edge(cfg, "--channels", "3"):
+        session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
+        try:
+            client = EdgeClient(session, "g1")
+            assert client.wait_alive(60), "edge did not come up"
+            yield client, session, port
+        finally:
+            session.close()
+
+
+def _send(port: int, *args: str, check: bool = True):
+    return run_cli("prc-host", "send", "--connect", f"tcp/127.0.0.1:{port}", "--device", "g1",
+                   *args, check=check)
+
+
+def _running_rows(tel: TelemetryCollector) -> dict[int, np.ndarray]:
+    time.sleep(0.5)  # the last batches arrive
+    rows = tel.take()
+    f = tel.fields
+    return by_channel(rows[rows[:, f.index("state")] == 2], f)
+
+
+def test_send_gives_each_channel_its_own_reference(gripper, tmp_path):
+    client, session, port = gripper
+    names = [c["name"] for c in client.command("status")["channels"]]
+    assert len(names) == 3
+    csv = tmp_path / "grip.csv"
+    n = 600  # 3 s
+    csv.write_text(f"{names[2]},{names[0]}\n" + "".join(f"{30 + k / n},{12 + k / n}\n"
+                                                         for k in range(n)))
+    tel = TelemetryCollector(session, client.keys.telemetry)
+    time.sleep(0.5)  # the subscription reaches the edge
+    proc = _send(port, "--reference", f"csv:{csv}", "--channel",
+                 f"{names[1]}=step:at=0,low=20,high=20,duration=3")
+    rows = _running_rows(tel)
+    tel.close()
+    assert f"sent {n} samples to g1 (to each of {', '.join(names)})" in proc.stdout
+    col = tel.fields.index("ref_deg")
+    ref = {i: r[:, col] for i, r in rows.items()}
+    assert sorted(ref) == [0, 1, 2] and all(len(r) >= n - 5 for r in ref.values())
+    assert 12.0 <= ref[0].min() and ref[0].max() < 13.0  # its CSV column
+    assert np.all(ref[1] == 20.0)                          # its --channel spec
+    assert 30.0 <= ref[2].min() and ref[2].max() < 31.0
+
+
+def test_a_channel_the_edge_lacks_is_refused_before_anything_moves(gripper):
+    client, _, port = gripper
+    names = [c["name"] for c in client.command("status")["channels"]]
+    bad = _send(port, "--channel", "thumb=sine:freq=0.2,min=10,max=50", check=False)
+    assert bad.returncode != 0
+    assert f"the edge has no channel 'thumb' (its channels: {', '.join(names)})" in bad.stderr
+    short = _send(port, "--channel", f"{names[0]}=sine:freq=0.2,min=10,max=50", check=False)
+    assert short.returncode != 0 and f"no reference for channel(s) {names[1]}, {names[2]}" \
+        in short.stderr
+    st = client.command("status")
+    assert st["state"] == "VENTED" and st["references_accepted"] == 0
+
+
+def test_three_fingers_track_within_5_percent_of_one_channel_each():
+    """Issue 28's target with the fewest steps that check it: 12 s runs (the RMSE over
+    their last 2 s), one method; ``prc-host bench channels`` prints the full figure."""
+    from prc_control.host.bench.channels import TARGET, compare
+
+    result = compare(3, "sine:freq=0.5,min=15,max=45,duration=12", "sine_0.5hz", "prc",
+                     12.0, time_scale=10.0)
+    rows = result["rows"]
+    assert sorted({r["driver"] for r in rows}) == ["experiment", "send"] and len(rows) == 6
+    assert len({r["seed"] for r in rows}) == 3  # three plants
+    for r in rows:
+        assert 0.0 < r["rmse_one_channel"] < 20.0 and np.isfinite(r["rmse_channels"]), r
+        assert abs(r["ratio"] - 1.0) <= TARGET, r
