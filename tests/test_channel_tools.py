@@ -250,3 +250,47 @@ def test_a_layout_of_several_channels_has_an_angle_panel_per_channel():
             assert field in props, p["value"]
     tree = json.dumps(doc["layout"])
     assert all(f'"{key}"' in tree for key in panels)  # every panel is placed
+
+
+# ---- the experiment's per-channel parts ---------------------------------------------
+ORIGIN = {"method": "prc", "kp": 0.01, "kd": 1e-4,
+          "channels": [{"name": "finger1", "index": 0, "method": "prc", "kp": 0.01,
+                        "kd": 1e-4},
+                       {"name": "finger2", "index": 1, "method": "linear", "kp": 0.02,
+                        "kd": 2e-4}]}
+
+
+def test_each_channel_keeps_its_own_gains_unless_the_options_give_them():
+    from prc_control.host.net.experiment import channel_gains
+
+    assert channel_gains(ORIGIN, None, None) == {"finger1": (0.01, 1e-4),
+                                                 "finger2": (0.02, 2e-4)}
+    assert channel_gains(ORIGIN, 0.5, None) == {"finger1": (0.5, 1e-4), "finger2": (0.5, 2e-4)}
+    one = {**ORIGIN, "channels": ORIGIN["channels"][:1]}
+    assert channel_gains(one, None, None) is None  # one channel: today's experiment
+
+
+def test_not_restored_names_the_command_of_each_channel():
+    from prc_control.host.net.experiment import not_restored
+
+    class Keys:
+        device = "grip"
+
+    class Client:
+        keys = Keys()
+
+    text = not_restored(Client(), ORIGIN)
+    assert "`prc-host method prc grip --kp 0.01 --kd 0.0001 --channel finger1`" in text
+    assert "`prc-host method linear grip --kp 0.02 --kd 0.0002 --channel finger2`" in text
+
+
+def test_the_per_channel_table_has_a_column_per_channel():
+    from prc_control.host.net.experiment import format_channels
+
+    cell = {"channels": {"finger1": {"rmse": 1.25, "steps": 10},
+                         "finger2": {"rmse": 2.5, "steps": 10}}}
+    result = {"channels": ["finger1", "finger2"], "references": {"sine_0.2hz": {"prc": cell}}}
+    lines = format_channels(result).splitlines()
+    assert lines[1].split() == ["reference", "method", "finger1", "finger2"]
+    assert lines[2].split() == ["sine_0.2hz", "prc", "1.250", "2.500"]
+    assert format_channels({"references": {}}) == ""
