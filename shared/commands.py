@@ -25,8 +25,9 @@ LEARNED_ACTIONS = ("save", "load", "list", "clear")
 #: Every state of the supervisor (``edge.runtime.supervisor.State``), for ``states``.
 STATES = ("VENTED", "ARMED", "RUNNING", "FAULT")
 #: Argument kinds: a boolean, a finite number in [lo, hi], one string of ``choices``,
-#: a map of maps (``set_config``'s sections; their keys are checked by the edge's schema).
-KINDS = ("bool", "number", "choice", "sections")
+#: a map of maps (``set_config``'s sections; their keys are checked by the edge's schema),
+#: a name (letters, digits, '-' and '_': a channel's; the edge checks that it has it).
+KINDS = ("bool", "number", "choice", "sections", "name")
 
 
 @dataclass(frozen=True)
@@ -79,6 +80,8 @@ _GAIN = dict(kind="number", lo=0.0, hi=GAIN_MAX)
 _KP = Arg("kp", unit="kPa/deg", **_GAIN)
 _KD = Arg("kd", unit="kPa·s/deg", **_GAIN)
 _ANY = STATES
+#: The channel a command is for (edge/runtime/channels.py); absent: every channel.
+_CHANNEL = Arg("channel", "name")
 
 TABLE = (
     Command("status", (), _ANY, False, True, "_status", "none", "status map (§6)"),
@@ -108,12 +111,14 @@ TABLE = (
             "→ VENTED, fault cleared (the only way out of a fault)", "status",
             triggers=("reset",)),
     Command("set_method",
-            (Arg("method", "choice", required=True, choices=M.NAMES), _KP, _KD),
+            (Arg("method", "choice", required=True, choices=M.NAMES), _KP, _KD, _CHANNEL),
             _ANY, True, False, "_set_method",
             "a new controller of that method (learning starts from zero weights); while "
-            "RUNNING it continues from the command being applied", "status"),
-    Command("set_gains", (_KP, _KD), _ANY, False, False, "_set_gains",
-            "PD gains changed in place (bumpless)", "status"),
+            "RUNNING it continues from the command being applied; on the `channel` named, "
+            "else on every channel", "status"),
+    Command("set_gains", (_KP, _KD, _CHANNEL), _ANY, False, False, "_set_gains",
+            "PD gains changed in place (bumpless); on the `channel` named, else on every "
+            "channel", "status"),
     Command("get_config", (), _ANY, False, True, "_get_config", "none",
             "`{\"config\": {...}}` the whole edge configuration (sections as maps; "
             "non-finite floats as strings such as `\"inf\"`)"),
@@ -179,6 +184,8 @@ def _arg_doc(a: Arg) -> str:
         what = f"number, finite, `{_num(a.lo)} ≤ x ≤ {_num(a.hi)}` {a.unit}".rstrip()
     elif a.kind == "choice":
         what = "str: " + ", ".join(f"`{c}`" for c in a.choices)
+    elif a.kind == "name":
+        what = "str: a channel's name (`status` `channels`)"
     else:
         what = "map of section maps: `{\"controller\": {...}, \"supervisor\": {...}}`"
     need = "required" if a.required else "optional"

@@ -205,14 +205,19 @@ class ReferenceChunk:
     start: int                 #: index of the first sample (0 = first sample of the run)
     samples: np.ndarray        #: float64 deg
     end: int | None = None     #: total number of samples of the run, when known
+    channel: str | None = None  #: the channel it is for; None: every channel of the edge
 
 
-def encode_reference(start: int, samples_deg: np.ndarray, end: int | None = None) -> bytes:
-    """``samples`` go as ``bin``: little-endian IEEE-754 float64, one per control period."""
+def encode_reference(start: int, samples_deg: np.ndarray, end: int | None = None,
+                     channel: str | None = None) -> bytes:
+    """``samples`` go as ``bin``: little-endian IEEE-754 float64, one per control period;
+    ``channel`` names the channel they are for (absent: every channel)."""
     msg = {"start": int(start),
            "samples": np.ascontiguousarray(samples_deg, dtype="<f8").tobytes()}
     if end is not None:
         msg["end"] = int(end)
+    if channel is not None:
+        msg["channel"] = check_chunk(channel, "channel")
     return _pack(msg)
 
 
@@ -220,8 +225,12 @@ def decode_reference(payload: bytes, lo_deg: float = -360.0,
                      hi_deg: float = 360.0) -> ReferenceChunk:
     what = "reference"
     msg = _unpack(payload, what)
-    _fields(msg, what, {"start", "samples"}, {"end"})
+    _fields(msg, what, {"start", "samples"}, {"end", "channel"})
     start = _int(msg, "start", what)
+    channel = msg.get("channel")
+    if channel is not None and not (isinstance(channel, str) and 0 < len(channel) <= 64):
+        raise ProtocolError("type", f"{what}.channel: expected a channel's name, got "
+                                    f"{type(channel).__name__}")
     raw = msg["samples"]
     if not isinstance(raw, bytes):
         raise ProtocolError("type", f"{what}.samples: expected bin (float64 LE), "
@@ -245,7 +254,7 @@ def decode_reference(payload: bytes, lo_deg: float = -360.0,
         end = _int(msg, "end", what, 1)
         if end < start + n:
             raise ProtocolError("range", f"{what}.end {end} < start + samples {start + n}")
-    return ReferenceChunk(start, samples, end)
+    return ReferenceChunk(start, samples, end, channel)
 
 
 # ---- commands -------------------------------------------------------------------------------
@@ -320,7 +329,17 @@ def _sections(v, arg: C.Arg, what: str) -> dict:
     return v  # each section's keys are validated against the schema by the edge
 
 
-_ARG_CHECKS = {"bool": _bool, "number": _number, "choice": _choice, "sections": _sections}
+def _name(v, arg: C.Arg, what: str) -> str:
+    if not isinstance(v, str):
+        raise ProtocolError("type", f"{what}: expected a string, got {type(v).__name__}")
+    try:
+        return check_chunk(v[:64], what) if len(v) <= 64 else check_chunk("", what)
+    except ValueError as exc:
+        raise ProtocolError("range", str(exc)) from None
+
+
+_ARG_CHECKS = {"bool": _bool, "number": _number, "choice": _choice, "sections": _sections,
+               "name": _name}
 assert set(_ARG_CHECKS) == set(C.KINDS)
 
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 FIELDS = ("cycle", "t_s", "ref_index", "ref_deg", "angle_deg", "u_ff_kpa", "u_fb_kpa",
           "command_kpa", "p_in_cmd_kpa", "p_out_kpa", "state", "fault", "rls_updates",
           "rls_rejected", "rls_trace_events", "bad_input", "lateness_us", "compute_us",
-          "overruns", "ref_level", "t_wall_s", "ref_rx_index", "ref_rx_wall_s")
+          "overruns", "ref_level", "t_wall_s", "ref_rx_index", "ref_rx_wall_s", "channel")
 F = {name: i for i, name in enumerate(FIELDS)}  #: column of each field
 N_FIELDS = len(FIELDS)
 
@@ -23,7 +23,7 @@ UNITS = {"cycle": "count", "t_s": "s", "ref_index": "count", "ref_deg": "deg",
          "rls_updates": "count", "rls_rejected": "count", "rls_trace_events": "count",
          "bad_input": "count", "lateness_us": "us", "compute_us": "us", "overruns": "count",
          "ref_level": "samples", "t_wall_s": "s", "ref_rx_index": "index",
-         "ref_rx_wall_s": "s"}
+         "ref_rx_wall_s": "s", "channel": "index"}
 
 
 def code_name(names: tuple[str, ...], code: float) -> str:

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from prc_control.edge.control.controller import Controller, ControllerConfig
 from prc_control.edge.hardware import HardwareError, OutputStage, make_hardware
+from prc_control.edge.runtime.channels import channel_specs
 from prc_control.edge.runtime.commands import Commands, admit_at_start, controller_config
 from prc_control.edge.runtime.loop import ControlLoop
 from prc_control.edge.runtime.reference_buffer import ReferenceBuffer, parse_local_source
@@ -86,23 +87,32 @@ class EdgeApp:
         self.period_s = 1.0 / cfg["loop"]["rate_hz"]
         self.seconds = seconds
         self.commands: Commands | None = None
-        self.hw = make_hardware(cfg, self.period_s)
+        specs = channel_specs(cfg)
+        self.hw = make_hardware(specs[0].cfg, self.period_s)
         simulated = cfg["hardware"]["backend"] == "sim" or getattr(self.hw, "simulated", False)
         ts = cfg["hardware"]["sim"]["time_scale"] if simulated else 1.0
         self.time_scale = ts
         # A controller for local runs and tests; over zenoh, Commands builds them off the
         # loop's thread from the running one's configuration (``RunningController``).
-        first = controller_config(cfg)
-        self.loop = ControlLoop(cfg, self.hw, lambda: Controller(first),
-                                Supervisor(cfg["supervisor"], self.period_s,
-                                           cfg["loop"]["max_consecutive_overruns"]),
-                                ReferenceBuffer(cfg["reference"]["buffer_samples"]),
-                                TelemetryRing(cfg["telemetry"]["ring_records"]), ts)
+        first = controller_config(specs[0].cfg)
+        ring = TelemetryRing(cfg["telemetry"]["ring_records"] * len(specs))
+        self.loop = ControlLoop(specs[0].cfg, self.hw, lambda: Controller(first),
+                                self._supervisor(specs[0].cfg), self._buffer(cfg), ring, ts,
+                                specs[0].name, specs[0].group)
         # The loop's first controller comes from the file; each later one (a local run's
         # arm) from the running one's configuration.
         self.loop.make_controller = self._next_controller
+        for spec in specs[1:]:
+            ctrl_cfg = controller_config(spec.cfg)
+            ch = self.loop.add_channel(spec.cfg, make_hardware(spec.cfg, self.period_s),
+                                       lambda c=ctrl_cfg: Controller(c),
+                                       self._supervisor(spec.cfg), self._buffer(cfg),
+                                       spec.name, spec.group)
+            ch.make_controller = lambda ch=ch: Controller(ch.ctrl.config)
+        self.hardware = [ch.hw for ch in self.loop.channels]
         spec = reference if reference is not None else cfg["reference"]["source"]
-        self.loop.source = parse_local_source(spec, self.period_s) if spec else None
+        for ch in self.loop.channels:
+            ch.source = parse_local_source(spec, self.period_s) if spec else None
         self.record_path = record if record is not None else cfg["telemetry"]["record"]
         self.recorder: Recorder | None = None
         self.printer = EventPrinter(self.loop)
@@ -121,6 +131,14 @@ class EdgeApp:
         self.ready_s = math.nan
         self.warnings: list[str] = []
         self._scratch: ControlLoop | None = None  # warm_up's scratch loop, then the shadow
+
+    def _supervisor(self, cfg: dict) -> Supervisor:
+        return Supervisor(cfg["supervisor"], self.period_s,
+                          cfg["loop"]["max_consecutive_overruns"])
+
+    @staticmethod
+    def _buffer(cfg: dict) -> ReferenceBuffer:
+        return ReferenceBuffer(cfg["reference"]["buffer_samples"])
 
     @property
     def ctrl_config(self) -> ControllerConfig:
@@ -162,7 +180,8 @@ class EdgeApp:
         self.stop_signal = ""
         signal.signal(signal.SIGTERM, self._on_signal)
         signal.signal(signal.SIGINT, self._on_signal)
-        self.hw.configure()
+        for hw in self.hardware:
+            hw.configure()
         try:
             self.warm_up()
             if self.record_path:
@@ -182,7 +201,8 @@ class EdgeApp:
                                                loop_cfg["cpu_latency_us"])
                 for w in self.warnings:
                     self.log(f"warning: {w}")
-            self.hw.activate()
+            for hw in self.hardware:
+                hw.activate()
             if loop_cfg["prewarm"]:
                 self.loop.enable_prewarm(self._scratch)
                 self.loop.prewarm_lead_s = loop_cfg["prewarm_lead_us"] * 1e-6
@@ -197,7 +217,8 @@ class EdgeApp:
             self.log(f"ready in {self.ready_s:.2f} s: {self.cfg['device']['name']}, "
                      f"{self.hw.name} hardware ({self.hw.stage.describe()}), "
                      f"{self.ctrl_config.method}, "
-                     f"{self.cfg['loop']['rate_hz']:g} Hz, {scheduling_policy()}, "
+                     + (f"{len(self.hardware)} channels, " if len(self.hardware) > 1 else "")
+                     + f"{self.cfg['loop']['rate_hz']:g} Hz, {scheduling_policy()}, "
                      f"{self.endpoint_text()}, state {self.loop.sup.state.name}")
             max_cycles = None
             if self.seconds is not None:
@@ -277,18 +298,36 @@ class EdgeApp:
             text += f" fault={sup.fault.name}: {sup.fault_detail}"
         return text
 
+    def _vent_all(self) -> None:
+        """Deactivate (vent) and close every channel's hardware, each whatever another
+        raised; the first error is raised after all were tried."""
+        first: Exception | None = None
+        for hw in self.hardware:
+            try:
+                if hw.state.name == "ACTIVE":
+                    hw.deactivate()
+            except Exception as exc:  # noqa: BLE001 - the other channels vent regardless
+                first = first or exc
+            finally:
+                try:
+                    hw.close()
+                except Exception as exc:  # noqa: BLE001
+                    first = first or exc
+        if first is not None:
+            raise first
+
     def shutdown(self) -> None:
         """Vent, deactivate, close, flush telemetry; safe to call more than once."""
         if self.commands is not None:
             # A controller that learned and did not diverge (a FAULT's state is not kept).
-            ran = (self.loop.ctrl.steps > self.ctrl_config.lookahead
-                   and self.loop.sup.state != State.FAULT)
-            self.commands.learned.close(self.loop.ctrl if ran else None)
+            for store, ch in zip(self.commands.channel_stores, self.loop.channels,
+                                 strict=True):
+                ran = (ch.ctrl.steps > ch.ctrl.config.lookahead
+                       and ch.sup.state != State.FAULT)
+                store.close(ch.ctrl if ran else None)
         try:
-            if self.hw.state.name == "ACTIVE":
-                self.hw.deactivate()
+            self._vent_all()
         finally:
-            self.hw.close()
             if self.bridge is not None:
                 self.bridge.close()  # answers what waits, ROS 2 calls too: then ROS 2 closes
                 if self.bridge.ros is not None:

@@ -47,6 +47,16 @@ LOG_EVERY_S = 1.0              #: at most one log line per second for internal f
 EDGE_VERSION = version()
 
 
+def channel_status(ch) -> dict:
+    """One channel's part of the status (docs/protocol.md section 4)."""
+    sup, cfg = ch.sup, ch.ctrl.config
+    return {"name": ch.name, "index": ch.index, "group": ch.group,
+            "state": sup.state.name, "fault": sup.fault.name,
+            "fault_detail": sup.fault_detail, "method": cfg.method, "readout": cfg.readout,
+            "kp": cfg.kp, "kd": cfg.kd, "ref_index": ch.k_ref,
+            "buffer_level": ch.ref.level(ch.k_ref), "completed_runs": ch.completed_runs}
+
+
 class ZenohBridge:
     """References in, telemetry and status out, commands answered, a liveliness token.
 
@@ -323,17 +333,30 @@ class ZenohBridge:
             return
         finally:
             self._timed(t0, len(payload))
-        buf = self.loop.ref
-        if buf.put(chunk.start, chunk.samples) == 0 and chunk.samples.shape[0]:
-            self.rejections["buffer"] += 1
-            self.events.rejection("reference", "buffer", f"chunk at {chunk.start} refused "
-                                  f"by the buffer (ref_index {self.loop.k_ref})")
-            return
-        if chunk.end is not None:
-            buf.set_end(chunk.end)
+        loop = self.loop
+        if chunk.channel is None:
+            targets = loop.channels  # a chunk without a channel is for every channel
+        else:
+            try:
+                targets = (loop.channel(chunk.channel),)
+            except KeyError as exc:
+                self.rejections["range"] += 1
+                self.events.rejection("reference", "range", f"reference.channel: {exc.args[0]}")
+                return
+        now = time.monotonic()
+        for ch in targets:
+            buf = ch.ref
+            if buf.put(chunk.start, chunk.samples) == 0 and chunk.samples.shape[0]:
+                self.rejections["buffer"] += 1
+                where = f" for channel {ch.name}" if loop.body is not None else ""
+                self.events.rejection("reference", "buffer", f"chunk at {chunk.start}"
+                                      f"{where} refused by the buffer (ref_index {ch.k_ref})")
+                return
+            if chunk.end is not None:
+                buf.set_end(chunk.end)
+            ch.ref_rx_index = float(chunk.start)
+            ch.ref_rx_wall_s = now
         self.references_accepted += 1
-        self.loop.ref_rx_index = float(chunk.start)
-        self.loop.ref_rx_wall_s = time.monotonic()
 
     def publish_telemetry(self) -> None:
         tel = self.loop.tel
@@ -380,6 +403,7 @@ class ZenohBridge:
                 "drift": loop.ctrl.config.drift,
                 "drift_detections": self.events.drift_detections,
                 "drift_last_cycle": self.events.drift_last_cycle,
+                "channels": [channel_status(ch) for ch in loop.channels],
                 **({} if self.ros is None else {"ros2": self.ros.counters()})}
 
     def publish_status(self) -> None:

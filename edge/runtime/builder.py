@@ -146,9 +146,22 @@ class Builder:
                 # Taken off the queue before its result is posted: done() reads the queue
                 # to know whether the builder is still busy.
                 tag, config, reuse = self._jobs.popleft()
-                result = self._build(config, reuse)
+                if isinstance(config, list):  # one controller per channel, or none
+                    result = self._build_all(config, reuse)
+                else:
+                    result = self._build(config, reuse)
                 del reuse  # the replaced controller must not outlive its swap here
                 self._done.append((tag, *result))
+
+    def _build_all(self, configs: list[ControllerConfig], reuse: list):
+        built = []
+        for i, (config, old) in enumerate(zip(configs, reuse, strict=True)):
+            ctrl, error = self._build(config, old)
+            if error:
+                where = f"channel {i + 1} of {len(configs)}: " if len(configs) > 1 else ""
+                return None, where + error
+            built.append(ctrl)
+        return built, None
 
     def _build(self, config: ControllerConfig, reuse: Controller | None):
         try:

@@ -47,6 +47,13 @@ def _run(args: argparse.Namespace) -> int:
     if args.seconds is not None and not args.seconds > 0:
         raise SystemExit(f"prc-edge run: --seconds {args.seconds}: must be > 0")
     _endpoints(cfg, args)
+    if args.channels is not None:
+        from prc_control.edge.runtime.channels import apply_shorthand
+
+        try:
+            apply_shorthand(cfg, args.channels)
+        except ValueError as exc:
+            raise SystemExit(f"prc-edge run: {exc}") from None
     try:
         app = EdgeApp(cfg, reference=args.reference, record=args.record, seconds=args.seconds)
         return app.run()
@@ -122,6 +129,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                         "(e.g. a router: tcp/192.168.1.10:7448)")
     p.add_argument("--time-scale", type=float, metavar="X",
                    help="sim backend: run X times faster than real time")
+    p.add_argument("--channels", type=int, metavar="N",
+                   help="sim backend: N actuator channels ch1..chN in one group, each its "
+                        "own plant (seeded apart), controller and supervisor, in one loop; "
+                        "a file declares named ones with [channels.<name>] tables")
     p.set_defaults(func=_run)
     c = sub.add_parser("check-config", help="validate a configuration without starting",
                        description="Validate FILE: unknown keys, wrong types and out-of-range "

@@ -85,6 +85,10 @@ class Commands:
         self.log = log or (lambda msg: None)
         self.learned = LearnedStore(cfg["learning"], cfg["device"]["name"], self.log)
         self.loop = loop
+        # Several channels: each keeps its own learning, under <device>-<channel>.
+        self.channel_stores = [self.learned] if loop.body is None else [
+            LearnedStore(cfg["learning"], f"{cfg['device']['name']}-{ch.name}", self.log)
+            for ch in loop.channels]
         self.hw = hardware
         self.status = status
         self.running = RunningController(cfg, loop, hardware)  # the one controller config
@@ -129,19 +133,21 @@ class Commands:
         if err:
             raise CommandError(err + _hint(sup))
         if cmd in ("stop", "disarm") and was == State.RUNNING:
-            self.learned.run_ended(loop.ctrl, sup.state.name, sup.fault.name, cmd)
+            for store, ch in zip(self.channel_stores, loop.channels, strict=True):
+                store.run_ended(ch.ctrl, ch.sup.state.name, ch.sup.fault.name, cmd)
         return self.status()
 
     def poll(self) -> list[Pending]:
         """Finish what completed since the last cycle (on the loop's thread)."""
         finished = []
-        self.learned.tick(self.loop.ctrl, self.loop.sup.state.name, self.loop.sup.fault.name)
-        for pending, result, error in self.learned.finished():
-            if error:
-                pending.fail(error)
-            else:
-                pending.finish(result)
-            finished.append(pending)
+        for store, ch in zip(self.channel_stores, self.loop.channels, strict=True):
+            store.tick(ch.ctrl, ch.sup.state.name, ch.sup.fault.name)
+            for pending, result, error in store.finished():
+                if error:
+                    pending.fail(error)
+                else:
+                    pending.finish(result)
+                finished.append(pending)
         for _tag, ctrl, error in self.builder.done():
             pending, apply = self._build
             self._build = None
@@ -182,14 +188,17 @@ class Commands:
                                f"{self._build[0].cmd}; retry when it has replied "
                                f"(stop, disarm and reset are always served)")
 
-    def _later(self, cmd: str, config: ControllerConfig, apply) -> Pending:
-        """Build ``config``'s controller off the loop's thread, then ``apply`` it."""
+    def _later(self, cmd: str, config: ControllerConfig | list[ControllerConfig], apply,
+               reuse=None) -> Pending:
+        """Build ``config``'s controller (or each of a list's) off the loop's thread, then
+        ``apply`` it (or the list)."""
         try:
-            check_footprint(config)
+            for one in config if isinstance(config, list) else [config]:
+                check_footprint(one)
         except BuildRefused as exc:
             raise CommandError(f"{cmd}: {exc}") from None
         pending = Pending(cmd)
-        self.builder.submit(cmd, config, self.loop.ctrl)
+        self.builder.submit(cmd, config, self.loop.ctrl if reuse is None else reuse)
         self._build = (pending, apply)
         return pending
 
@@ -201,14 +210,18 @@ class Commands:
             raise CommandError(f"arm: needs state VENTED, state is {sup.state.name}"
                                + _hint(sup))
 
-        def apply(ctrl: Controller) -> dict:
-            said = self.learned.warm(ctrl, fresh)
-            err = self.loop.arm_with(ctrl)
+        def apply(ctrls: list[Controller]) -> dict:
+            said = [store.warm(ctrl, fresh)
+                    for store, ctrl in zip(self.channel_stores, ctrls, strict=True)]
+            err = self.loop.arm_with(ctrls)
             if err:
                 raise CommandError(err + _hint(self.loop.sup))
-            self.log(said)
-            return {**self.status(), "learned": said}
-        return self._later("arm", self.running.config, apply)
+            for line in said:
+                self.log(line)
+            return {**self.status(), "learned": said[0] if len(said) == 1 else said}
+        chans = self.loop.channels
+        return self._later("arm", [ch.ctrl.config for ch in chans], apply,
+                           [ch.ctrl for ch in chans])
 
     # ---- learned state ---------------------------------------------------------------
     def _learned(self, args: dict) -> dict | Pending:
@@ -217,6 +230,10 @@ class Commands:
 
         action = args["action"]
         store, sup = self.learned, self.loop.sup
+        if self.loop.body is not None:
+            raise CommandError(f"learned {action}: not built for an edge of several "
+                               f"channels yet; each channel keeps its learning for the next "
+                               f"arm by itself (files <device>-<channel>)")
         if not store.enabled and action != "clear":
             raise CommandError(f"learned {action}: no state directory: set "
                                f"learning.state_dir in the edge's configuration file (or "
@@ -246,31 +263,62 @@ class Commands:
         return {**self.status(), "learned": said}
 
     # ---- controller ------------------------------------------------------------------
+    def _targets(self, cmd: str, args: dict) -> list:
+        """The channels ``args["channel"]`` names (every one without it), removed from
+        ``args``; a name the edge does not have is a ``CommandError``."""
+        name = args.pop("channel", None)
+        if name is None:
+            return list(self.loop.channels)
+        try:
+            return [self.loop.channel(name)]
+        except KeyError as exc:
+            raise CommandError(f"{cmd}: {exc.args[0]}") from None
+
     def _set_gains(self, args: dict) -> dict:
         """Gains change in place: the incremental law makes it bumpless."""
+        chans = self._targets("set_gains", args)
         try:
-            self.running.set_gains(**args)
+            for ch in chans:
+                ch.ctrl.config.replace(**args)  # every channel accepts them, or none changes
+            for ch in chans:
+                if ch is self.loop.channels[0]:
+                    self.running.set_gains(**args)
+                else:
+                    ch.ctrl.set_gains(**args)
         except ValueError as exc:
             raise CommandError(f"set_gains: {exc}") from None
         return self.status()
 
     def _set_method(self, args: dict) -> Pending:
         """A new controller; while running, it starts from the command being applied."""
+        chans = self._targets("set_method", args)
         try:
-            config = self.running.config.replace(**args)
+            configs = [ch.ctrl.config.replace(**args) for ch in chans]
         except ValueError as exc:
             raise CommandError(f"set_method: {exc}") from None
 
-        def apply(new: Controller) -> dict:
-            self.running.take_over(new)
-            self.learned.forget()  # a new method learns from zero
+        def apply(new: list[Controller]) -> dict:
+            first = self.loop.channels[0]
+            for ch, ctrl in zip(chans, new, strict=True):
+                if ch is first:
+                    self.running.take_over(ctrl)
+                else:
+                    if ch.sup.state == State.RUNNING:
+                        ctrl.take_over(ch.ctrl)
+                    ch.ctrl = ctrl
+                self.channel_stores[ch.index].forget()  # a new method learns from zero
             return self.status()
-        return self._later("set_method", config, apply)
+        return self._later("set_method", configs, apply, [ch.ctrl for ch in chans])
 
     # ---- configuration ---------------------------------------------------------------
     def _set_config(self, args: dict) -> dict | Pending:
         changes = args["changes"]
         sup = self.loop.sup
+        if self.loop.body is not None:
+            raise CommandError(f"set_config: this edge has {len(self.loop.channels)} "
+                               f"channels, each configured by its file's sections and "
+                               f"[channels.<name>] tables: edit the file and restart (gains "
+                               f"and methods change per channel with set_gains, set_method)")
         bad = [k for k in changes if k not in RUNTIME_SECTIONS]
         if bad:
             raise CommandError(f"set_config: section(s) {name_list(bad)} cannot change at "

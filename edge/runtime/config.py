@@ -503,9 +503,15 @@ def load_config(path: str | Path | None) -> dict:
         raise ConfigError(source, [str(exc)]) from None
     if schema is not SCHEMA:
         cfg = defaults(schema)
+    channels = data.pop("channels", {})  # a table of names: checked against the merged file
     problems = apply_presets(data) or merge(cfg, data, schema)
     if not problems:
         problems = cross_checks(cfg)
+    if not problems:
+        from prc_control.edge.runtime.channels import check_channels
+
+        problems = check_channels(channels, cfg, schema)
+        cfg["channels"] = channels
     if not problems and plugin is not None:
         name = cfg["hardware"]["backend"]
         problems = plugin_checks(plugin, name, cfg["hardware"][name])

@@ -87,6 +87,7 @@ LV_OVERRUNS = LV.slot("overruns")
 LV_T_WALL_S = LV.slot("t_wall_s")
 LV_RX_INDEX = LV.slot("rx_index", "the last reference chunk received: its start")
 LV_RX_WALL_S = LV.slot("rx_wall_s", "... and its arrival, wall clock s")
+LV_CHANNEL = LV.slot("channel", "the channel's index (edge/runtime/channels.py)")
 LV_WINDOW = LV.size  # the reference window starts after the named values
 
 # Telemetry columns the cycle fills (the wire contract's names, shared/telemetry.py).
@@ -98,7 +99,8 @@ T_STATE, T_FAULT, T_UPDATES, T_REJECTED, T_TRACE, T_BAD = (F[n] for n in (
     "state", "fault", "rls_updates", "rls_rejected", "rls_trace_events", "bad_input"))
 T_LATENESS, T_COMPUTE, T_OVERRUNS, T_LEVEL = (F[n] for n in (
     "lateness_us", "compute_us", "overruns", "ref_level"))
-T_WALL, T_RX_INDEX, T_RX_WALL = (F[n] for n in ("t_wall_s", "ref_rx_index", "ref_rx_wall_s"))
+T_WALL, T_RX_INDEX, T_RX_WALL, T_CHANNEL = (F[n] for n in (
+    "t_wall_s", "ref_rx_index", "ref_rx_wall_s", "channel"))
 
 RUNNING, ARMED = int(State.RUNNING), int(State.ARMED)
 
@@ -158,6 +160,7 @@ def control_cycle(checks, lv, ref_meta, readings, ref_values, ref_index, arena, 
     row[T_WALL] = lv[LV_T_WALL_S]
     row[T_RX_INDEX] = lv[LV_RX_INDEX]
     row[T_RX_WALL] = lv[LV_RX_WALL_S]
+    row[T_CHANNEL] = lv[LV_CHANNEL]
     return code
 
 

@@ -83,8 +83,11 @@ class EdgeEvents:
             self._note("state", previous=State(self._state).name, state=State(state).name,
                        fault=Fault(fault).name)
         if fault != Fault.NONE and (fault != self._fault or sup.fault_cycle != self._fault_cycle):
+            where = {}
+            if loop.body is not None:  # several channels: the one whose check tripped
+                where = {"channel": loop.body.fault_channel, "group": loop.body.fault_group}
             self._note("fault", fault=Fault(fault).name, detail=sup.fault_detail,
-                       fault_cycle=sup.fault_cycle)
+                       fault_cycle=sup.fault_cycle, **where)
         self._state, self._fault, self._fault_cycle = state, fault, sup.fault_cycle
 
     def _watch_drift(self) -> None:

@@ -20,44 +20,18 @@ import math
 import threading
 import time
 
-import numpy as np
-
 from prc_control.edge.control.controller import Controller
-from prc_control.edge.hardware.base import R_ANGLE, R_P_OUT, Hardware, HardwareError
+from prc_control.edge.hardware.base import Hardware, HardwareError
+from prc_control.edge.runtime.body import Body
+from prc_control.edge.runtime.channel import Channel
 from prc_control.edge.runtime.clock import spin_until
-from prc_control.edge.runtime.control_cycle import (
-    DIVERGED,
-    FINISHED,
-    HOLD,
-    LV_CYCLE,
-    LV_FAULT,
-    LV_LATENESS_US,
-    LV_OUT_ACT,
-    LV_OUT_RES,
-    LV_OVERRUNS,
-    LV_RLS_BAD,
-    LV_RX_INDEX,
-    LV_RX_WALL_S,
-    LV_STATE,
-    LV_T_S,
-    LV_T_WALL_S,
-    LV_USES_PRESSURE,
-    LV_WEIGHT_LIMIT,
-    LV_WINDOW,
-    SENSOR_BASE,
-    STEPPED,
-    UNDERRUN,
-    control_cycle,
-    max_abs,
-)
+from prc_control.edge.runtime.control_cycle import FINISHED
 from prc_control.edge.runtime.reference_buffer import ReferenceBuffer
 from prc_control.edge.runtime.supervisor import L_SAFE_KPA, Fault, State, Supervisor
 from prc_control.edge.runtime.telemetry import FIELDS, F, TelemetryRing
 from prc_control.edge.runtime.timing import Histogram
-from prc_control.shared import methods as M
 
-F_STATE, F_FAULT, F_CMD = F["state"], F["fault"], F["command_kpa"]
-F_P_IN, F_COMPUTE = F["p_in_cmd_kpa"], F["compute_us"]
+F_COMPUTE = F["compute_us"]
 
 MIN_SLEEP_S = 1e-4
 #: Overruns are reported (a log line and an ``overruns`` event) at most once per this
@@ -76,29 +50,29 @@ def first_deadline(now_s: float, period_s: float, phase_s: float) -> float:
 
 
 class ControlLoop:
-    """One device's loop. ``make_controller()`` builds a fresh controller for each run."""
+    """One edge's loop over its channels (one, unless the configuration declares more).
+
+    ``make_controller()`` builds a fresh controller for each run of the first channel;
+    ``add_channel`` adds the others. With one channel, ``sup``, ``ctrl``, ``ref``, ``hw``
+    and the rest are that channel's, as they always were; with several, ``sup`` is the
+    ``Body`` of their supervisors and the others stay the first channel's.
+    """
 
     def __init__(self, cfg: dict, hardware: Hardware, make_controller, supervisor: Supervisor,
                  reference: ReferenceBuffer, telemetry: TelemetryRing,
-                 time_scale: float = 1.0) -> None:
+                 time_scale: float = 1.0, name: str | None = None, group: str | None = None
+                 ) -> None:
         self.cfg = cfg
-        self.hw = hardware
-        self.make_controller = make_controller
-        self.sup = supervisor
-        self.ref = reference
         self.tel = telemetry
-        self.source = None                  # optional local reference source with fill()
         self.period_s = 1.0 / cfg["loop"]["rate_hz"]
         self.wall_period_s = self.period_s / time_scale
         self.spin_s = cfg["loop"]["spin_us"] * 1e-6
         self.phase_s = cfg["loop"]["phase_us"] * 1e-6  # < 0: free-running
-        self.rls_policy = cfg["supervisor"]["rls_policy"]
-        # The compiled cycle's values by name (control_cycle.LV_*), and views for Python.
-        self._lv = np.zeros(LV_WINDOW + cfg["controller"]["lookahead"] + 1)
-        self.weight_limit = float(cfg["supervisor"]["rls_weight_limit"])
-        self._out = self._lv[LV_OUT_ACT:LV_OUT_RES + 1]  # [actuator, reservoir] kPa
-        self.window = self._lv[LV_WINDOW:]
-        self.ctrl = make_controller()
+        first = Channel(cfg, hardware, make_controller, supervisor, reference,
+                        **({"name": name} if name else {}), **({"group": group} if group
+                                                              else {}))
+        self.channels: list[Channel] = [first]
+        self.body: Body | None = None
         self.lateness = Histogram()
         self.compute = Histogram()
         self.plant = Histogram()  # hw.advance(): a simulated plant's period, after compute
@@ -108,7 +82,6 @@ class ControlLoop:
         self.inner_missed = 0
         self.events: collections.deque = collections.deque(maxlen=256)
         self.cycles = 0
-        self.k_ref = 0
         self.overruns = 0
         self.consecutive_overruns = 0
         # The overruns since the last report: cycles, skipped periods, worst end past the
@@ -118,8 +91,7 @@ class ControlLoop:
         self._report_t = -math.inf
         self.overrun_reports = 0            #: reports made (each an event and a log line)
         self.last_overrun_report: dict = {}
-        self.rls_resets = 0
-        self.completed_runs = 0
+        self._completed_runs = 0
         self.stop_requested = False
         self.exit_when_done = False
         self.on_tick = None                 # optional callable(loop), once per cycle
@@ -136,33 +108,80 @@ class ControlLoop:
         # +inf while the loop is not running (nothing to keep clear).
         self.next_wake_s = math.inf
         self.thread_id = 0  #: the native id of the thread in ``run`` (0: not yet)
-        assert len(FIELDS) == 23, "control_cycle writes 23 fields"
-        self.ref_rx_index = -1.0     # start index of the last reference chunk received
-        self.ref_rx_wall_s = math.nan  # CLOCK_MONOTONIC time it was received (bridge)
+        assert len(FIELDS) == 24, "control_cycle writes 24 fields"
         self.t_start = time.perf_counter()
 
-    # Values the compiled cycle reads, kept in its named array.
-    weight_limit = property(lambda self: float(self._lv[LV_WEIGHT_LIMIT]),
-                            lambda self, v: self._lv.__setitem__(LV_WEIGHT_LIMIT, v),
-                            doc="largest |w| before the readout counts as diverged")
-    ref_rx_index = property(lambda self: float(self._lv[LV_RX_INDEX]),
-                            lambda self, v: self._lv.__setitem__(LV_RX_INDEX, v),
-                            doc="start index of the last reference chunk received")
-    ref_rx_wall_s = property(lambda self: float(self._lv[LV_RX_WALL_S]),
-                             lambda self, v: self._lv.__setitem__(LV_RX_WALL_S, v),
-                             doc="CLOCK_MONOTONIC time the bridge received it")
+    def add_channel(self, cfg: dict, hardware: Hardware, make_controller,
+                    supervisor: Supervisor, reference: ReferenceBuffer, name: str,
+                    group: str) -> Channel:
+        """One more channel (before the loop runs); the loop's ``sup`` becomes a Body."""
+        names = [ch.name for ch in self.channels]
+        if name in names:
+            raise ValueError(f"channel {name!r}: named twice")
+        ch = Channel(cfg, hardware, make_controller, supervisor, reference, name,
+                     len(self.channels), group)
+        self.channels.append(ch)
+        self.body = Body(self.channels)
+        self._was_faulted = [False] * len(self.channels)
+        return ch
+
+    def channel(self, name: str) -> Channel:
+        """The channel called ``name`` (``KeyError`` naming the known ones)."""
+        for ch in self.channels:
+            if ch.name == name:
+                return ch
+        raise KeyError(f"channel {name!r}: this edge has "
+                       f"{', '.join(c.name for c in self.channels)}")
+
+    # The first channel's parts, as a one-channel loop always offered them.
+    @property
+    def sup(self):
+        """The supervisor: the channel's, or the Body of several channels'."""
+        return self.body if self.body is not None else self.channels[0].sup
+
+    @sup.setter
+    def sup(self, supervisor: Supervisor) -> None:
+        if self.body is not None:
+            raise RuntimeError("a loop of several channels replaces each channel's sup")
+        self.channels[0].sup = supervisor
+
+    def _first(name: str, doc: str):  # noqa: N805 - a property factory used in the body
+        return property(lambda self: getattr(self.channels[0], name),
+                        lambda self, v: setattr(self.channels[0], name, v), doc=doc)
+
+    hw = _first("hw", "the first channel's hardware")
+    ref = _first("ref", "the first channel's reference buffer")
+    source = _first("source", "the first channel's local reference source")
+    k_ref = _first("k_ref", "the first channel's next reference index")
+    make_controller = _first("make_controller", "the first channel's controller factory")
+    rls_policy = _first("rls_policy", "the first channel's divergence policy")
+    weight_limit = _first("weight_limit", "largest |w| before the readout counts as diverged")
+    ref_rx_index = _first("ref_rx_index", "start index of the last reference chunk received")
+    ref_rx_wall_s = _first("ref_rx_wall_s", "CLOCK_MONOTONIC time the bridge received it")
+    window = _first("window", "the first channel's reference window")
+    _lv = _first("lv", "the first channel's compiled-cycle values")
+    _out = _first("out", "the first channel's outputs [actuator, reservoir]")
+    del _first
 
     @property
     def ctrl(self) -> Controller:
-        """The controller the loop steps (replace it only between cycles)."""
-        return self._ctrl
+        """The first channel's controller (replace it only between cycles)."""
+        return self.channels[0].ctrl
 
     @ctrl.setter
     def ctrl(self, controller: Controller) -> None:
-        self._ctrl = controller
-        self._uses_pressure = M.get(controller.config.method).physical
-        self._lv[LV_USES_PRESSURE] = 1.0 if self._uses_pressure else 0.0
-        self._lv[LV_RLS_BAD] = 0.0  # the divergence check counts this readout's rejections
+        self.channels[0].ctrl = controller
+
+    @property
+    def rls_resets(self) -> int:
+        return sum(ch.rls_resets for ch in self.channels)
+
+    @property
+    def completed_runs(self) -> int:
+        """Runs whose reference ended (with several channels: when the last one did)."""
+        if self.body is None:
+            return self.channels[0].completed_runs
+        return self._completed_runs
 
     @property
     def safe_kpa(self) -> float:
@@ -171,130 +190,98 @@ class ControlLoop:
 
     # ---- run control (called between cycles, on the loop's thread) -------------------
     def arm(self) -> str | None:
-        """Arm with a controller built here, on the caller's thread (tests, local runs)."""
+        """Arm with controllers built here, on the caller's thread (tests, local runs)."""
         if self.sup.state != State.VENTED:
             return self.sup.arm()
-        return self.arm_with(self.make_controller())
+        return self.arm_with([ch.make_controller() for ch in self.channels])
 
-    def arm_with(self, controller: Controller) -> str | None:
-        """VENTED -> ARMED with a fresh ``controller`` (built off the loop's thread)."""
+    def arm_with(self, controllers: Controller | list[Controller]) -> str | None:
+        """VENTED -> ARMED with fresh controllers (built off the loop's thread): one, or
+        one per channel."""
+        if isinstance(controllers, Controller):
+            controllers = [controllers]
+        if len(controllers) != len(self.channels):
+            raise ValueError(f"arm: {len(controllers)} controllers for "
+                             f"{len(self.channels)} channels")
         err = self.sup.arm()
         if err is None:
-            self.ctrl = controller
-            self.ref.clear()
-            self.k_ref = 0
-            if self.source is not None:
-                self.source.next = 0
+            for ch, ctrl in zip(self.channels, controllers, strict=True):
+                ch.arm_with(ctrl)
         return err
 
     def start(self) -> str | None:
         err = self.sup.start()
         if err is None:
-            self._ctrl.rearm_drift()  # between cycles, on the loop's thread
+            for ch in self.channels:
+                ch.ctrl.rearm_drift()  # between cycles, on the loop's thread
         return err
 
-    def _event(self, text: str) -> None:
-        self.events.append(f"cycle {self.cycles}: {text}")
+    def _event(self, text: str, channel: Channel | None = None) -> None:
+        where = f" channel {channel.name}" if channel is not None and self.body else ""
+        self.events.append(f"cycle {self.cycles}{where}: {text}")
 
     # ---- one period -----------------------------------------------------------------
     def cycle(self, lateness_us: float = 0.0) -> None:
+        """Every channel read, then decided, then (after the group rule) written."""
         t0 = time.perf_counter()
         t_wall_s = time.monotonic()
-        sup, ref, out, tel = self.sup, self.ref, self._out, self.tel
-        sup.cycle = self.cycles
-        was = sup.state
-        try:
-            r = self.hw.read()
-        except HardwareError as exc:
-            sup.trip(Fault.HARDWARE, str(exc))
-            r = self.hw.readings
-        if self.source is not None:
-            self.source.fill(ref, self.k_ref)
-        ref.consumed = self.k_ref
-        row = tel.next_row()
-        ctrl = self._ctrl
-        lv = self._lv
-        lv[LV_STATE] = sup.state
-        lv[LV_FAULT] = sup.fault
-        lv[LV_CYCLE] = self.cycles
-        lv[LV_T_S] = self.cycles * self.period_s
-        lv[LV_LATENESS_US] = lateness_us
-        lv[LV_OVERRUNS] = self.overruns
-        lv[LV_T_WALL_S] = t_wall_s
-        code = control_cycle(sup.checks, lv, ref.meta, r, ref.values, ref.index, ctrl.arena,
-                             ctrl.ints, row)
-        if code == STEPPED:
-            self.k_ref += 1
-        elif code > HOLD:
-            self._exception(code, r)
-        running = sup.state == State.RUNNING
-        if not running:
-            out[0] = out[1] = sup.checks[L_SAFE_KPA]
-        try:
-            self.hw.write(out[0], out[1], not running)
-        except HardwareError as exc:
-            sup.trip(Fault.HARDWARE, str(exc))
-            try:
-                self.hw.safe_state()
-            except HardwareError:
-                pass
-        if sup.state != was or code > HOLD:  # the row has what the kernel saw: update it
-            row[F_STATE], row[F_FAULT] = sup.state, sup.fault
-            row[F_CMD], row[F_P_IN] = out[0], out[1]
-            if sup.state == State.FAULT and was != State.FAULT:
-                self._event(f"FAULT {sup.fault.name}: {sup.fault_detail}; outputs vented")
+        chans, tel, cycle = self.channels, self.tel, self.cycles
+        body = self.body
+        if body is not None:
+            was_faulted = self._was_faulted
+            for ch in chans:
+                was_faulted[ch.index] = ch.sup.state == State.FAULT
+        for ch in chans:
+            ch.sense(cycle)
+        t_s = cycle * self.period_s
+        base = tel.written
+        for ch in chans:
+            said = ch.decide(cycle, t_s, lateness_us, self.overruns, t_wall_s,
+                             tel.row_at(base + ch.index))
+            if said is not None:
+                self._event(said, ch)
+                if ch.code == FINISHED and not self.sup.driving:  # no channel runs on
+                    self._completed_runs += 1
+                    if self.exit_when_done:
+                        self.stop_requested = True
+        if body is not None:
+            body.couple(was_faulted)
+        for ch in chans:
+            said = ch.actuate()
+            if said is not None:
+                self._event(said, ch)
         t1 = time.perf_counter()
         compute_us = (t1 - t0) * 1e6
-        row[F_COMPUTE] = compute_us
-        tel.commit()
+        for ch in chans:
+            ch.row[F_COMPUTE] = compute_us
+        tel.commit(len(chans))
         self.compute.add(compute_us)
         self.cycles += 1
-        self.hw.advance()  # a simulated plant integrates the coming period now
+        for ch in chans:
+            ch.hw.advance()  # a simulated plant integrates the coming period now
         self.plant.add((time.perf_counter() - t1) * 1e6)
         if self.on_tick is not None:
             self.on_tick(self)
 
-    def _exception(self, code: int, r: np.ndarray) -> None:
-        """The rare outcomes of ``control_cycle``: latch, stop or reset, with a message."""
-        sup, ctrl = self.sup, self.ctrl
-        if code >= SENSOR_BASE:
-            sup.trip_sensor(code - SENSOR_BASE, r[R_ANGLE], r[R_P_OUT])
-        elif code == FINISHED:
-            sup.stop()
-            self.completed_runs += 1
-            self._event(f"reference finished after {self.k_ref} samples; outputs vented")
-            if self.exit_when_done:
-                self.stop_requested = True
-        elif code == UNDERRUN:
-            sup.trip_underrun()
-        elif code == DIVERGED:
-            self.k_ref += 1
-            if self.rls_policy == "reset":
-                ctrl.reset_readout()
-                self.rls_resets += 1
-                self._event("RLS diverged: readout reset (policy reset)")
-            else:
-                bad = int(self._lv[LV_RLS_BAD])
-                sup.trip(Fault.RLS_DIVERGED, f"RLS diverged: {bad} rejected updates, "
-                                             f"max |w| {max_abs(ctrl.arrays['w']):.3g}")
-
     # ---- inner pressure loop (flow valves) --------------------------------------------
     def inner_tick(self) -> None:
-        """One PI update of the flow valves between two cycles; a hardware error faults
-        and vents as in the cycle."""
+        """One PI update of every channel's flow valves between two cycles; a hardware
+        error faults and vents as in the cycle."""
         t0 = time.perf_counter()
-        try:
-            self.hw.inner_tick()
-        except HardwareError as exc:
-            self.sup.trip(Fault.HARDWARE, str(exc))
-            self._event(f"FAULT HARDWARE in the inner loop: {exc}; outputs vented")
+        for ch in self.channels:
             try:
-                self.hw.safe_state()
-            except HardwareError:
-                pass
+                ch.hw.inner_tick()
+            except HardwareError as exc:
+                ch.sup.trip(Fault.HARDWARE, str(exc))
+                self._event(f"FAULT HARDWARE in the inner loop: {exc}; outputs vented", ch)
+                try:
+                    ch.hw.safe_state()
+                except HardwareError:
+                    pass
         self.inner_compute.add((time.perf_counter() - t0) * 1e6)
         self.inner_ticks += 1
-        self.hw.advance()
+        for ch in self.channels:
+            ch.hw.advance()
 
     def _inner_ticks(self, deadline: float) -> None:
         """The ``rate_multiple - 1`` inner ticks after the cycle of ``deadline``."""
@@ -306,7 +293,8 @@ class ControlLoop:
             now = clock()
             if now > t + step:  # its slot is gone: the valve holds over it
                 self.inner_missed += 1
-                self.hw.skip_tick()
+                for ch in self.channels:
+                    ch.hw.skip_tick()
                 continue
             wake = t - self.spin_s
             if wake - now > MIN_SLEEP_S:

@@ -40,8 +40,13 @@ class TelemetryRing:
         """The row to fill for this cycle (a view; call ``commit()`` after filling it)."""
         return self.rows[self.written % self.capacity]
 
-    def commit(self) -> None:
-        self.written += 1
+    def row_at(self, i: int) -> np.ndarray:
+        """Row ``i`` of all ever written (a view), for a cycle filling several rows."""
+        return self.rows[i % self.capacity]
+
+    def commit(self, n: int = 1) -> None:
+        """The next ``n`` rows are filled: readers may take them."""
+        self.written += n
 
     def latest(self, n: int) -> np.ndarray:
         """A copy of the last ``n`` rows in order (for tests and the bridge)."""
