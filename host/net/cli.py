@@ -15,7 +15,6 @@ from pathlib import Path
 from prc_control.host.net.client import CommandFailed, EdgeClient, open_session
 from prc_control.host.net.motion import (
     check_reference,
-    faulted_channels,
     grown_rejections,
     stopping,
 )
@@ -119,7 +118,7 @@ def _drive(client, args: argparse.Namespace, refs: dict, before: dict) -> None:
             sys.stderr.flush()
         if st["state"] == "FAULT":
             raise CommandFailed(f"edge faulted: {st['fault']}: {st['fault_detail']}"
-                                f"{faulted_channels(st)}{grown_rejections(before, st)}; "
+                                f"{grown_rejections(before, st)}; "
                                 f"clear it with `prc-host reset {args.device}`")
 
     client.stream(refs, on_progress=show)

@@ -99,11 +99,10 @@ def run_one(client: EdgeClient, tel: TelemetryCollector, method: str, ref: np.nd
         if progress:
             progress(consumed, n)
         if st["state"] == "FAULT":
-            from prc_control.host.net.motion import faulted_channels, grown_rejections
+            from prc_control.host.net.motion import grown_rejections
 
             raise CommandFailed(f"{method}: edge faulted during the run: {st['fault']}: "
-                                f"{st['fault_detail']}{faulted_channels(st)}"
-                                f"{grown_rejections(before, st)}; "
+                                f"{st['fault_detail']}{grown_rejections(before, st)}; "
                                 f"clear it with `prc-host reset {client.keys.device}`")
 
     client.stream(ref, chunk=400, ahead=4000, on_progress=on_progress)

@@ -125,10 +125,3 @@ def grown_rejections(before: dict, now: dict) -> str:
             for c, n in now.get("rejections", {}).items()}
     text = ", ".join(f"{c} +{d}" for c, d in sorted(grew.items()) if d > 0)
     return f" (rejections since the start: {text})" if text else ""
-
-
-def faulted_channels(status: dict) -> str:
-    """`` (channel finger2: SENSOR_RANGE)`` for the channels of a status in FAULT."""
-    bad = [f"{c['name']}: {c['fault']}" for c in status.get("channels") or ()
-           if c.get("state") == "FAULT" and c.get("fault") not in (None, "NONE")]
-    return f" (channel {'; '.join(bad)})" if bad else ""
