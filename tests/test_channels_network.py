@@ -64,8 +64,9 @@ def test_send_gives_each_channel_its_own_reference(gripper, tmp_path):
     rows = _running_rows(tel)
     tel.close()
     assert f"sent {n} samples to g1 (to each of {', '.join(names)})" in proc.stdout
-    col = tel.fields.index("ref_deg")
-    ref = {i: r[:, col] for i, r in rows.items()}
+    col, at = tel.fields.index("ref_deg"), tel.fields.index("ref_index")
+    # the row of step k carries ref_index k + 1; rows at 0 are cycles before the first step
+    ref = {i: r[r[:, at] >= 1, col] for i, r in rows.items()}
     assert sorted(ref) == [0, 1, 2] and all(len(r) >= n - 5 for r in ref.values())
     assert 12.0 <= ref[0].min() and ref[0].max() < 13.0  # its CSV column
     assert np.all(ref[1] == 20.0)                          # its --channel spec
@@ -98,3 +99,36 @@ def test_three_fingers_track_within_5_percent_of_one_channel_each():
     for r in rows:
         assert 0.0 < r["rmse_one_channel"] < 20.0 and np.isfinite(r["rmse_channels"]), r
         assert abs(r["ratio"] - 1.0) <= TARGET, r
+
+
+def test_the_live_view_has_a_telemetry_topic_and_gains_per_channel(gripper):
+    import json
+    import signal
+
+    from prc_control.shared.endpoints import free_port
+    from tests.test_foxglove import Client, _start_view
+
+    client, _, port = gripper
+    names = [c["name"] for c in client.command("status")["channels"]]
+    ws_port = free_port()
+    view = _start_view(port, ws_port)
+    try:
+        fx = Client(ws_port)
+        fx.pump(lambda: all(f"/g1/{n}/telemetry" in fx.channels for n in names))
+        assert "/g1/telemetry" not in fx.channels  # no topic mixing the channels' rows
+        tel = fx.channels[f"/g1/{names[1]}/telemetry"]
+        fx.ws.send(json.dumps({"op": "subscribe",
+                               "subscriptions": [{"id": 3, "channelId": tel["id"]}]}))
+        fx.pump(lambda: len(fx.data) >= 10)
+        assert {m["channel"] for _s, m in fx.data} == {1.0}
+        assert {m["channel_name"] for _s, m in fx.data} == {names[1]}
+        fx.ws.send(json.dumps({"op": "setParameters", "id": "g",
+                               "parameters": [{"name": f"/g1/{names[1]}/kp", "value": 0.25}]}))
+        fx.pump(lambda: fx.params.get(f"/g1/{names[1]}/kp") == 0.25)
+        kp = {c["name"]: c["kp"] for c in client.command("status")["channels"]}
+        assert kp[names[1]] == 0.25 and kp[names[0]] != 0.25 and kp[names[2]] != 0.25
+        fx.ws.close()
+    finally:
+        view.send_signal(signal.SIGTERM)
+        _, err = view.communicate(timeout=30)
+    assert view.returncode == 0, err

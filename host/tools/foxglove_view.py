@@ -5,7 +5,8 @@ changes, its loop is not slowed) and serves the Foxglove SDK's WebSocket server
 (``foxglove.websocket.v1``). Each device gets the channels of ``host/tools/channels.py``,
 the services ``/<device>/arm|start|stop|disarm|reset|vent`` (request: an empty JSON
 object; response: ``{"ok", "device", "state", "error"}``) and the parameters
-``/<device>/kp`` (kPa/deg) and ``/<device>/kd`` (kPa s/deg), set with ``set_gains``.
+``/<device>/kp`` (kPa/deg) and ``/<device>/kd`` (kPa s/deg), set with ``set_gains`` (and,
+on a device of several channels, ``/<device>/<channel>/kp|kd`` for one channel).
 
 A device started from here is driven by this process: it holds the device's driver token
 from the ``start`` on (its edge latches DRIVER_LOST if this process dies or loses its
@@ -30,10 +31,11 @@ Serve every device (or one) live to Foxglove or Lichtblick: open the app, "Open
 connection" -> "Foxglove WebSocket" -> ws://HOST:PORT, and import the layout
 deploy/foxglove/prc-layout.json (made for the device edge-1: rename the topics for
 another, or write one with --write-layout). Channels per device: /<device>/telemetry
-(one message per control cycle; /<device>/<channel>/telemetry per channel of a device of
-several), /status, /events, /config, /annotation. Services per device: arm, start, stop, disarm,
-reset, vent (disarm whatever runs). Parameters per device: kp and kd (the PD gains, set
-in place). A device started from here stops when this command stops (Ctrl-C, SIGTERM),
+(one message per control cycle; /<device>/<channel>/telemetry per channel of a device
+of several), /status, /events, /config, /annotation. Services per device: arm, start,
+stop, disarm, reset, vent (disarm whatever runs). Parameters per device: kp and kd (the
+PD gains, set in place; /<device>/<channel>/kp and kd per channel of a device of
+several). A device started from here stops when this command stops (Ctrl-C, SIGTERM),
 and its edge stops it (DRIVER_LOST) if this process dies or loses its network."""
 
 EXAMPLES = """\
@@ -128,41 +130,54 @@ class FoxgloveView(DeviceRelay):
 
     # ---- parameters (the SDK's threads) ----------------------------------------------
     def parameters(self, names: list[str]) -> list:
-        """The gains of every device (or those named) from their last status."""
+        """The gains of every device (or those named) from their last status; of each
+        channel too on a device of several (``/<device>/<channel>/kp``)."""
         import foxglove
 
         out = []
         for device, track in list(self.tracks.items()):
-            for gain in GAINS:
-                name = f"/{device}/{gain}"
-                value = track.last_status.get(gain)
-                if (not names or name in names) and isinstance(value, (int, float)):
-                    out.append(foxglove.Parameter(name, value=float(value)))
+            channels = track.last_status.get("channels") or []
+            owners = [(f"/{device}", track.last_status)] + (
+                [(f"/{device}/{c.get('name')}", c) for c in channels if isinstance(c, dict)]
+                if len(channels) > 1 else [])
+            for head, st in owners:
+                for gain in GAINS:
+                    name = f"{head}/{gain}"
+                    value = st.get(gain)
+                    if (not names or name in names) and isinstance(value, (int, float)):
+                        out.append(foxglove.Parameter(name, value=float(value)))
         return out
 
     def set_parameters(self, params: list) -> list:
-        """``set_gains`` for each ``/<device>/kp|kd``; the values the edges now have."""
+        """``set_gains`` for each ``/<device>/kp|kd`` (every channel) or
+        ``/<device>/<channel>/kp|kd``; the values the edges now have."""
         from foxglove import StatusLevel
 
-        changes: dict[str, dict] = {}
+        changes: dict[tuple[str, str | None], dict] = {}
         for p in params:
-            device, _, gain = p.name.strip("/").rpartition("/")
+            parts = p.name.strip("/").split("/")
+            device, channel, gain = (parts[0], None if len(parts) == 2 else parts[1],
+                                     parts[-1]) if len(parts) in (2, 3) else ("", None, "")
             value = p.get_value()
             if device not in self.clients or gain not in GAINS or isinstance(value, bool) \
                     or not isinstance(value, (int, float)):
                 self.server.publish_status(f"parameter {p.name}={value!r}: not a gain of a "
-                                           f"known device (/<device>/kp or kd, a number)",
+                                           f"known device (/<device>/kp or kd, or "
+                                           f"/<device>/<channel>/kp or kd, a number)",
                                            StatusLevel.Error)
                 continue
-            changes.setdefault(device, {})[gain] = float(value)
+            changes.setdefault((device, channel), {})[gain] = float(value)
         with self._lock:
-            for device, gains in changes.items():
+            for (device, channel), gains in changes.items():
+                extra = {"channel": channel} if channel is not None else {}
                 try:
-                    st = self.clients[device].command("set_gains", timeout_s=5.0, **gains)
+                    st = self.clients[device].command("set_gains", timeout_s=5.0, **gains,
+                                                      **extra)
                 except CommandFailed as exc:
                     self.server.publish_status(str(exc), StatusLevel.Error)
                     continue
-                self.tracks[device].last_status.update(kp=st["kp"], kd=st["kd"])
+                self.tracks[device].last_status.update(
+                    {k: st[k] for k in ("kp", "kd", "channels") if k in st})
         return self.parameters([p.name for p in params])
 
     # ---- lifecycle -------------------------------------------------------------------
