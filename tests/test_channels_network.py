@@ -86,13 +86,16 @@ def test_a_channel_the_edge_lacks_is_refused_before_anything_moves(gripper):
     assert st["state"] == "VENTED" and st["references_accepted"] == 0
 
 
-def test_three_fingers_track_within_5_percent_of_one_channel_each():
+def test_three_fingers_track_within_5_percent_of_one_channel_each(tmp_path):
     """Issue 28's target with the fewest steps that check it: 12 s runs (the RMSE over
-    their last 2 s), one method; ``prc-host bench channels`` prints the full figure."""
-    from prc_control.host.bench.channels import TARGET, compare
+    their last 2 s), one method, plants without sensor noise (so the comparison is of the
+    channels, not of noise realizations, which depend on the start-up's wall time);
+    ``prc-host bench channels`` prints the full figure, with noise."""
+    from prc_control.host.bench.channels import TARGET, compare, noise_free_profile
 
+    profile = noise_free_profile(tmp_path / "noise-free.toml")
     result = compare(3, "sine:freq=0.5,min=15,max=45,duration=12", "sine_0.5hz", "prc",
-                     12.0, time_scale=10.0)
+                     12.0, time_scale=10.0, profile=profile)
     rows = result["rows"]
     assert sorted({r["driver"] for r in rows}) == ["experiment", "send"] and len(rows) == 6
     assert len({r["seed"] for r in rows}) == 3  # three plants

@@ -8,6 +8,13 @@ experiment`` (its per-channel RMSE from ``--json``), then does the same on N one
 edges whose plants have the seeds of the N channels (``shared.seeds.channel_seed``), one
 at a time, and prints each channel's RMSE beside its one-channel twin's and their ratio.
 Every edge is simulated faster than real time on a free loopback port, and stopped.
+
+The simulated sensors' noise is drawn cycle by cycle from the plant's seed since the edge
+started, so which noise a run gets depends on how long its edge was vented before it (the
+wall time of start-up): that, not the channels, sets the spread of the ratios of the
+default run. ``--noise-free`` makes every plant's sensors exact (a copy of the profile with
+every ``*_noise_std_*`` 0): the channels must then give their one-channel RMSE to within
+the settling left before a run.
 """
 
 from __future__ import annotations
@@ -35,6 +42,7 @@ reference_timeout_s = 5.0
 [hardware.sim]
 time_scale = {time_scale}
 seed = {seed}
+profile = "{profile}"
 [zenoh]
 listen = ["tcp/127.0.0.1:{port}"]
 """
@@ -42,14 +50,17 @@ TARGET = 0.05  #: issue 28: each channel within 5 % of its one-channel RMSE
 
 
 @contextlib.contextmanager
-def edge(tmp: Path, name: str, seed: int, time_scale: float, channels: int = 0):
-    """A simulated edge process (``channels`` > 0: ``--channels N``) for the block;
-    yields ``(client, session, port)`` and stops the edge (SIGINT, bounded wait, kill)."""
+def edge(tmp: Path, name: str, seed: int, time_scale: float, channels: int = 0,
+         profile: str = ""):
+    """A simulated edge process (``channels`` > 0: ``--channels N``; ``profile``: its
+    plant profile, "" the built-in) for the block; yields ``(client, session, port)`` and
+    stops the edge (SIGINT, bounded wait, kill)."""
     from prc_control.host.net.client import EdgeClient, open_session
 
     port = free_port()
     cfg = tmp / f"{name}.toml"
-    cfg.write_text(EDGE_CONFIG.format(name=name, seed=seed, time_scale=time_scale, port=port))
+    cfg.write_text(EDGE_CONFIG.format(name=name, seed=seed, time_scale=time_scale, port=port,
+                                      profile=profile))
     extra = ["--channels", str(channels)] if channels else []
     with open(tmp / f"{name}.log", "w") as log:
         proc = subprocess.Popen([sys.executable, "-m", "prc_control.edge.cli", "run",
@@ -72,6 +83,19 @@ def edge(tmp: Path, name: str, seed: int, time_scale: float, channels: int = 0):
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+def noise_free_profile(path: Path, profile: str = "") -> str:
+    """Write ``profile`` (default: the built-in one) with every sensor noise 0 to
+    ``path``; its path, as text."""
+    import re
+    from importlib import resources
+
+    text = Path(profile).read_text() if profile else resources.files(
+        "prc_control.edge.plants").joinpath("default_profile.toml").read_text()
+    path.write_text(re.sub(r"^(\w*noise_std\w*\s*=\s*)[-+0-9.eE]+", r"\g<1>0.0", text,
+                           flags=re.M))
+    return str(path)
 
 
 def _host(*args: str, timeout_s: float = 900.0) -> subprocess.CompletedProcess:
@@ -116,17 +140,19 @@ def by_experiment(client, port: int, reference: str, method: str, duration_s: fl
 
 
 def compare(channels: int, spec: str, reference: str, method: str, duration_s: float,
-            time_scale: float = 10.0, seed: int = 0, log=sys.stderr) -> dict:
-    """Both drivers on an edge of ``channels`` channels and on its one-channel twins."""
+            time_scale: float = 10.0, seed: int = 0, log=sys.stderr,
+            profile: str = "") -> dict:
+    """Both drivers on an edge of ``channels`` channels and on its one-channel twins
+    (every plant of ``profile``, "" the built-in)."""
     from prc_control.shared.seeds import channel_seed
 
     out: dict = {"channels": channels, "send": spec, "reference": reference,
                  "method": method, "duration_s": duration_s, "time_scale": time_scale,
-                 "seed": seed, "rows": []}
+                 "seed": seed, "profile": profile, "rows": []}
     with tempfile.TemporaryDirectory(prefix="prc-bench-channels-") as name:
         tmp = Path(name)
         print(f"[channels] an edge of {channels} channels", file=log, flush=True)
-        with edge(tmp, "multi", seed, time_scale, channels) as (client, session, port):
+        with edge(tmp, "multi", seed, time_scale, channels, profile) as (client, session, port):
             names = [c["name"] for c in client.command("status")["channels"]]
             multi = {"send": by_send(client, session, port, spec),
                      "experiment": by_experiment(client, port, reference, method,
@@ -135,7 +161,7 @@ def compare(channels: int, spec: str, reference: str, method: str, duration_s: f
             s = channel_seed(seed, i)
             print(f"[channels] a one-channel edge of {ch}'s plant (seed {s})", file=log,
                   flush=True)
-            with edge(tmp, f"single{i}", s, time_scale) as (client, session, port):
+            with edge(tmp, f"single{i}", s, time_scale, 0, profile) as (client, session, port):
                 single = {"send": by_send(client, session, port, spec)[0],
                           "experiment": by_experiment(client, port, reference, method,
                                                       duration_s, tmp)[0]}
@@ -152,7 +178,8 @@ def format_result(result: dict) -> str:
     lines = [f"{result['channels']} channels on one edge against one channel per edge on "
              f"the same plant: RMSE of the measured angle after 10 s (deg); send "
              f"{result['send']}, experiment {result['reference']}/{result['method']} "
-             f"{result['duration_s']:g} s (time scale {result['time_scale']:g})",
+             f"{result['duration_s']:g} s (time scale {result['time_scale']:g})"
+             + (f", profile {result['profile']}" if result["profile"] else ""),
              f"{'driver':<11}{'channel':<10}{'seed':>5}{'channels':>11}{'one':>9}{'ratio':>8}"]
     for r in sorted(result["rows"], key=lambda r: r["driver"] != "send"):
         lines.append(f"{r['driver']:<11}{r['channel']:<10}{r['seed']:>5}"
@@ -171,8 +198,12 @@ def run(args) -> int:
         raise SystemExit(f"prc-host bench channels: --duration {args.duration:g}: must "
                          f"exceed the 10 s the RMSE skips")
     spec = f"sine:freq=0.2,min=15,max=45,duration={args.duration:g}"
-    result = compare(args.channels, spec, args.reference, args.method, args.duration,
-                     args.time_scale)
+    with tempfile.TemporaryDirectory(prefix="prc-bench-channels-") as tmp:
+        profile = args.profile
+        if args.noise_free:
+            profile = noise_free_profile(Path(tmp) / "noise-free.toml", profile)
+        result = compare(args.channels, spec, args.reference, args.method, args.duration,
+                         args.time_scale, profile=profile)
     print(format_result(result))
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))
@@ -200,5 +231,10 @@ def add_parser(sub) -> None:
                    help="the experiment's method (default prc)")
     p.add_argument("--time-scale", type=float, default=10.0, metavar="X",
                    help="simulated seconds per wall second (default 10)")
+    p.add_argument("--profile", default="", metavar="FILE.toml",
+                   help="every plant's profile (default: the built-in one)")
+    p.add_argument("--noise-free", action="store_true",
+                   help="sensors without noise: channels and one-channel edges then see one "
+                        "plant exactly")
     p.add_argument("--json", type=Path, metavar="PATH", help="the figures as JSON")
     p.set_defaults(func=run, needs=("scipy",))
