@@ -294,3 +294,14 @@ def test_the_per_channel_table_has_a_column_per_channel():
     assert lines[1].split() == ["reference", "method", "finger1", "finger2"]
     assert lines[2].split() == ["sine_0.2hz", "prc", "1.250", "2.500"]
     assert format_channels({"references": {}}) == ""
+
+
+def test_a_fault_event_line_names_the_channel_and_group_that_tripped():
+    from prc_control.host.tools.channels import event_text
+
+    event = {"kind": "fault", "cycle": 812, "fault": "SENSOR_RANGE", "detail": "angle 120",
+             "channel": "finger2", "group": "hand"}
+    assert event_text(event) == ("cycle 812: FAULT SENSOR_RANGE on channel finger2 (group "
+                                 "hand): angle 120")
+    one = {k: v for k, v in event.items() if k not in ("channel", "group")}
+    assert event_text(one) == "cycle 812: FAULT SENSOR_RANGE: angle 120"  # as before

@@ -102,7 +102,9 @@ def event_text(event: dict) -> str:
     if kind == "state":
         return f"cycle {cycle}: {event.get('previous')} -> {event.get('state')}"
     if kind == "fault":
-        return f"cycle {cycle}: FAULT {event.get('fault')}: {event.get('detail', '')}"
+        where = f" on channel {event['channel']} (group {event.get('group', '')})" \
+            if event.get("channel") else ""
+        return f"cycle {cycle}: FAULT {event.get('fault')}{where}: {event.get('detail', '')}"
     if kind == "command":
         result = "ok" if event.get("ok") else f"refused: {event.get('error', '')}"
         return f"cycle {cycle}: command {event.get('cmd')} {event.get('args') or ''}: {result}"
