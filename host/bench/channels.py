@@ -204,6 +204,8 @@ def run(args) -> int:
             profile = noise_free_profile(Path(tmp) / "noise-free.toml", profile)
         result = compare(args.channels, spec, args.reference, args.method, args.duration,
                          args.time_scale, profile=profile)
+    if args.noise_free:
+        result["profile"] = f"{args.profile or 'the built-in profile'} without sensor noise"
     print(format_result(result))
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))
