@@ -135,3 +135,41 @@ def test_the_live_view_has_a_telemetry_topic_and_gains_per_channel(gripper):
         view.send_signal(signal.SIGTERM)
         _, err = view.communicate(timeout=30)
     assert view.returncode == 0, err
+
+
+@pytest.mark.parametrize("how", ["sigint", "sigkill"])
+def test_ctrl_c_or_a_killed_host_stops_every_channel(gripper, how):
+    import signal
+    import subprocess
+    import sys
+
+    from tests.conftest import ROOT
+
+    client, _, port = gripper
+    sender = subprocess.Popen([sys.executable, "-m", "prc_control.host.cli", "send",
+                               "--connect", f"tcp/127.0.0.1:{port}", "--device", "g1",
+                               "--reference", "sine:freq=0.2,min=10,max=50", "--duration",
+                               "120"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                              text=True, cwd=ROOT)
+    try:
+        end = time.monotonic() + 30
+        while client.command("status")["state"] != "RUNNING" and time.monotonic() < end:
+            time.sleep(0.05)
+        assert {c["state"] for c in client.command("status")["channels"]} == {"RUNNING"}
+        sender.send_signal(signal.SIGINT if how == "sigint" else signal.SIGKILL)
+        _, err = sender.communicate(timeout=30)
+    finally:
+        if sender.poll() is None:
+            sender.kill()
+            sender.wait()
+    end = time.monotonic() + 20
+    st = client.command("status")
+    while st["state"] == "RUNNING" and time.monotonic() < end:
+        time.sleep(0.02)
+        st = client.command("status")
+    states = {c["name"]: (c["state"], c["fault"]) for c in st["channels"]}
+    if how == "sigint":  # the host's stop: every channel vented and ARMED
+        assert sender.returncode == 130 and "g1 stopped (ARMED, outputs vented)" in err
+        assert set(states.values()) == {("ARMED", "NONE")}, states
+    else:  # the driver token ended: every channel faults DRIVER_LOST
+        assert set(states.values()) == {("FAULT", "DRIVER_LOST")}, states
