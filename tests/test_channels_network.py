@@ -87,18 +87,24 @@ def test_a_channel_the_edge_lacks_is_refused_before_anything_moves(gripper):
 
 
 def test_three_fingers_track_within_5_percent_of_one_channel_each(tmp_path):
-    """Issue 28's target with the fewest steps that check it: 12 s runs (the RMSE over
+    """Issue 28's target with the fewest steps that check it: the three-finger gripper of
+    deploy/gripper.toml (one group; finger3 with its own gain), 12 s runs (the RMSE over
     their last 2 s), one method, plants without sensor noise (so the comparison is of the
     channels, not of noise realizations, which depend on the start-up's wall time);
-    ``prc-host bench channels`` prints the full figure, with noise."""
+    ``prc-host bench channels --config deploy/gripper.toml`` prints the full figure."""
     from prc_control.host.bench.channels import TARGET, compare, noise_free_profile
+    from tests.conftest import ROOT
 
     profile = noise_free_profile(tmp_path / "noise-free.toml")
     result = compare(3, "sine:freq=0.5,min=15,max=45,duration=12", "sine_0.5hz", "prc",
-                     12.0, time_scale=10.0, profile=profile)
+                     12.0, time_scale=10.0, profile=profile,
+                     config=str(ROOT / "deploy" / "gripper.toml"))
     rows = result["rows"]
     assert sorted({r["driver"] for r in rows}) == ["experiment", "send"] and len(rows) == 6
+    assert [r["channel"] for r in rows[::2]] == ["finger1", "finger2", "finger3"]
     assert len({r["seed"] for r in rows}) == 3  # three plants
+    finger3 = [r["rmse_channels"] for r in rows if r["channel"] == "finger3"]
+    assert finger3 != [r["rmse_channels"] for r in rows if r["channel"] == "finger1"]
     for r in rows:
         assert 0.0 < r["rmse_one_channel"] < 20.0 and np.isfinite(r["rmse_channels"]), r
         assert abs(r["ratio"] - 1.0) <= TARGET, r

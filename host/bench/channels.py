@@ -51,16 +51,21 @@ TARGET = 0.05  #: issue 28: each channel within 5 % of its one-channel RMSE
 
 @contextlib.contextmanager
 def edge(tmp: Path, name: str, seed: int, time_scale: float, channels: int = 0,
-         profile: str = ""):
+         profile: str = "", config: dict | None = None):
     """A simulated edge process (``channels`` > 0: ``--channels N``; ``profile``: its
-    plant profile, "" the built-in) for the block; yields ``(client, session, port)`` and
-    stops the edge (SIGINT, bounded wait, kill)."""
+    plant profile, "" the built-in; or ``config``, a whole configuration) for the block;
+    yields ``(client, session, port)`` and stops the edge (SIGINT, bounded wait, kill)."""
     from prc_control.host.net.client import EdgeClient, open_session
 
     port = free_port()
     cfg = tmp / f"{name}.toml"
-    cfg.write_text(EDGE_CONFIG.format(name=name, seed=seed, time_scale=time_scale, port=port,
-                                      profile=profile))
+    if config is None:
+        cfg.write_text(EDGE_CONFIG.format(name=name, seed=seed, time_scale=time_scale,
+                                          port=port, profile=profile))
+    else:
+        config["device"]["name"] = name
+        config["zenoh"].update(listen=[f"tcp/127.0.0.1:{port}"], connect=[])
+        cfg.write_text(toml_text(config) + "\n")
     extra = ["--channels", str(channels)] if channels else []
     with open(tmp / f"{name}.log", "w") as log:
         proc = subprocess.Popen([sys.executable, "-m", "prc_control.edge.cli", "run",
@@ -96,6 +101,54 @@ def noise_free_profile(path: Path, profile: str = "") -> str:
     path.write_text(re.sub(r"^(\w*noise_std\w*\s*=\s*)[-+0-9.eE]+", r"\g<1>0.0", text,
                            flags=re.M))
     return str(path)
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float) and v != v:
+        return "nan"
+    if isinstance(v, float) and v in (float("inf"), float("-inf")):
+        return "inf" if v > 0 else "-inf"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)  # a TOML basic string
+    return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+
+
+def toml_text(cfg: dict, head: str = "") -> str:
+    """A configuration of nested tables as TOML (tables after their scalars)."""
+    lines = [f"[{head}]"] if head else []
+    lines += [f"{k} = {_toml_value(v)}" for k, v in cfg.items() if not isinstance(v, dict)]
+    for k, v in cfg.items():
+        if isinstance(v, dict):
+            lines.append(toml_text(v, f"{head}.{k}" if head else k))
+    return "\n".join(lines)
+
+
+def from_config(path: str, time_scale: float, profile: str) -> tuple[dict, list[tuple]]:
+    """The edge of configuration file ``path`` (its channels) made a bench edge (its
+    loop not real time, ``time_scale``, every plant of ``profile`` if given), and its
+    one-channel twins: ``(config, [(channel, seed, config)])``."""
+    from prc_control.edge.runtime.channels import channel_specs
+    from prc_control.edge.runtime.config import load_config
+
+    def bench(cfg: dict) -> dict:
+        cfg["loop"].update(realtime=False, max_consecutive_overruns=0)
+        cfg["supervisor"]["reference_timeout_s"] = 5.0
+        cfg["hardware"]["sim"]["time_scale"] = time_scale
+        if profile:
+            cfg["hardware"]["sim"]["profile"] = profile
+        return cfg
+
+    cfg = bench(load_config(path))
+    for over in cfg["channels"].values():
+        if profile and "sim" in over:
+            over["sim"].pop("profile", None)
+    twins = [(s.name, s.cfg["hardware"]["sim"]["seed"], bench(s.cfg))
+             for s in channel_specs(cfg)]
+    return cfg, twins
 
 
 def _host(*args: str, timeout_s: float = 900.0) -> subprocess.CompletedProcess:
@@ -141,27 +194,33 @@ def by_experiment(client, port: int, reference: str, method: str, duration_s: fl
 
 def compare(channels: int, spec: str, reference: str, method: str, duration_s: float,
             time_scale: float = 10.0, seed: int = 0, log=sys.stderr,
-            profile: str = "") -> dict:
-    """Both drivers on an edge of ``channels`` channels and on its one-channel twins
-    (every plant of ``profile``, "" the built-in)."""
+            profile: str = "", config: str = "") -> dict:
+    """Both drivers on an edge of ``channels`` channels (or of the configuration file
+    ``config``) and on its one-channel twins (every plant of ``profile``, "" the
+    built-in; a twin has its channel's configuration and seed)."""
     from prc_control.shared.seeds import channel_seed
 
-    out: dict = {"channels": channels, "send": spec, "reference": reference,
-                 "method": method, "duration_s": duration_s, "time_scale": time_scale,
-                 "seed": seed, "profile": profile, "rows": []}
+    out: dict = {"channels": channels, "config": config, "send": spec,
+                 "reference": reference, "method": method, "duration_s": duration_s,
+                 "time_scale": time_scale, "seed": seed, "profile": profile, "rows": []}
+    multi_cfg, twins = from_config(config, time_scale, profile) if config else (None, None)
     with tempfile.TemporaryDirectory(prefix="prc-bench-channels-") as name:
         tmp = Path(name)
-        print(f"[channels] an edge of {channels} channels", file=log, flush=True)
-        with edge(tmp, "multi", seed, time_scale, channels, profile) as (client, session, port):
+        print(f"[channels] an edge of {config or f'{channels} channels'}", file=log,
+              flush=True)
+        with edge(tmp, "multi", seed, time_scale, 0 if config else channels, profile,
+                  multi_cfg) as (client, session, port):
             names = [c["name"] for c in client.command("status")["channels"]]
             multi = {"send": by_send(client, session, port, spec),
                      "experiment": by_experiment(client, port, reference, method,
                                                  duration_s, tmp)}
-        for i, ch in enumerate(names):
-            s = channel_seed(seed, i)
+        out["channels"] = len(names)
+        twins = twins or [(ch, channel_seed(seed, i), None) for i, ch in enumerate(names)]
+        for i, (ch, s, twin_cfg) in enumerate(twins):
             print(f"[channels] a one-channel edge of {ch}'s plant (seed {s})", file=log,
                   flush=True)
-            with edge(tmp, f"single{i}", s, time_scale, 0, profile) as (client, session, port):
+            with edge(tmp, f"single{i}", s, time_scale, 0, profile, twin_cfg) as \
+                    (client, session, port):
                 single = {"send": by_send(client, session, port, spec)[0],
                           "experiment": by_experiment(client, port, reference, method,
                                                       duration_s, tmp)[0]}
@@ -175,7 +234,8 @@ def compare(channels: int, spec: str, reference: str, method: str, duration_s: f
 
 
 def format_result(result: dict) -> str:
-    lines = [f"{result['channels']} channels on one edge against one channel per edge on "
+    what = result["config"] or f"{result['channels']} channels"
+    lines = [f"{what} on one edge against one channel per edge on "
              f"the same plant: RMSE of the measured angle after 10 s (deg); send "
              f"{result['send']}, experiment {result['reference']}/{result['method']} "
              f"{result['duration_s']:g} s (time scale {result['time_scale']:g})"
@@ -192,7 +252,7 @@ def format_result(result: dict) -> str:
 
 
 def run(args) -> int:
-    if args.channels < 2:
+    if args.channels < 2 and not args.config:
         raise SystemExit(f"prc-host bench channels: --channels {args.channels}: at least 2")
     if not args.duration > 10.0:
         raise SystemExit(f"prc-host bench channels: --duration {args.duration:g}: must "
@@ -203,7 +263,7 @@ def run(args) -> int:
         if args.noise_free:
             profile = noise_free_profile(Path(tmp) / "noise-free.toml", profile)
         result = compare(args.channels, spec, args.reference, args.method, args.duration,
-                         args.time_scale, profile=profile)
+                         args.time_scale, profile=profile, config=args.config)
     if args.noise_free:
         result["profile"] = f"{args.profile or 'the built-in profile'} without sensor noise"
     print(format_result(result))
@@ -233,6 +293,10 @@ def add_parser(sub) -> None:
                    help="the experiment's method (default prc)")
     p.add_argument("--time-scale", type=float, default=10.0, metavar="X",
                    help="simulated seconds per wall second (default 10)")
+    p.add_argument("--config", default="", metavar="EDGE.toml",
+                   help="the edge of this configuration (its [channels.<name>] tables, e.g. "
+                        "deploy/gripper.toml) instead of --channels N; each one-channel edge "
+                        "has its channel's configuration")
     p.add_argument("--profile", default="", metavar="FILE.toml",
                    help="every plant's profile (default: the built-in one)")
     p.add_argument("--noise-free", action="store_true",
