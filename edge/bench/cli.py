@@ -52,7 +52,7 @@ def _bench_loop(args: argparse.Namespace) -> int:
         else:
             result = bench_loop(args.seconds, args.rate, args.config, args.method,
                                 zenoh=args.zenoh, floor=args.floor, valves=args.valves,
-                                rate_multiple=args.rate_multiple)
+                                rate_multiple=args.rate_multiple, channels=args.channels)
     except ValueError as exc:
         raise SystemExit(f"prc-edge bench loop: {exc}") from None
     from prc_control.shared.text import figures_table
@@ -99,8 +99,14 @@ def add_parsers(bench_sub: argparse._SubParsersAction) -> None:
                          "in this process, each --seconds long, the bridge on in both, the "
                          "ROS side delivered to a router in a child process; medians of "
                          "compute p50 and lateness p99 side by side, and their ratio")
+    lp.add_argument("--channels", type=int, default=1, metavar="N",
+                    help="N actuator channels in the one loop (each its own simulated "
+                         "plant, controller, supervisor); compute is the whole cycle's")
     lp.add_argument("--json", type=Path, help="also write the figures to this file")
     lp.set_defaults(func=_bench_loop)
+    from prc_control.edge.bench.channels import add_parser as add_channels
+
+    add_channels(bench_sub)
     p = bench_sub.add_parser(
         "step", help="per-step cost of the compiled controller step",
         description="Time the compiled controller step (state update, RLS learning, "

@@ -37,7 +37,7 @@ def measure_floor(cfg: dict, seconds: float) -> dict:
 def bench_loop(seconds: float, rate_hz: float | None = None, config: str | None = None,
                method: str | None = None, overrides: dict | None = None,
                zenoh: bool = False, floor: bool = False, valves: str | None = None,
-               rate_multiple: int | None = None) -> dict:
+               rate_multiple: int | None = None, channels: int = 1) -> dict:
     """Run the loop for ``seconds`` on a 0.1 Hz 10-50 deg sine; return the figures.
 
     With ``zenoh`` the bridge runs too (telemetry batches and status published, as in
@@ -45,7 +45,8 @@ def bench_loop(seconds: float, rate_hz: float | None = None, config: str | None 
     floor (the same pacing with an empty cycle, ``edge.bench.floor``) is measured right
     after, for the same duration, and reported under ``"floor"``. ``valves`` sets both
     outputs' mode (``flow_valve``: the edge's PI runs ``rate_multiple`` times per period,
-    its ticks reported under ``"inner"``).
+    its ticks reported under ``"inner"``). ``channels`` runs that many actuator channels
+    (``ch1`` .. ``chN``, one loop; compute is the whole cycle's, all channels).
     """
     from prc_control.edge.runtime.app import EdgeApp
 
@@ -73,6 +74,10 @@ def bench_loop(seconds: float, rate_hz: float | None = None, config: str | None 
         # The plant profile is sampled at 200 Hz; other rates use the nonlinear-map-free
         # sim with the profile's period matched to the loop (see edge/plants/profile.py).
         cfg["hardware"]["sim"]["profile"] = profile_for_rate(cfg["loop"]["rate_hz"])
+    if channels != 1:
+        from prc_control.edge.runtime.channels import apply_shorthand
+
+        apply_shorthand(cfg, channels)
     app = EdgeApp(cfg, reference="sine:freq=0.1,min=10,max=50", seconds=seconds,
                   log=lambda _m: None)
     app.run()
@@ -87,6 +92,8 @@ def bench_loop(seconds: float, rate_hz: float | None = None, config: str | None 
             "plant_us": {"p50": plant["p50"], "p99": plant["p99"]},
             "rss_mb": rss_mb(), "ready_s": app.ready_s,
             "method": cfg["controller"]["method"], "faults": loop.sup.faults_total,
+            "channels": len(loop.channels), "readout": cfg["controller"]["readout"],
+            "esn_size": cfg["controller"]["esn_size"],
             "zenoh": bool(zenoh), "outputs": app.hw.stage.describe(),
             "scheduling": _scheduling(cfg["loop"], app.warnings)}
     if app.bridge is not None and app.bridge.ros is not None:
