@@ -1,0 +1,145 @@
+"""An edge of three channels as a real process over zenoh: the channel fields of the
+protocol, and a host that dies or is interrupted stopping every channel."""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from prc_control.host.net.cli import free_port
+from prc_control.host.net.client import CommandFailed, EdgeClient, open_session
+from prc_control.shared import protocol as P
+from tests.conftest import ROOT
+from tests.edges import running_edge
+
+# A real edge on its real-time schedule, and bounds on how fast it stops (quiet part).
+pytestmark = pytest.mark.quiet
+
+CONFIG = """
+[device]
+name = "hand"
+[loop]
+realtime = false
+max_consecutive_overruns = 0  # a loaded test machine must not fault the edge
+[hardware.sim]
+time_scale = {time_scale}
+[zenoh]
+listen = ["tcp/127.0.0.1:{port}"]
+[channels.finger1]
+group = "hand"
+[channels.finger2]
+group = "hand"
+[channels.finger3]
+group = "hand"
+"""
+NAMES = ["finger1", "finger2", "finger3"]
+
+
+@contextlib.contextmanager
+def gripper(tmp_path, time_scale: float = 10.0):
+    port = free_port()
+    cfg = tmp_path / "edge.toml"
+    cfg.write_text(CONFIG.format(port=port, time_scale=time_scale))
+    with running_edge(cfg) as proc:
+        session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
+        try:
+            client = EdgeClient(session, "hand")
+            assert client.wait_alive(60.0), "edge did not come up"
+            yield client, session, port, proc
+        finally:
+            session.close()
+
+
+def _wait(cond, timeout_s: float = 10.0):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        value = cond()
+        if value:
+            return value
+        time.sleep(0.02)
+    return cond()
+
+
+def test_channel_fields_of_the_protocol(tmp_path):
+    with gripper(tmp_path) as (client, session, _port, _proc):
+        st = client.command("status")
+        assert [c["name"] for c in st["channels"]] == NAMES
+        assert [c["index"] for c in st["channels"]] == [0, 1, 2]
+        assert {c["group"] for c in st["channels"]} == {"hand"}
+        client.command("arm")
+        pub = session.declare_publisher(client.keys.reference)
+        pub.put(P.encode_reference(0, np.full(300, 20.0)))               # every channel
+        pub.put(P.encode_reference(300, np.full(200, 20.0), channel="finger2"))
+        pub.put(P.encode_reference(0, np.full(10, 20.0), channel="finger9"))
+
+        def levels():
+            chans = client.command("status")["channels"]
+            got = [c["buffer_level"] for c in chans]
+            return got if got == [300, 500, 300] else None
+        assert _wait(levels), client.command("status")["channels"]
+        st = _wait(lambda: (s := client.command("status"))["rejections"]["range"] >= 1 and s)
+        assert st["rejections"]["range"] == 1
+        st = client.command("set_gains", kp=0.03, channel="finger2")
+        assert [c["kp"] for c in st["channels"]] == [0.01, 0.03, 0.01]
+        st = client.command("set_gains", kd=0.002)  # no channel: every channel
+        assert [c["kd"] for c in st["channels"]] == [0.002] * 3
+        with pytest.raises(CommandFailed, match="set_gains: channel 'finger9': this edge "
+                                                "has finger1, finger2, finger3"):
+            client.command("set_gains", kp=0.02, channel="finger9")
+        with pytest.raises(CommandFailed, match="set_config: this edge has 3 channels"):
+            client.command("set_config", changes={"controller": {"kp": 0.02}})
+        st = client.command("start")
+        assert st["state"] == "RUNNING"
+        assert {c["state"] for c in st["channels"]} == {"RUNNING"}
+        assert client.command("stop")["state"] == "ARMED"
+        assert {c["state"] for c in client.command("status")["channels"]} == {"ARMED"}
+
+
+def _send(port: int) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "prc_control.host.cli", "send",
+                             "--reference", "sine:freq=0.2,min=10,max=40", "--duration",
+                             "600", "--connect", f"tcp/127.0.0.1:{port}", "--device", "hand"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
+
+
+@pytest.mark.parametrize("sig,state,fault", [(signal.SIGKILL, "FAULT", "DRIVER_LOST"),
+                                             (signal.SIGINT, "ARMED", "NONE")])
+def test_a_host_killed_or_interrupted_stops_every_channel(tmp_path, sig, state, fault):
+    with gripper(tmp_path, time_scale=1.0) as (client, session, port, _proc):
+        rows: list = []
+
+        def on_telemetry(sample: zenoh.Sample) -> None:
+            _, fields, batch = P.decode_telemetry(sample.payload.to_bytes())
+            i_c, i_s, i_p = (fields.index(n) for n in ("channel", "state", "p_in_cmd_kpa"))
+            rows.extend((int(r[i_c]), r[i_s], r[i_p]) for r in batch)
+
+        sub = session.declare_subscriber(client.keys.telemetry, on_telemetry)
+        host = _send(port)
+        try:
+            assert _wait(lambda: client.command("status")["state"] == "RUNNING", 60.0)
+            assert _wait(lambda: client.command("status")["ref_index"] > 200, 30.0)
+            host.send_signal(sig)
+            st = _wait(lambda: (s := client.command("status"))["state"] != "RUNNING" and s,
+                       15.0)
+            end = len(rows)
+            _wait(lambda: len(rows) > end + 30, 5.0)  # the batches after the stop arrive
+        finally:
+            host.kill()
+            host.wait()
+            sub.undeclare()
+    assert st and st["state"] == state and st["fault"] == fault, st
+    assert [c["state"] for c in st["channels"]] == [state] * 3
+    if fault != "NONE":
+        assert all(c["fault"] == fault for c in st["channels"])
+    last = {}
+    for ch, s, p_in in rows:
+        last[ch] = (s, p_in)
+    assert sorted(last) == [0, 1, 2]  # telemetry rows of every channel
+    assert all(s != 2 and p_in == 0.0 for s, p_in in last.values()), last  # all vented
