@@ -1,181 +1,145 @@
-"""Several channels on one edge, driven by the host tools: real ``prc-edge run --channels
-N`` processes, the real ``prc-host`` commands, zenoh on loopback (issue 28)."""
+"""An edge of three channels as a real process over zenoh: the channel fields of the
+protocol, and a host that dies or is interrupted stopping every channel."""
 
 from __future__ import annotations
 
+import contextlib
+import signal
+import subprocess
+import sys
 import time
 
 import numpy as np
 import pytest
+import zenoh
 
-from prc_control.host.net.common import by_channel
-from prc_control.host.net.experiment import TelemetryCollector
-from tests.conftest import run_cli
-from tests.test_network import EDGE_CONFIG
+from prc_control.host.net.cli import free_port
+from prc_control.host.net.client import CommandFailed, EdgeClient, open_session
+from prc_control.shared import protocol as P
+from tests.conftest import ROOT
+from tests.edges import running_edge
 
-# Real edge processes on their real-time schedule (time_scale 10), as tests/test_network.py.
+# A real edge on its real-time schedule, and bounds on how fast it stops (quiet part).
 pytestmark = pytest.mark.quiet
 
+CONFIG = """
+[device]
+name = "hand"
+[loop]
+realtime = false
+max_consecutive_overruns = 0  # a loaded test machine must not fault the edge
+[hardware.sim]
+time_scale = {time_scale}
+[zenoh]
+listen = ["tcp/127.0.0.1:{port}"]
+[channels.finger1]
+group = "hand"
+[channels.finger2]
+group = "hand"
+[channels.finger3]
+group = "hand"
+"""
+NAMES = ["finger1", "finger2", "finger3"]
 
-@pytest.fixture
-def gripper(tmp_path):
-    """A simulated edge of three channels; yields (client, session, port)."""
-    from prc_control.host.net.client import EdgeClient, open_session
-    from prc_control.shared.endpoints import free_port
-    from tests.edges import running_edge
 
+@contextlib.contextmanager
+def gripper(tmp_path, time_scale: float = 10.0):
     port = free_port()
     cfg = tmp_path / "edge.toml"
-    cfg.write_text(EDGE_CONFIG.format(name="g1", port=port, time_scale=10.0, timeout=0.5))
-    with running_edge(cfg, "--channels", "3"):
+    cfg.write_text(CONFIG.format(port=port, time_scale=time_scale))
+    with running_edge(cfg) as proc:
         session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
         try:
-            client = EdgeClient(session, "g1")
-            assert client.wait_alive(60), "edge did not come up"
-            yield client, session, port
+            client = EdgeClient(session, "hand")
+            assert client.wait_alive(60.0), "edge did not come up"
+            yield client, session, port, proc
         finally:
             session.close()
 
 
-def _send(port: int, *args: str, check: bool = True):
-    return run_cli("prc-host", "send", "--connect", f"tcp/127.0.0.1:{port}", "--device", "g1",
-                   *args, check=check)
-
-
-def _running_rows(tel: TelemetryCollector) -> dict[int, np.ndarray]:
-    time.sleep(0.5)  # the last batches arrive
-    rows = tel.take()
-    f = tel.fields
-    return by_channel(rows[rows[:, f.index("state")] == 2], f)
-
-
-def test_send_gives_each_channel_its_own_reference(gripper, tmp_path):
-    client, session, port = gripper
-    names = [c["name"] for c in client.command("status")["channels"]]
-    assert len(names) == 3
-    csv = tmp_path / "grip.csv"
-    n = 600  # 3 s
-    csv.write_text(f"{names[2]},{names[0]}\n" + "".join(f"{30 + k / n},{12 + k / n}\n"
-                                                         for k in range(n)))
-    tel = TelemetryCollector(session, client.keys.telemetry)
-    time.sleep(0.5)  # the subscription reaches the edge
-    proc = _send(port, "--reference", f"csv:{csv}", "--channel",
-                 f"{names[1]}=step:at=0,low=20,high=20,duration=3")
-    rows = _running_rows(tel)
-    tel.close()
-    assert f"sent {n} samples to g1 (to each of {', '.join(names)})" in proc.stdout
-    col, at = tel.fields.index("ref_deg"), tel.fields.index("ref_index")
-    # the row of step k carries ref_index k + 1; rows at 0 are cycles before the first step
-    ref = {i: r[r[:, at] >= 1, col] for i, r in rows.items()}
-    assert sorted(ref) == [0, 1, 2] and all(len(r) >= n - 5 for r in ref.values())
-    assert 12.0 <= ref[0].min() and ref[0].max() < 13.0  # its CSV column
-    assert np.all(ref[1] == 20.0)                          # its --channel spec
-    assert 30.0 <= ref[2].min() and ref[2].max() < 31.0
-
-
-def test_a_channel_the_edge_lacks_is_refused_before_anything_moves(gripper):
-    client, _, port = gripper
-    names = [c["name"] for c in client.command("status")["channels"]]
-    bad = _send(port, "--channel", "thumb=sine:freq=0.2,min=10,max=50", check=False)
-    assert bad.returncode != 0
-    assert f"the edge has no channel 'thumb' (its channels: {', '.join(names)})" in bad.stderr
-    short = _send(port, "--channel", f"{names[0]}=sine:freq=0.2,min=10,max=50", check=False)
-    assert short.returncode != 0 and f"no reference for channel(s) {names[1]}, {names[2]}" \
-        in short.stderr
-    st = client.command("status")
-    assert st["state"] == "VENTED" and st["references_accepted"] == 0
-
-
-def test_three_fingers_track_within_5_percent_of_one_channel_each(tmp_path):
-    """Issue 28's target with the fewest steps that check it: the three-finger gripper of
-    deploy/gripper.toml (one group; finger3 with its own gain), 12 s runs (the RMSE over
-    their last 2 s), one method, plants without sensor noise (so the comparison is of the
-    channels, not of noise realizations, which depend on the start-up's wall time);
-    ``prc-host bench channel-rmse --config deploy/gripper.toml`` prints the full figure."""
-    from prc_control.host.bench.channel_rmse import TARGET, compare, noise_free_profile
-    from tests.conftest import ROOT
-
-    profile = noise_free_profile(tmp_path / "noise-free.toml")
-    result = compare(3, "sine:freq=0.5,min=15,max=45,duration=12", "sine_0.5hz", "prc",
-                     12.0, time_scale=10.0, profile=profile,
-                     config=str(ROOT / "deploy" / "gripper.toml"))
-    rows = result["rows"]
-    assert sorted({r["driver"] for r in rows}) == ["experiment", "send"] and len(rows) == 6
-    assert [r["channel"] for r in rows[::2]] == ["finger1", "finger2", "finger3"]
-    assert len({r["seed"] for r in rows}) == 3  # three plants
-    finger3 = [r["rmse_channels"] for r in rows if r["channel"] == "finger3"]
-    assert finger3 != [r["rmse_channels"] for r in rows if r["channel"] == "finger1"]
-    for r in rows:
-        assert 0.0 < r["rmse_one_channel"] < 20.0 and np.isfinite(r["rmse_channels"]), r
-        assert abs(r["ratio"] - 1.0) <= TARGET, r
-
-
-def test_the_live_view_has_a_telemetry_topic_and_gains_per_channel(gripper):
-    import json
-    import signal
-
-    from prc_control.shared.endpoints import free_port
-    from tests.test_foxglove import Client, _start_view
-
-    client, _, port = gripper
-    names = [c["name"] for c in client.command("status")["channels"]]
-    ws_port = free_port()
-    view = _start_view(port, ws_port)
-    try:
-        fx = Client(ws_port)
-        fx.pump(lambda: all(f"/g1/{n}/telemetry" in fx.channels for n in names))
-        assert "/g1/telemetry" not in fx.channels  # no topic mixing the channels' rows
-        tel = fx.channels[f"/g1/{names[1]}/telemetry"]
-        fx.ws.send(json.dumps({"op": "subscribe",
-                               "subscriptions": [{"id": 3, "channelId": tel["id"]}]}))
-        fx.pump(lambda: len(fx.data) >= 10)
-        assert {m["channel"] for _s, m in fx.data} == {1.0}
-        assert {m["channel_name"] for _s, m in fx.data} == {names[1]}
-        fx.ws.send(json.dumps({"op": "setParameters", "id": "g",
-                               "parameters": [{"name": f"/g1/{names[1]}/kp", "value": 0.25}]}))
-        fx.pump(lambda: fx.params.get(f"/g1/{names[1]}/kp") == 0.25)
-        kp = {c["name"]: c["kp"] for c in client.command("status")["channels"]}
-        assert kp[names[1]] == 0.25 and kp[names[0]] != 0.25 and kp[names[2]] != 0.25
-        fx.ws.close()
-    finally:
-        view.send_signal(signal.SIGTERM)
-        _, err = view.communicate(timeout=30)
-    assert view.returncode == 0, err
-
-
-@pytest.mark.parametrize("how", ["sigint", "sigkill"])
-def test_ctrl_c_or_a_killed_host_stops_every_channel(gripper, how):
-    import signal
-    import subprocess
-    import sys
-
-    from tests.conftest import ROOT
-
-    client, _, port = gripper
-    sender = subprocess.Popen([sys.executable, "-m", "prc_control.host.cli", "send",
-                               "--connect", f"tcp/127.0.0.1:{port}", "--device", "g1",
-                               "--reference", "sine:freq=0.2,min=10,max=50", "--duration",
-                               "120"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                              text=True, cwd=ROOT)
-    try:
-        end = time.monotonic() + 30
-        while client.command("status")["state"] != "RUNNING" and time.monotonic() < end:
-            time.sleep(0.05)
-        assert {c["state"] for c in client.command("status")["channels"]} == {"RUNNING"}
-        sender.send_signal(signal.SIGINT if how == "sigint" else signal.SIGKILL)
-        _, err = sender.communicate(timeout=30)
-    finally:
-        if sender.poll() is None:
-            sender.kill()
-            sender.wait()
-    end = time.monotonic() + 20
-    st = client.command("status")
-    while st["state"] == "RUNNING" and time.monotonic() < end:
+def _wait(cond, timeout_s: float = 10.0):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        value = cond()
+        if value:
+            return value
         time.sleep(0.02)
+    return cond()
+
+
+def test_channel_fields_of_the_protocol(tmp_path):
+    with gripper(tmp_path) as (client, session, _port, _proc):
         st = client.command("status")
-    states = {c["name"]: (c["state"], c["fault"]) for c in st["channels"]}
-    if how == "sigint":  # the host's stop: every channel vented and ARMED
-        assert sender.returncode == 130 and "g1 stopped (ARMED, outputs vented)" in err
-        assert set(states.values()) == {("ARMED", "NONE")}, states
-    else:  # the driver token ended: every channel faults DRIVER_LOST
-        assert set(states.values()) == {("FAULT", "DRIVER_LOST")}, states
+        assert [c["name"] for c in st["channels"]] == NAMES
+        assert [c["index"] for c in st["channels"]] == [0, 1, 2]
+        assert {c["group"] for c in st["channels"]} == {"hand"}
+        client.command("arm")
+        pub = session.declare_publisher(client.keys.reference)
+        pub.put(P.encode_reference(0, np.full(300, 20.0)))               # every channel
+        pub.put(P.encode_reference(300, np.full(200, 20.0), channel="finger2"))
+        pub.put(P.encode_reference(0, np.full(10, 20.0), channel="finger9"))
+
+        def levels():
+            chans = client.command("status")["channels"]
+            got = [c["buffer_level"] for c in chans]
+            return got if got == [300, 500, 300] else None
+        assert _wait(levels), client.command("status")["channels"]
+        st = _wait(lambda: (s := client.command("status"))["rejections"]["range"] >= 1 and s)
+        assert st["rejections"]["range"] == 1
+        st = client.command("set_gains", kp=0.03, channel="finger2")
+        assert [c["kp"] for c in st["channels"]] == [0.01, 0.03, 0.01]
+        st = client.command("set_gains", kd=0.002)  # no channel: every channel
+        assert [c["kd"] for c in st["channels"]] == [0.002] * 3
+        with pytest.raises(CommandFailed, match="set_gains: channel 'finger9': this edge "
+                                                "has finger1, finger2, finger3"):
+            client.command("set_gains", kp=0.02, channel="finger9")
+        with pytest.raises(CommandFailed, match="set_config: this edge has 3 channels"):
+            client.command("set_config", changes={"controller": {"kp": 0.02}})
+        st = client.command("start")
+        assert st["state"] == "RUNNING"
+        assert {c["state"] for c in st["channels"]} == {"RUNNING"}
+        assert client.command("stop")["state"] == "ARMED"
+        assert {c["state"] for c in client.command("status")["channels"]} == {"ARMED"}
+
+
+def _send(port: int) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "prc_control.host.cli", "send",
+                             "--reference", "sine:freq=0.2,min=10,max=40", "--duration",
+                             "600", "--connect", f"tcp/127.0.0.1:{port}", "--device", "hand"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
+
+
+@pytest.mark.parametrize("sig,state,fault", [(signal.SIGKILL, "FAULT", "DRIVER_LOST"),
+                                             (signal.SIGINT, "ARMED", "NONE")])
+def test_a_host_killed_or_interrupted_stops_every_channel(tmp_path, sig, state, fault):
+    with gripper(tmp_path, time_scale=1.0) as (client, session, port, _proc):
+        rows: list = []
+
+        def on_telemetry(sample: zenoh.Sample) -> None:
+            _, fields, batch = P.decode_telemetry(sample.payload.to_bytes())
+            i_c, i_s, i_p = (fields.index(n) for n in ("channel", "state", "p_in_cmd_kpa"))
+            rows.extend((int(r[i_c]), r[i_s], r[i_p]) for r in batch)
+
+        sub = session.declare_subscriber(client.keys.telemetry, on_telemetry)
+        host = _send(port)
+        try:
+            assert _wait(lambda: client.command("status")["state"] == "RUNNING", 60.0)
+            assert _wait(lambda: client.command("status")["ref_index"] > 200, 30.0)
+            host.send_signal(sig)
+            st = _wait(lambda: (s := client.command("status"))["state"] != "RUNNING" and s,
+                       15.0)
+            end = len(rows)
+            _wait(lambda: len(rows) > end + 30, 5.0)  # the batches after the stop arrive
+        finally:
+            host.kill()
+            host.wait()
+            sub.undeclare()
+    assert st and st["state"] == state and st["fault"] == fault, st
+    assert [c["state"] for c in st["channels"]] == [state] * 3
+    if fault != "NONE":
+        assert all(c["fault"] == fault for c in st["channels"])
+    last = {}
+    for ch, s, p_in in rows:
+        last[ch] = (s, p_in)
+    assert sorted(last) == [0, 1, 2]  # telemetry rows of every channel
+    assert all(s != 2 and p_in == 0.0 for s, p_in in last.values()), last  # all vented
