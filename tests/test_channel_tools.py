@@ -305,3 +305,18 @@ def test_a_fault_event_line_names_the_channel_and_group_that_tripped():
                                  "hand): angle 120")
     one = {k: v for k, v in event.items() if k not in ("channel", "group")}
     assert event_text(one) == "cycle 812: FAULT SENSOR_RANGE: angle 120"  # as before
+
+
+def test_a_bag_of_a_recording_of_channels_has_a_node_per_channel(tmp_path):
+    pytest.importorskip("foxglove")
+    pytest.importorskip("rosbags")
+    from rosbags.rosbag2 import Reader
+
+    from tests.conftest import run_cli
+
+    path = _record(tmp_path, "grip", FINGERS, _fields())
+    run_cli("prc-host", "export", str(path), "--rosbag2", str(tmp_path / "bag"))
+    with Reader(tmp_path / "bag") as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    tel = {t: n for t, n in counts.items() if t.endswith("/joint_states")}
+    assert tel == {f"/grip_{n}/joint_states": 12 for n in FINGERS}  # 12 cycles each
