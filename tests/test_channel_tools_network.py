@@ -142,3 +142,25 @@ def test_the_live_view_has_a_telemetry_topic_and_gains_per_channel(gripper):
         view.send_signal(signal.SIGTERM)
         _, err = view.communicate(timeout=30)
     assert view.returncode == 0, err
+
+
+def test_experiment_reports_and_draws_every_channel(gripper, tmp_path):
+    import json
+
+    client, _, port = gripper
+    names = [c["name"] for c in client.command("status")["channels"]]
+    out = tmp_path / "res"
+    proc = run_cli("prc-host", "experiment", "--connect", f"tcp/127.0.0.1:{port}", "--device",
+                   "g1", "--references", "sine_0.5hz", "--methods", "prc", "--duration",
+                   "11", "--json", str(out / "e.json"), "--out", str(out))
+    doc = json.loads((out / "e.json").read_text())
+    cell = doc["references"]["sine_0.5hz"]["prc"]
+    assert doc["channels"] == names and list(cell["channels"]) == names
+    per = [cell["channels"][n]["rmse"] for n in names]
+    assert cell["rmse_seeds"] == per and cell["rmse_mean"] == pytest.approx(np.mean(per))
+    table = [line.split() for line in proc.stdout.splitlines()]
+    assert ["sine_0.5hz", "prc", *(f"{r:.3f}" for r in per)] in table
+    traces = [(out / n / "network_sine_0.5hz.csv").read_text() for n in names]
+    assert all((out / n / "network_sine_0.5hz.png").read_bytes()[:4] == b"\x89PNG"
+               for n in names)
+    assert len(set(traces)) == 3  # each channel's own angle

@@ -176,7 +176,16 @@ def _experiment(args: argparse.Namespace) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(doc, indent=2))
         print(f"wrote {args.json}")
-    if args.out:
+    if args.out and result.get("channel_traces"):  # a device of several channels
+        for name, traces in result["channel_traces"].items():
+            mine = {r: {m: {**cell, "rmse_mean": cell["channels"][name]["rmse"],
+                            "rmse_std": 0.0} for m, cell in per.items()}
+                    for r, per in result["references"].items()}
+            (args.out / name).mkdir(parents=True, exist_ok=True)
+            write_figures({**result, "traces": traces, "references": mine}, args.out / name,
+                          "network")
+        print(f"wrote each channel's figures and traces to {args.out}/<channel>/")
+    elif args.out:
         write_figures(result, args.out, "network")
         print(f"wrote figures and traces to {args.out}/")
     return 0

@@ -121,6 +121,16 @@ def run_one(client: EdgeClient, tel: TelemetryCollector, method: str, ref: np.nd
             "steps": min(c["steps"] for c in per.values())}
 
 
+def trace(run: np.ndarray, f: dict, n: int) -> np.ndarray:
+    """The measured angle (deg) of one channel's RUNNING rows by reference step (NaN where
+    no row is)."""
+    angle = np.full(n, np.nan)
+    idx = run[:, f["ref_index"]].astype(int) - 1
+    ok = (idx >= 0) & (idx < n)
+    angle[idx[ok]] = run[ok, f["angle_deg"]]
+    return angle
+
+
 def score(run: np.ndarray, f: dict) -> dict:
     """RMSE of the measured angle after 10 s (deg) and the steps of one channel's
     RUNNING rows (``f``: column of each field)."""
@@ -154,6 +164,7 @@ def run_experiment(client: EdgeClient, session, references: list[str], methods: 
     tel = TelemetryCollector(session, client.keys.telemetry)
     table: dict = {}
     traces: dict = {}
+    per_channel: dict = {}  # a device of several channels: each channel's traces
     refs = {r: ex.REFERENCES[r].make(n) for r in references}
     from prc_control.host.net.motion import check_reference
 
@@ -185,11 +196,10 @@ def run_experiment(client: EdgeClient, session, references: list[str], methods: 
                                        channels={n: {"rmse": c["rmse"], "steps": c["steps"]}
                                                  for n, c in out["channels"].items()})
                 f = {name: i for i, name in enumerate(out["fields"])}
-                angle = np.full(n, np.nan)
-                idx = out["rows"][:, f["ref_index"]].astype(int) - 1
-                ok = (idx >= 0) & (idx < n)
-                angle[idx[ok]] = out["rows"][ok, f["angle_deg"]]
-                traces[r][m] = (angle, np.zeros(n))
+                traces[r][m] = (trace(out["rows"], f, n), np.zeros(n))
+                for name, c in out.get("channels", {}).items():
+                    per_channel.setdefault(name, {}).setdefault(r, {})[m] = (
+                        trace(c["rows"], f, n), np.zeros(n))
         if progress and tty:
             sys.stderr.write("\n")
     except KeyboardInterrupt:
@@ -207,6 +217,7 @@ def run_experiment(client: EdgeClient, session, references: list[str], methods: 
               "device": client.keys.device, "provenance": {**origin, "kp": kp, "kd": kd}}
     if gains:
         result["channels"] = list(gains)
+        result["channel_traces"] = per_channel
     if "prc" in methods and "linear" in methods:
         result["prc_vs_linear_reduction"] = ex.prc_vs_linear_reduction(table)
     result["wall_s"] = time.perf_counter() - t0
