@@ -164,3 +164,32 @@ def test_experiment_reports_and_draws_every_channel(gripper, tmp_path):
     assert all((out / n / "network_sine_0.5hz.png").read_bytes()[:4] == b"\x89PNG"
                for n in names)
     assert len(set(traces)) == 3  # each channel's own angle
+
+
+def test_a_reference_past_one_channels_own_limit_is_refused_naming_it(tmp_path):
+    from prc_control.host.net.client import EdgeClient, open_session
+    from prc_control.shared.endpoints import free_port
+    from tests.edges import running_edge
+
+    port = free_port()
+    cfg = tmp_path / "edge.toml"
+    cfg.write_text(EDGE_CONFIG.format(name="g2", port=port, time_scale=10.0, timeout=0.5)
+                   + "[channels.a]\n[channels.b]\n[channels.b.supervisor]\n"
+                     "angle_max_deg = 30.0\n")
+    with running_edge(cfg):
+        session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
+        try:
+            client = EdgeClient(session, "g2")
+            assert client.wait_alive(60), "edge did not come up"
+            args = ("--connect", f"tcp/127.0.0.1:{port}", "--device", "g2")
+            bad = run_cli("prc-host", "send", *args, "--reference",
+                          "sine:freq=0.2,min=10,max=50,duration=2", check=False)
+            assert bad.returncode != 0
+            assert "above angle_max_deg 30 of g2 channel b" in bad.stderr
+            assert "nothing was sent" in bad.stderr
+            ok = run_cli("prc-host", "send", *args, "--channel",
+                         "a=sine:freq=0.2,min=10,max=50,duration=2", "--channel",
+                         "b=sine:freq=0.2,min=10,max=30,duration=2")
+            assert "sent 400 samples to g2 (to each of a, b)" in ok.stdout
+        finally:
+            session.close()
