@@ -143,3 +143,33 @@ def test_a_host_killed_or_interrupted_stops_every_channel(tmp_path, sig, state, 
         last[ch] = (s, p_in)
     assert sorted(last) == [0, 1, 2]  # telemetry rows of every channel
     assert all(s != 2 and p_in == 0.0 for s, p_in in last.values()), last  # all vented
+
+
+def test_a_fault_on_finger2_vents_the_hand_and_its_event_names_finger2(tmp_path):
+    port = free_port()
+    cfg = tmp_path / "edge.toml"
+    # The fault comes 20 s of plant time after the edge starts: well after the run started.
+    cfg.write_text(CONFIG.format(port=port, time_scale=2.0)
+                   + '[channels.finger2.sim]\nfaults = ["angle_high@20.0"]\n')
+    events: list = []
+    with running_edge(cfg):
+        session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
+        try:
+            client = EdgeClient(session, "hand")
+            assert client.wait_alive(60.0), "edge did not come up"
+            sub = session.declare_subscriber(
+                client.keys.events, lambda s: events.append(P.decode_event(s.payload.to_bytes())))
+            client.command("arm")
+            pub = session.declare_publisher(client.keys.reference)
+            pub.put(P.encode_reference(0, np.full(8000, 20.0)))
+            assert client.command("start")["state"] == "RUNNING"
+            st = _wait(lambda: (s := client.command("status"))["state"] == "FAULT" and s, 60.0)
+            faults = _wait(lambda: [e for e in events if e["kind"] == "fault"], 5.0)
+            sub.undeclare()
+        finally:
+            session.close()
+    assert st and st["fault"] == "SENSOR_RANGE", st
+    assert st["fault_detail"].startswith("channel finger2: bend angle"), st["fault_detail"]
+    assert [c["state"] for c in st["channels"]] == ["FAULT"] * 3
+    assert "channel finger2 faulted" in st["channels"][0]["fault_detail"]
+    assert faults and faults[0]["channel"] == "finger2" and faults[0]["group"] == "hand"

@@ -63,7 +63,7 @@ def test_each_row_schema_is_what_the_decoder_enforces(row):
             with pytest.raises(P.ProtocolError, match=f"missing {arg.name}") as exc:
                 P.decode_command(command(row.name, **others))
             assert exc.value.cause == "missing_field"
-        bad_type = 1.5 if arg.kind in ("bool", "choice", "sections") else "1"
+        bad_type = 1.5 if arg.kind in ("bool", "choice", "sections", "name") else "1"
         valid_rest = {a.name: _valid(a) for a in row.args if a.name in required}
         with pytest.raises(P.ProtocolError, match=f"command {row.name}.{arg.name}") as exc:
             P.decode_command(command(row.name, **{**valid_rest, arg.name: bad_type}))
@@ -73,6 +73,11 @@ def test_each_row_schema_is_what_the_decoder_enforces(row):
                 with pytest.raises(P.ProtocolError) as exc:
                     P.decode_command(command(row.name, **{**valid_rest, arg.name: outside}))
                 assert exc.value.cause == "range" and arg.unit
+        if arg.kind == "name":
+            for bad in ("a b", "", "x" * 65, "f/1"):
+                with pytest.raises(P.ProtocolError, match="letters, digits") as exc:
+                    P.decode_command(command(row.name, **{**valid_rest, arg.name: bad}))
+                assert exc.value.cause == "range"
         if arg.kind == "choice":
             with pytest.raises(P.ProtocolError, match=", ".join(arg.choices)) as exc:
                 P.decode_command(command(row.name, **{**valid_rest, arg.name: "no-such"}))
@@ -88,7 +93,8 @@ def test_each_row_schema_is_what_the_decoder_enforces(row):
 def _valid(arg: CT.Arg):
     if arg.kind == "choice":
         return arg.choices[-1]
-    return {"bool": not arg.default, "number": arg.hi, "sections": {"controller": {}}}[arg.kind]
+    return {"bool": not arg.default, "number": arg.hi, "sections": {"controller": {}},
+            "name": "finger1"}[arg.kind]
 
 
 def test_every_row_has_its_handler_taking_the_decoded_args():

@@ -104,9 +104,9 @@ def add_parsers(bench_sub: argparse._SubParsersAction) -> None:
                          "plant, controller, supervisor); compute is the whole cycle's")
     lp.add_argument("--json", type=Path, help="also write the figures to this file")
     lp.set_defaults(func=_bench_loop)
-    from prc_control.edge.bench.channels import add_parser as add_channels
+    from prc_control.edge.bench.scale import add_parser as add_scale
 
-    add_channels(bench_sub)
+    add_scale(bench_sub)
     p = bench_sub.add_parser(
         "step", help="per-step cost of the compiled controller step",
         description="Time the compiled controller step (state update, RLS learning, "

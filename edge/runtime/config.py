@@ -11,6 +11,7 @@ filled in. The schema is also the contract of the bridge's get/set configuration
 
 from __future__ import annotations
 
+import copy
 import difflib
 import math
 import tomllib
@@ -19,7 +20,8 @@ from pathlib import Path
 from typing import Any
 
 from prc_control.edge.control.controller import ControllerConfig
-from prc_control.shared.protocol import DEFAULT_PREFIX
+from prc_control.shared import seeds
+from prc_control.shared.protocol import DEFAULT_PREFIX, check_chunk
 from prc_control.shared.text import MAX_SHOWN, brief
 
 MAX_PROBLEMS = 10  #: problems listed in one error; the rest are counted
@@ -480,10 +482,108 @@ def plugin_checks(cls: type, name: str, section: dict) -> list[str]:
     return [p if str(p).startswith(where) else f"{where}: {p}" for p in map(str, found)]
 
 
+# ---- actuator channels ([channels.<name>]; edge/runtime/channels.py builds them) --------
+DEFAULT_GROUP = "body"   #: the group of a channel that names none: the whole robot
+MAX_CHANNELS = 64        #: one loop's channels (each costs a cycle's compute and memory)
+#: The tables a channel may override, and where each lives in the edge configuration.
+CHANNEL_OVERRIDES = {"controller": ("controller",), "supervisor": ("supervisor",),
+                     "sim": ("hardware", "sim")}
+
+
+def shorthand(n: int) -> dict:
+    """``[channels]`` for ``--channels N``: ``ch1`` .. ``chN`` in the default group."""
+    if not 1 <= n <= MAX_CHANNELS:
+        raise ValueError(f"--channels {n}: must be in [1, {MAX_CHANNELS}]")
+    return {} if n == 1 else {f"ch{i + 1}": {} for i in range(n)}
+
+
+def apply_shorthand(cfg: dict, n: int) -> None:
+    """``--channels N`` into ``cfg`` (``ValueError`` naming the problem; ``cfg`` is left
+    as it was then)."""
+    if cfg.get("channels"):
+        raise ValueError(f"--channels {n}: the configuration declares its channels "
+                         f"already ({', '.join(cfg['channels'])})")
+    table = shorthand(n)
+    problems = check_channels(table, cfg, SCHEMA)
+    if problems:
+        raise ValueError(f"--channels {n}: {'; '.join(problems)}")
+    cfg["channels"] = table
+
+
+def check_channels(data: object, cfg: dict, schema: dict) -> list[str]:
+    """Problems of a ``[channels]`` table against the edge configuration ``cfg`` (already
+    merged) and its ``schema``; empty when each channel's configuration is valid."""
+    if not isinstance(data, dict):
+        return [f"channels: expected a table of [channels.<name>], got "
+                f"{type(data).__name__}"]
+    if len(data) > MAX_CHANNELS:
+        return [f"channels: {len(data)} channels, at most {MAX_CHANNELS}"]
+    problems: list[str] = []
+    if data and cfg["hardware"]["backend"] != "sim":
+        problems.append(f"channels: {len(data)} channels need hardware.backend = \"sim\" "
+                        f"(got {cfg['hardware']['backend']!r}): one rig's signals per "
+                        f"channel are not built yet; run one edge per actuator")
+    if data and cfg["ros2"]["enabled"]:
+        problems.append("channels: ros2.enabled is for one-channel edges (a JointState of "
+                        "several joints is not built yet)")
+    for index, (name, table) in enumerate(data.items()):
+        where = f"channels.{name}"
+        try:
+            check_chunk(str(name), "channel name")
+        except ValueError as exc:
+            problems.append(f"{where}: {exc}")
+            continue
+        if not isinstance(table, dict):
+            problems.append(f"{where}: expected a table, got {type(table).__name__}")
+            continue
+        mine_problems = _key_problems(where, table)
+        if not mine_problems:
+            mine = channel_cfg(cfg, index)
+            for key, path in CHANNEL_OVERRIDES.items():
+                if key in table:
+                    mine_problems += merge(tree_at(mine, path), table[key],
+                                           tree_at(schema, path), f"{where}.{key}.")
+            if not mine_problems:
+                mine_problems = [f"{where}: {p}" for p in cross_checks(mine)]
+        problems += mine_problems
+    return problems
+
+
+def _key_problems(where: str, table: dict) -> list[str]:
+    out = []
+    for key, value in table.items():
+        if key == "group":
+            try:
+                check_chunk(value if isinstance(value, str) else "", "group")
+            except ValueError:
+                out.append(f"{where}.group: {value!r}: a name of letters, digits, '-' and "
+                           f"'_'")
+        elif key not in CHANNEL_OVERRIDES:
+            out.append(f"{where}.{key}: unknown key (known here: group, "
+                       f"{', '.join(CHANNEL_OVERRIDES)})")
+    return out
+
+
+def channel_cfg(cfg: dict, index: int) -> dict:
+    """The edge configuration as channel ``index`` starts from (before its overrides): a
+    copy without ``channels``, its simulated plant seeded apart (``seeds.channel_seed``)."""
+    mine = copy.deepcopy({k: v for k, v in cfg.items() if k != "channels"})
+    mine["hardware"]["sim"]["seed"] = seeds.channel_seed(cfg["hardware"]["sim"]["seed"],
+                                                         index)
+    return mine
+
+
+def tree_at(tree: dict, path: tuple[str, ...]) -> dict:
+    for part in path:
+        tree = tree[part]
+    return tree
+
+
 def load_config(path: str | Path | None) -> dict:
     """Read and validate a TOML file; ``None`` gives the defaults."""
     cfg = defaults()
     if path is None:
+        cfg["channels"] = {}  # as a file without [channels] gives
         return cfg
     source = str(path)
     try:
@@ -508,8 +608,6 @@ def load_config(path: str | Path | None) -> dict:
     if not problems:
         problems = cross_checks(cfg)
     if not problems:
-        from prc_control.edge.runtime.channels import check_channels
-
         problems = check_channels(channels, cfg, schema)
         cfg["channels"] = channels
     if not problems and plugin is not None:

@@ -48,6 +48,10 @@ SOURCES = {
                      "Compile time per entry point (prc-host compile, an empty numba cache)"),
     "firstrun.json": ("prc-host bench firstrun --json",
                       "First runs: an empty numba cache, and after prc-edge / prc-host compile"),
+    "scale.json": ("prc-edge bench scale --seconds 10 --json",
+                   "Channels per core: how many actuators one loop keeps on time"),
+    "loop_16ch_1khz.json": ("prc-edge bench loop --channels 16 --rate 1000 --seconds 60 --json",
+                            "16 PRC channels in one loop at 1 kHz, 60 s"),
 }
 
 
@@ -150,7 +154,9 @@ def _cost_lookahead(doc: dict) -> list[str]:
 
 def _loop(doc: dict) -> list[str]:
     lat, comp = doc["lateness_us"], doc["compute_us"]
-    rows = [("cycles", doc["cycles"]), ("overruns", doc["overruns"]),
+    rows = [("channels, method, rate (Hz)",
+             f"{doc.get('channels', 1)}, {doc['method']}, {doc['rate_hz']:g}"),
+            ("cycles", doc["cycles"]), ("overruns", doc["overruns"]),
             ("lateness p50 / p99 / p99.9 / max (us)",
              f"{lat['p50']:.1f} / {lat['p99']:.1f} / {lat['p999']:.1f} / {lat['max']:.0f}"),
             ("compute p50 / p99 (us)", f"{comp['p50']:.1f} / {comp['p99']:.1f}"),
@@ -162,6 +168,33 @@ def _loop(doc: dict) -> list[str]:
         rows.append(("the machine's floor: overruns, lateness p99 (us)",
                      f"{floor.get('overruns', '-')}, {p99}"))
     return ["| figure | value |", "|---|---|"] + [f"| {k} | {v} |" for k, v in rows]
+
+
+def _scale(doc: dict) -> list[str]:
+    """``prc-edge bench scale``: per controller and rate, the channels that keep time."""
+    la = doc.get("loadavg") or [math.nan] * 6
+    lines = [f"A run keeps time with p99 lateness <= {doc['lateness_limit_us']:g} us and no "
+             f"overrun in {doc['seconds']:g} s; the count doubles from 1 until a run does "
+             f"not, then the boundary is bisected (at most 64 channels, a loop's limit). "
+             f"Compute is the whole cycle's (every channel's read, step and write); the "
+             f"simulated plants' time is the plant column. One core "
+             f"(SCHED_FIFO where permitted); load average (1 min) {la[0]:.1f} before, "
+             f"{la[3]:.1f} after.", "",
+             "| controller | rate (Hz) | channels that keep time | first late | compute p50 "
+             "per channel (us) | plant p50 per channel (us) | at the first late: p99 "
+             "lateness (us), overruns |", "|---|---:|---:|---:|---:|---:|---|"]
+    for c in doc["cases"]:
+        runs = {r["channels"]: r for r in c["runs"]}
+        top = runs.get(c["keeps_time"]) or c["runs"][0]
+        n = max(top["channels"], 1)
+        late = runs.get(c["first_late"])
+        late_text = ("-" if late is None else
+                     f"{late['lateness_p99_us']:.1f}, {late['overruns']}")
+        lines.append(f"| {c['case']} | {c['rate_hz']:g} | {c['keeps_time']} | "
+                     f"{c['first_late'] if c['first_late'] is not None else '-'} | "
+                     f"{top['compute_p50_us'] / n:.1f} | {top['plant_p50_us'] / n:.1f} | "
+                     f"{late_text} |")
+    return lines
 
 
 def _latency(doc: dict) -> list[str]:
@@ -292,7 +325,7 @@ RENDER = {"paper.json": _paper, "experiment.json": _experiment, "cost.json": _co
           "warmstart.json": _warmstart,
           "warmstart_off_rest.json": _warmstart, "loop_ros2.json": _loop_ros2,
           "loop_ros2_60s.json": _loop_ros2, "ros2.json": _ros2, "compile.json": _compile,
-          "firstrun.json": _firstrun}
+          "firstrun.json": _firstrun, "scale.json": _scale, "loop_16ch_1khz.json": _loop}
 
 
 def render(folder: Path) -> str:

@@ -1,4 +1,4 @@
-"""``prc-edge bench channels``: how many actuator channels one loop keeps on time.
+"""``prc-edge bench scale``: how many actuator channels one loop keeps on time.
 
 For each case (a controller: PRC with RLS, PRC with the O(d) readout, ESN N = 50 and
 N = 200) and each rate, the real loop (``bench_loop``: SCHED_FIFO when permitted, the
@@ -78,7 +78,7 @@ def search(method: str, overrides: dict, rate_hz: float, seconds: float,
 
 def main(args: argparse.Namespace) -> int:
     if not args.seconds > 0:
-        raise SystemExit(f"prc-edge bench channels: --seconds {args.seconds}: must be > 0")
+        raise SystemExit(f"prc-edge bench scale: --seconds {args.seconds}: must be > 0")
     rates = [float(x) for x in args.rates.split(",")]
     cases = [c for c in CASES if args.case is None or c[0] in args.case]
     out = {"seconds": args.seconds, "lateness_limit_us": args.lateness_us, "cases": []}
@@ -103,7 +103,7 @@ def main(args: argparse.Namespace) -> int:
 
 def add_parser(bench_sub: argparse._SubParsersAction) -> None:
     p = bench_sub.add_parser(
-        "channels", help="how many channels one loop keeps on time, per controller",
+        "scale", help="how many channels one loop keeps on time, per controller",
         description=__doc__.split("\n\n", 1)[1],
         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seconds", type=float, default=10.0,
