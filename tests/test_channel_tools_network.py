@@ -92,8 +92,8 @@ def test_three_fingers_track_within_5_percent_of_one_channel_each(tmp_path):
     deploy/gripper.toml (one group; finger3 with its own gain), 12 s runs (the RMSE over
     their last 2 s), one method, plants without sensor noise (so the comparison is of the
     channels, not of noise realizations, which depend on the start-up's wall time);
-    ``prc-host bench channel-rmse --config deploy/gripper.toml`` prints the full figure."""
-    from prc_control.host.bench.channel_rmse import TARGET, compare, noise_free_profile
+    ``prc-host bench channels --config deploy/gripper.toml`` prints the full figure."""
+    from prc_control.host.bench.channels import TARGET, compare, noise_free_profile
     from tests.conftest import ROOT
 
     profile = noise_free_profile(tmp_path / "noise-free.toml")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from prc_control.host.bench import (
-    channel_rmse,
+    channels,
     cost,
     firstrun,
     fuzz,
@@ -32,5 +32,5 @@ def add_parsers(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
     warmstart.add_parser(bench_sub)
     ros2.add_parser(bench_sub)
     firstrun.add_parser(bench_sub)
-    channel_rmse.add_parser(bench_sub)
+    channels.add_parser(bench_sub)
     return bench_sub

@@ -1,4 +1,4 @@
-"""``prc-host bench channel-rmse``: N channels on one edge against one channel per edge.
+"""``prc-host bench channels``: N channels on one edge against one channel per edge.
 
 Issue 28's target: each finger of a simulated gripper (N channels, one group) tracks
 within 5 % of the RMSE one channel gets on the same plant. This starts a simulated edge
@@ -204,7 +204,7 @@ def compare(channels: int, spec: str, reference: str, method: str, duration_s: f
                  "reference": reference, "method": method, "duration_s": duration_s,
                  "time_scale": time_scale, "seed": seed, "profile": profile, "rows": []}
     multi_cfg, twins = from_config(config, time_scale, profile) if config else (None, None)
-    with tempfile.TemporaryDirectory(prefix="prc-bench-channel-rmse-") as name:
+    with tempfile.TemporaryDirectory(prefix="prc-bench-channels-") as name:
         tmp = Path(name)
         print(f"[channels] an edge of {config or f'{channels} channels'}", file=log,
               flush=True)
@@ -253,12 +253,12 @@ def format_result(result: dict) -> str:
 
 def run(args) -> int:
     if args.channels < 2 and not args.config:
-        raise SystemExit(f"prc-host bench channel-rmse: --channels {args.channels}: at least 2")
+        raise SystemExit(f"prc-host bench channels: --channels {args.channels}: at least 2")
     if not args.duration > 10.0:
-        raise SystemExit(f"prc-host bench channel-rmse: --duration {args.duration:g}: must "
+        raise SystemExit(f"prc-host bench channels: --duration {args.duration:g}: must "
                          f"exceed the 10 s the RMSE skips")
     spec = f"sine:freq=0.2,min=15,max=45,duration={args.duration:g}"
-    with tempfile.TemporaryDirectory(prefix="prc-bench-channel-rmse-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="prc-bench-channels-") as tmp:
         profile = args.profile
         if args.noise_free:
             profile = noise_free_profile(Path(tmp) / "noise-free.toml", profile)
@@ -277,10 +277,10 @@ def add_parser(sub) -> None:
     from prc_control.host.simulate import experiment as ex
 
     p = sub.add_parser(
-        "channel-rmse", help="N channels on one edge against one channel per edge (RMSE)",
+        "channels", help="N channels on one edge against one channel per edge (RMSE)",
         description=__doc__.split("\n\n", 1)[1],
-        epilog="examples:\n  prc-host bench channel-rmse                       # 3 channels, "
-               "60 s runs\n  prc-host bench channel-rmse --channels 4 --duration 20 --json "
+        epilog="examples:\n  prc-host bench channels                       # 3 channels, "
+               "60 s runs\n  prc-host bench channels --channels 4 --duration 20 --json "
                "c.json",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--channels", type=int, default=3, metavar="N",
