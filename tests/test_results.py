@@ -74,3 +74,33 @@ def test_the_first_run_section_shows_cold_compile_and_warm_and_each_entry_point(
     assert "| `prc-host simulate paper` | 40.0 | `prc-host compile` 80.0 | 7.5 |" in text
     assert "| `host.simulate.closed_loop.run_nonlinear_map` | host-paper | 1 | 12.25 |" in text
     assert "| host-paper | 30.0 | 28.0 | 25.5 |" in text
+
+
+def test_keep_updates_the_sections_measured_and_keeps_the_others(tmp_path):
+    from prc_control.host.report.results import SOURCES
+
+    scale_title = SOURCES["scale.json"][1]
+    loop_title = SOURCES["loop.json"][1]
+    out = tmp_path / "results.md"
+    out.write_text(f"# Results\n\nold stamp\n\n## {loop_title}\n\n`old command`, then.\n\n"
+                   f"| figure | value |\n|---|---|\n| overruns | 7 |\n\n## {scale_title}\n\n"
+                   "an old table\n")
+    folder = tmp_path / "json"
+    folder.mkdir()
+    (folder / "scale.json").write_text(json.dumps({
+        "seconds": 5.0, "lateness_limit_us": 100.0, "loadavg": [0.1] * 6,
+        "cases": [{"case": "prc", "rate_hz": 1000.0, "keeps_time": 32, "first_late": 64,
+                   "runs": [{"channels": 32, "overruns": 0, "lateness_p99_us": 9.0,
+                             "compute_p50_us": 320.0, "compute_p99_us": 400.0,
+                             "plant_p50_us": 160.0},
+                            {"channels": 64, "overruns": 5, "lateness_p99_us": 300.0,
+                             "compute_p50_us": 640.0, "compute_p99_us": 900.0,
+                             "plant_p50_us": 320.0}]}]}))
+    run_cli("prc-host", "results", str(folder), "--out", str(out), "--keep")
+    text = out.read_text()
+    assert "| overruns | 7 |" in text and "`old command`, then." in text  # kept whole
+    assert "an old table" not in text  # re-rendered from its file
+    assert "| prc | 1000 | 32 | 64 | 10.0 | 5.0 | 300.0, 5 |" in text
+    assert "(not measured: " in text and "cost.json` is missing" in text
+    proc = run_cli("prc-host", "results", str(folder), "--keep", check=False)
+    assert proc.returncode != 0 and "--keep needs --out" in proc.stderr
