@@ -368,18 +368,16 @@ def state_views(arena, ints):
             _view1(arena, ints, A_WIN), _view1(arena, ints, A_PRE))
 
 
-@njit(cache=True, nogil=True, inline="always")
-def step_views(views, ref_win, y_meas, p_out_kpa):
-    """``controller_step`` compiled in place on ``views``, the tuple of ``state_views``
-    (``STATE_ORDER``): the one place that unpacks it (``arena_step``'s body)."""
-    cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre = views
-    return step_inline(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
-                       ref_win, y_meas, p_out_kpa)
-
-
 @njit(cache=True, nogil=True)
 def arena_step(arena, ints, ref_win, y_meas, p_out_kpa):
     """``controller_step`` on the one form of controller state everywhere: the ``arena``
     and ``ints`` of ``controller.allocate_arena``. The edge's cycle and ``Controller``
-    call it, and so do the compiled loops of the simulations and benchmarks."""
-    return step_views(state_views(arena, ints), ref_win, y_meas, p_out_kpa)
+    call it, and so do the compiled loops of the simulations and benchmarks.
+
+    The one place that unpacks ``state_views`` (``STATE_ORDER``). The step is inlined
+    here directly, not through a further inlined helper: numba copies a callee's whole
+    inlined IR once per level of ``inline="always"``, which is most of this compile.
+    """
+    cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre = state_views(arena, ints)
+    return step_inline(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
+                       ref_win, y_meas, p_out_kpa)
