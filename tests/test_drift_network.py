@@ -22,8 +22,9 @@ from tests.test_network import EDGE_CONFIG as NETWORK_EDGE_CONFIG
 from tests.test_network import _running_edge
 
 # Real edge processes on their real-time schedule (time_scale 10): under a second xdist
-# worker's load their deadlines and the tests' waits did not hold (make test: quiet part).
-pytestmark = pytest.mark.quiet
+# worker's load their deadlines and the tests' waits did not hold, so the tests that
+# stream or time a run are marked quiet (make test: quiet part). The events'
+# bookkeeping runs in process, untimed: in the parallel part.
 
 PERIOD_S = 0.005
 # Simulated seconds since the edge's hardware started (the fault's clock, and the
@@ -48,6 +49,7 @@ def _rmse(rows: np.ndarray, fields: list[str], t0_s: float, t1_s: float) -> floa
     return float(np.sqrt(np.mean(err * err)))
 
 
+@pytest.mark.quiet
 def test_an_angle_gain_drop_on_a_real_edge_is_detected_and_tracking_reconverges(
         tmp_path, monkeypatch):
     monkeypatch.setattr("tests.test_network.EDGE_CONFIG", EDGE_CONFIG)

@@ -18,8 +18,9 @@ from tests.conftest import ROOT, run_cli
 from tests.edges import running_edge
 
 # Real edge processes on their real-time schedule (time_scale 10): under a second xdist
-# worker's load their deadlines and the tests' waits did not hold (make test: quiet part).
-pytestmark = pytest.mark.quiet
+# worker's load their deadlines and the tests' waits did not hold, so the tests that
+# stream or time a run are marked quiet (make test: quiet part). The state machine and
+# the bad queries wait for nothing timed: they run in the parallel part.
 
 EDGE_CONFIG = """
 [device]
@@ -79,6 +80,7 @@ def test_state_machine_over_commands_with_specific_errors(edge):
     assert client.command("disarm")["state"] == "VENTED"
 
 
+@pytest.mark.quiet
 def test_streamed_run_tracks_with_gapless_telemetry(edge):
     client, session, *_ = edge
     tel = TelemetryCollector(session, client.keys.telemetry)
@@ -101,6 +103,7 @@ def test_streamed_run_tracks_with_gapless_telemetry(edge):
     assert client.command("status")["state"] == "ARMED"  # the reference ended: vented
 
 
+@pytest.mark.quiet
 def test_underrun_faults_then_reset_is_needed(edge):
     client, *_ = edge
     client.command("arm")
@@ -117,6 +120,7 @@ def test_underrun_faults_then_reset_is_needed(edge):
     assert client.command("reset")["state"] == "VENTED"
 
 
+@pytest.mark.quiet
 def test_method_switch_while_running_is_bumpless(edge):
     client, session, *_ = edge
     tel = TelemetryCollector(session, client.keys.telemetry)
@@ -171,6 +175,7 @@ def test_bad_queries_get_specific_errors_and_are_counted(edge):
     assert counts["unknown_command"] == 1
 
 
+@pytest.mark.quiet
 def test_experiment_command_against_a_running_edge(edge, tmp_path):
     _, _, port, _ = edge
     out = tmp_path / "net.json"
@@ -186,6 +191,7 @@ def test_experiment_command_against_a_running_edge(edge, tmp_path):
     assert "paper Table I" in proc.stdout
 
 
+@pytest.mark.quiet
 def test_send_streams_a_reference(edge):
     _, _, port, _ = edge
     proc = run_cli("prc-host", "send", "--connect", f"tcp/127.0.0.1:{port}", "--device", "t1",
@@ -195,6 +201,7 @@ def test_send_streams_a_reference(edge):
     assert bad.returncode != 0 and "unknown kind 'square'; expected sine:" in bad.stderr
 
 
+@pytest.mark.quiet
 def test_fuzzed_payloads_are_rejected_by_cause_and_change_nothing(edge):
     from prc_control.host.bench import fuzz
 
@@ -223,6 +230,7 @@ def test_fuzzed_payloads_are_rejected_by_cause_and_change_nothing(edge):
     assert len(rows) > 100 and np.all(rows[:, f["command_kpa"]] == 0.0)
 
 
+@pytest.mark.quiet
 def test_killed_host_mid_run_makes_the_edge_vent(edge):
     client, _, port, _ = edge
     sender = subprocess.Popen([sys.executable, "-m", "prc_control.host.cli", "send", "--connect",
@@ -243,6 +251,7 @@ def test_killed_host_mid_run_makes_the_edge_vent(edge):
     assert st["fault"] == "DRIVER_LOST"  # the driver token ended, not the samples
 
 
+@pytest.mark.quiet
 def test_edge_runs_the_cost_benchmark_on_command_while_controlling(edge):
     _, _, port, _ = edge
     proc = run_cli("prc-host", "bench", "cost", "--connect", f"tcp/127.0.0.1:{port}",

@@ -14,8 +14,9 @@ from tests.conftest import ROOT
 from tests.test_network import _running_edge
 
 # Real edge processes on their real-time schedule (time_scale 10): under a second xdist
-# worker's load their deadlines and the tests' waits did not hold (make test: quiet part).
-pytestmark = pytest.mark.quiet
+# worker's load their deadlines and the tests' waits did not hold, so the tests that
+# stream or time a run are marked quiet (make test: quiet part). The refused
+# reference and the rejection text wait for nothing timed: they run in the parallel part.
 
 
 def _wait_state(client, want, timeout_s: float = 60.0) -> dict:
@@ -28,6 +29,7 @@ def _wait_state(client, want, timeout_s: float = 60.0) -> dict:
     raise AssertionError(f"state {st['state']}, wanted {want}")
 
 
+@pytest.mark.quiet
 @pytest.mark.parametrize("argv,sig", [
     (["send", "--reference", "sine:freq=0.2,min=10,max=50", "--duration", "300"],
      signal.SIGINT),
@@ -86,6 +88,7 @@ def test_a_reported_fault_names_the_rejections_that_grew():
     assert grown_rejections(now, now) == ""
 
 
+@pytest.mark.quiet
 @pytest.mark.parametrize("sig,want", [(signal.SIGINT, ("ARMED", "NONE", 130)),
                                       (signal.SIGKILL, ("FAULT", "DRIVER_LOST", -9))])
 def test_prc_host_start_drives_what_it_starts(tmp_path, sig, want):
