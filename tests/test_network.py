@@ -19,8 +19,9 @@ from tests.edges import running_edge
 
 # Real edge processes on their real-time schedule (time_scale 10): under a second xdist
 # worker's load their deadlines and the tests' waits did not hold, so the tests that
-# stream or time a run are marked quiet (make test: quiet part). The state machine and
-# the bad queries wait for nothing timed: they run in the parallel part.
+# stream or time a run are marked quiet (make test: quiet part). The state machine, the
+# bad queries and the cost benchmark on command (it asserts the table's rows, not their
+# figures) wait for nothing timed: they run in the parallel part.
 
 EDGE_CONFIG = """
 [device]
@@ -251,7 +252,6 @@ def test_killed_host_mid_run_makes_the_edge_vent(edge):
     assert st["fault"] == "DRIVER_LOST"  # the driver token ended, not the samples
 
 
-@pytest.mark.quiet
 def test_edge_runs_the_cost_benchmark_on_command_while_controlling(edge):
     _, _, port, _ = edge
     proc = run_cli("prc-host", "bench", "cost", "--connect", f"tcp/127.0.0.1:{port}",
