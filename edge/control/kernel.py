@@ -376,7 +376,8 @@ def arena_step(arena, ints, ref_win, y_meas, p_out_kpa):
 
     The one place that unpacks ``state_views`` (``STATE_ORDER``). The step is inlined
     here directly, not through a further inlined helper: numba copies a callee's whole
-    inlined IR once per level of ``inline="always"``, which is most of this compile.
+    inlined IR once per level of ``inline="always"``, which costs compile time and no
+    step time (``scripts/step_bitwise.py`` checks such a change against a revision).
     """
     cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre = state_views(arena, ints)
     return step_inline(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
