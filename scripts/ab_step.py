@@ -9,7 +9,9 @@ turns, ``--rounds`` times, each timing ``--steps`` closed-loop steps with
 ``edge.bench.cost.timed_steps`` (every step timed in compiled code); printed: the median
 over rounds of each version's per-round median step, and the median over rounds of its
 ratio to the first version in the same round. Alternating short rounds puts the VM's
-slow and quick phases on every version alike, which separate runs cannot do.
+slow and quick phases on every version alike, which separate runs cannot do. Also
+printed: each version's CPU seconds of its first call, which compiles its step (an empty
+cache; the versions compile one after another in this process, under the same load).
 
 Needs revisions whose ``edge.bench.cost`` has ``case_config``, ``_loop_inputs`` and
 ``timed_steps`` (from commit c40282f on). Run pinned, nothing else running:
@@ -26,6 +28,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +57,11 @@ def _export(rev: str, into: Path) -> str:
     return name
 
 
+#: package -> CPU seconds of its first call, on an empty cache: the compile of
+#: ``arena_step`` and ``timed_steps`` (one signature each, whatever the case).
+_COMPILED: dict[str, float] = {}
+
+
 def _prepare(pkg: str, method: str, n: int) -> tuple:
     cost = importlib.import_module(pkg + ".bench.cost")
     controller = importlib.import_module(pkg + ".control.controller")
@@ -64,7 +72,13 @@ def _prepare(pkg: str, method: str, n: int) -> tuple:
         args = controller.allocate_arena(cost.case_config(method, n))[:2]
     ref, noise = cost._loop_inputs()
     plant = np.zeros(4)
+    cpu_s = time.process_time()
     cost.timed_steps(*args, ref, noise, plant, 0, np.zeros(2000, np.int64))  # compile, warm
+    cpu_s = time.process_time() - cpu_s
+    if pkg not in _COMPILED:
+        _COMPILED[pkg] = cpu_s
+        print(f"  {pkg}: first call (compiles arena_step, timed_steps) {cpu_s:.1f} CPU-s",
+              flush=True)
     return cost.timed_steps, args, ref, noise, plant
 
 
