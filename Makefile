@@ -80,6 +80,8 @@ results: $(STAMP_RUN)
 	  --json results/paper_guard.json
 	$(BIN)/prc-host simulate experiment --methods linear,prc --guard off,slew,hold --seeds 10 \
 	  --json results/experiment_guard.json
+	$(BIN)/prc-host simulate experiment --methods prc,prc-ftf --prewindowed --seeds 10 \
+	  --json results/experiment_ftf.json
 	$(BIN)/prc-host simulate drift --json results/drift.json
 	$(BIN)/prc-host bench warmstart --json results/warmstart.json
 	$(BIN)/prc-host bench warmstart --reference sine:freq=0.2,min=10,max=50 \

@@ -1,6 +1,7 @@
 """Old/new A/B of the compiled controller step, both in one process, alternating.
 
-    python scripts/ab_step.py REV [REV ...] [--cases prc:5,esn:50] [--rounds 40] [--steps 3000]
+    python scripts/ab_step.py REV [REV ...] [--cases prc:5,prc-ftf:5,esn:50] [--rounds 40]
+                              [--steps 3000]
 
 Each REV is a git revision of this repository, or ``.`` for the working tree. Its ``edge``
 package is copied into a temporary folder under a name of its own (``edge_<rev>``, imports
@@ -30,7 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
+from prc_control.shared import methods as M
+
 ROOT = Path(__file__).resolve().parents[1]
+PAIRS = {M.pair_name(m, r) for m, r in M.PAIRS}
 
 
 def _export(rev: str, into: Path) -> str:
@@ -95,8 +99,9 @@ def main(argv: list[str] | None = None) -> int:
     cases = []
     for item in args.cases.split(","):
         method, _, n = item.partition(":")
-        if method not in ("pd", "linear", "prc", "esn", "esn2") or not n.isdigit():
-            ap.error(f"--cases {item!r}: expected method:n, e.g. esn:50")
+        if method not in PAIRS or not n.isdigit():
+            ap.error(f"--cases {item!r}: expected method:n (a method or a feature x "
+                     f"readout pair, e.g. prc-ftf:5), e.g. esn:50")
         cases.append((method, int(n)))
     if args.rounds < 1 or args.steps < 100:
         ap.error(f"--rounds {args.rounds} must be >= 1 and --steps {args.steps} >= 100")

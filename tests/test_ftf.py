@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from prc_control.edge.control import ftf as F
+from prc_control.edge.control import kernel as K
 from prc_control.edge.control.controller import Controller, ControllerConfig
 from prc_control.shared import methods as M
 
@@ -156,3 +157,107 @@ def test_the_controller_with_ftf_predicts_as_its_readout_learned():
         ctrl.covariance()
     ctrl.reset_readout()
     assert not ctrl.weights.any()
+
+
+def _closed_loop(cfg: ControllerConfig, steps: int, change_at: int | None = None):
+    """A first-order stand-in plant in closed loop with ``cfg``'s controller (its gain
+    halved at ``change_at``); return the controller and, per step, the inputs it was
+    given and what it did: the reference window, y~, Pbar, ubar, the weights before the
+    step, u_ff and the drift detections so far."""
+    ctrl = Controller(cfg)
+    rng = np.random.default_rng(5)
+    delta = cfg.lookahead
+    ref = 30 + 20 * np.sin(np.arange(steps + delta + 1) * 0.01)
+    y, p = 0.0, 50.0
+    rec = {k: [] for k in ("y", "pbar", "u", "w", "u_ff", "win", "detections")}
+    for k in range(steps):
+        gain = 7.0 if change_at is None or k < change_at else 3.5
+        win = ref[k:k + delta + 1].copy()
+        y_meas = y + rng.normal(0, 0.05)
+        rec["w"].append(ctrl.weights.copy())
+        u = ctrl.step(win, y_meas, p)
+        rec["win"].append(win)
+        rec["y"].append(y_meas)
+        rec["pbar"].append(float(ctrl.arrays["fst"][K.S_PBAR]))
+        rec["u"].append(u)
+        rec["u_ff"].append(ctrl.u_ff_kpa)
+        rec["detections"].append(ctrl.drift_detections)
+        y += 0.05 * (u / gain - y)
+        p += 0.1 * (u - p)
+    return ctrl, {k: np.array(v) for k, v in rec.items()}
+
+
+def test_the_feed_forward_with_ftf_is_the_learned_weights_on_the_next_regressor():
+    """The kernel takes the ftf readout's prediction from its update pass: it is
+    ``w_k . [x_k; y^d_{k+1} .. y^d_{k+delta}]`` with the weights after the update."""
+    cfg = ControllerConfig(method="prc", readout="ftf", lookahead=8, taps=3, guard="off",
+                           drift="off")
+    ctrl, rec = _closed_loop(cfg, 600)
+    delta, taps = cfg.lookahead, cfg.taps
+    w_after = np.vstack([rec["w"][1:], ctrl.weights])
+    checked = 0
+    for k in range(2 * delta + taps, 600):
+        x_k = rec["pbar"][k - np.arange(taps)]  # the filtered pressures, newest first
+        z = np.concatenate([x_k, rec["win"][k][1:]])
+        want = w_after[k] @ z
+        assert abs(rec["u_ff"][k] - want) <= 1e-9 * max(1.0, abs(want))
+        checked += 1
+    assert checked > 500 and np.abs(rec["u_ff"][-100:]).max() > 1.0
+
+
+def test_a_drift_reopen_with_ftf_learns_as_the_readout_reopened_before_the_update():
+    """Drift ``reset`` with ftf: the detection comes from the readout's first pass, and a
+    re-open then filters again from emptied lines. The weights are bitwise those of the
+    readout's own steps re-opened before each detecting step's update."""
+    cfg = ControllerConfig(method="prc", readout="ftf", lookahead=8, taps=3, guard="off",
+                           drift="reset", drift_slow_s=2.0, drift_fast_s=0.1,
+                           drift_track_ratio=0.0, drift_p_add=1e-2)
+    ctrl, rec = _closed_loop(cfg, 3000, change_at=1500)
+    assert ctrl.drift_detections >= 1
+    detected = set(np.flatnonzero(np.diff(np.concatenate([[0], rec["detections"]])) > 0))
+    delta, d = cfg.lookahead, cfg.lookahead + cfg.taps
+    S = np.zeros(F.state_shape(d))
+    w = np.zeros(d)
+    cnt = np.zeros(5, np.int64)
+    F.ftf_init(S, w, np.array([cfg.taps, delta], dtype=np.int64))
+    for k in range(delta, 3000):
+        if k in detected:
+            F.ftf_reopen(S, 1.0 / cfg.drift_p_add, cfg.forgetting, cnt)
+        F.ftf_update(S, w, rec["pbar"][k - delta], rec["y"][k], rec["u"][k - delta],
+                     cfg.forgetting, cfg.alpha, k, cnt)
+        assert np.array_equal(w, rec["w"][k + 1] if k + 1 < 3000 else ctrl.weights), k
+    assert cnt[F.CNT_REOPENS] == len(detected) == ctrl.drift_detections
+    assert ctrl.counters()["reopens"] == len(detected)
+
+
+
+def _open_loop(cfg: ControllerConfig, steps: int) -> np.ndarray:
+    """The commands of ``cfg``'s controller fed one fixed sequence of measurements."""
+    ctrl = Controller(cfg)
+    rng = np.random.default_rng(7)
+    t = np.arange(steps + cfg.lookahead + 1)
+    ref = 30 + 20 * np.sin(t * 0.01)
+    y = 30 + 18 * np.sin(t * 0.01 - 0.2) + rng.normal(0, 0.1, t.shape)
+    p = 80 + 40 * np.sin(t * 0.013 + 1) + rng.normal(0, 0.3, t.shape)
+    return np.array([ctrl.step(ref[k:k + cfg.lookahead + 1].copy(), y[k], p[k])
+                     for k in range(steps)])
+
+
+@pytest.mark.parametrize("method", ["prc", "linear"])
+def test_rls_prewindowed_learns_the_least_squares_of_ftf(method):
+    """``prewindow``: RLS on the regressor with the taps from before its first update
+    zeroed, the problem ftf solves (its prior differs by lambda^-j, 5e-5 here): the
+    commands agree to rounding, while RLS's own start gives other commands."""
+    base = dict(method=method, lookahead=8, taps=3, guard="off", drift="off")
+    ftf = _open_loop(ControllerConfig(readout="ftf", **base), 1500)
+    pre = _open_loop(ControllerConfig(prewindow=True, **base), 1500)
+    rls = _open_loop(ControllerConfig(**base), 1500)
+    scale = np.abs(rls).max()
+    assert np.max(np.abs(pre - ftf)) < 1e-6 * scale
+    assert np.max(np.abs(rls - ftf)) > 1e-3 * scale
+
+
+@pytest.mark.parametrize("changes", [{"readout": "ftf"}, {"method": "esn"}])
+def test_prewindow_is_refused_where_it_does_not_apply(changes):
+    with pytest.raises(ValueError, match="prewindow=True: for readout 'rls'"):
+        ControllerConfig(prewindow=True, **changes)

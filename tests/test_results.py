@@ -74,3 +74,21 @@ def test_the_first_run_section_shows_cold_compile_and_warm_and_each_entry_point(
     assert "| `prc-host simulate paper` | 40.0 | `prc-host compile` 80.0 | 7.5 |" in text
     assert "| `host.simulate.closed_loop.run_nonlinear_map` | host-paper | 1 | 12.25 |" in text
     assert "| host-paper | 30.0 | 28.0 | 25.5 |" in text
+
+
+def test_the_ftf_section_compares_prc_ftf_with_rls_and_with_rls_prewindowed(tmp_path):
+    run_cli("prc-host", "simulate", "experiment", "--seeds", "2", "--duration", "11",
+            "--references", "sine_0.5hz", "--methods", "prc,prc-ftf", "--prewindowed",
+            "--quiet", "--json", str(tmp_path / "experiment_ftf.json"))
+    doc = json.loads((tmp_path / "experiment_ftf.json").read_text())
+    per = doc["references"]["sine_0.5hz"]
+    assert set(per) == {"prc", "prc+prewindow", "prc-ftf"}
+    assert per["prc+prewindow"]["rmse_seeds"] != per["prc"]["rmse_seeds"]
+    text = run_cli("prc-host", "results", str(tmp_path)).stdout
+    vs_prc = 100 * (per["prc-ftf"]["rmse_mean"] / per["prc"]["rmse_mean"] - 1)
+    row = (f"| sine_0.5hz | {per['prc']['rmse_mean']:.3f} +- {per['prc']['rmse_std']:.3f} "
+           f"| {per['prc+prewindow']['rmse_mean']:.3f} +- "
+           f"{per['prc+prewindow']['rmse_std']:.3f} | {per['prc-ftf']['rmse_mean']:.3f} +- "
+           f"{per['prc-ftf']['rmse_std']:.3f} | {vs_prc:+.2f} % |")
+    assert row in text
+    assert "Within 2 % on every reference: against `prc` " in text

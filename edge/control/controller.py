@@ -1,8 +1,8 @@
-"""Controller configuration, state allocation and a thin Python wrapper.
+"""Controller configuration and a thin Python wrapper.
 
-``ControllerConfig`` holds the paper's hyperparameters with units; ``allocate`` turns it into
-the explicit state arrays that ``kernel.controller_step`` works on; ``Controller`` keeps
-those arrays and offers ``step()`` for a loop that runs one period at a time (the edge
+``ControllerConfig`` holds the paper's hyperparameters with units; ``arena.allocate_arena``
+turns it into the explicit state that ``kernel.controller_step`` works on; ``Controller``
+keeps that state and offers ``step()`` for a loop that runs one period at a time (the edge
 process) and read-outs for telemetry.
 """
 
@@ -14,21 +14,17 @@ from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
+from prc_control.edge.control import arena as A
 from prc_control.edge.control import kernel as K
-from prc_control.edge.control.esn import esn_weights
+
+# The state in memory is arena.py's; its functions are still importable from here.
+from prc_control.edge.control.arena import allocate as allocate
+from prc_control.edge.control.arena import allocate_arena as allocate_arena
+from prc_control.edge.control.arena import pack_cfg as pack_cfg
+from prc_control.edge.control.arena import readout_shape as readout_shape
 from prc_control.edge.control.ftf import COUNTER_NAMES as FTF_COUNTER_NAMES
-from prc_control.edge.control.ftf import channel_taps, ftf_init
-from prc_control.edge.control.ftf import state_shape as ftf_state_shape
-from prc_control.edge.control.linalg import ALIGN_BYTES, aligned_zeros
-from prc_control.edge.control.rls import (
-    COUNTER_NAMES,
-    padded_size,
-    rls_flush,
-    rls_reset,
-    rls_trace,
-)
+from prc_control.edge.control.rls import COUNTER_NAMES, rls_flush, rls_trace
 from prc_control.shared import methods as M
-from prc_control.shared.seeds import esn_rng
 
 METHODS = K.METHOD_NAMES
 TRACE_POLICIES = K.TRACE_POLICIES
@@ -155,6 +151,11 @@ class ControllerConfig:
                               "per step) or ftf (the same least squares in O(d) for the "
                               "delay-line features of prc and linear; no guard info, no "
                               "drift forget, forgetting < 1)")
+    prewindow: bool = _param(False, doc="rls on delay-line features (prc, linear): a tap "
+                                        "whose sample is from before the readout's first "
+                                        "update is zero, the least squares that ftf learns "
+                                        "(the studies' comparison; off: the paper's)",
+                             config=False)
 
     def __post_init__(self) -> None:
         errors = self.problems()
@@ -196,6 +197,10 @@ class ControllerConfig:
         if r.constant_forgetting_below_one and not self.forgetting < 1.0:
             out.append(f"forgetting={self.forgetting}: readout={self.readout!r} needs "
                        f"lambda < 1 (its stability theory)")
+        if self.prewindow and (self.readout != "rls" or self.method not in ("prc", "linear")):
+            out.append(f"prewindow=True: for readout 'rls' on the delay lines of prc or "
+                       f"linear (ftf is prewindowed by construction), not method="
+                       f"{self.method!r} readout={self.readout!r}")
         if self.drift == "reset" and not r.uncertainty and not self.drift_p_add > 0.0:
             out.append(f"drift_p_add={self.drift_p_add}: readout={self.readout!r} restarts "
                        f"from P = drift_p_add I on a detection: must be > 0")
@@ -221,91 +226,6 @@ class ControllerConfig:
             raise ValueError(f"unknown controller field(s): {', '.join(sorted(unknown))}")
         values.update(changes)
         return ControllerConfig(**values)
-
-
-def pack_cfg(config: ControllerConfig) -> np.ndarray:
-    """The read-only parameter vector ``cfg`` of the kernel (declared in ``state.CFG``)."""
-    cfg = np.zeros(K.N_CFG)
-    K.CFG.pack(config, cfg)
-    return cfg
-
-
-def allocate(config: ControllerConfig, w_r_t: np.ndarray | None = None,
-             w_in: np.ndarray | None = None) -> dict[str, np.ndarray]:
-    """Allocate and initialise every state array of one controller.
-
-    ESN weights are drawn from ``shared.seeds.esn_rng(esn_seed)`` unless given.
-    The float64 arrays are views into one arena (``allocate_arena``).
-    """
-    return allocate_arena(config, w_r_t, w_in)[2]
-
-
-def allocate_arena(config: ControllerConfig, w_r_t: np.ndarray | None = None,
-                   w_in: np.ndarray | None = None
-                   ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
-    """``(arena, ints, arrays)``: every state array is a view into one of two arenas.
-
-    The float64 arrays are views into ``arena``, each starting on an ``ALIGN_BYTES``
-    boundary of it. ``ints`` (int64) holds ``cnt`` at ``[0, N_CNT)`` and, from
-    ``kernel.I_LAYOUT``, the layout of ``arena`` (3 per array in ``kernel.ARENA_ORDER``:
-    offset, rows, columns), from which compiled code carves the same views
-    (``kernel.arena_step``): a loop hands the whole state over as two arrays, not fourteen.
-    """
-    r = config.state_size
-    delta = config.lookahead
-    d = r + delta
-    dp = padded_size(d)  # RLS arrays padded (zeros) so that P's rows start 32-byte aligned
-    esn_count = M.get(config.method).esn_count
-    n = config.esn_size if esn_count else 0
-    if n and w_r_t is None:
-        rng = esn_rng(config.esn_seed)
-        w_r_t, w_in = esn_weights(n, config.esn_spectral_radius, config.esn_input_scaling, rng)
-    if not n:
-        w_r_t, w_in = np.zeros((0, 0)), np.zeros(0)
-    if w_r_t.shape != (n, n) or w_in.shape != (n,):
-        raise ValueError(f"ESN weights of shape {w_r_t.shape}/{w_in.shape}, expected ({n}, {n})")
-    shapes = {"cfg": (1, K.N_CFG), "fst": (1, K.N_FST), "w": (1, dp),
-              "P": readout_shape(config.readout, dp),
-              "hp": (1, dp + 1), "work": (3, dp), "xh": (delta + 1, r),
-              "x2": (1, r if esn_count == 2 else 0), "yh": (1, delta),
-              "uh": (1, delta + 1), "w_r_t": (n, n), "w_in": (1, n), "pre": (1, n)}
-    per_line = ALIGN_BYTES // 8
-    ints = aligned_zeros(K.I_LAYOUT + 3 * len(K.ARENA_ORDER), dtype=np.int64)
-    layout = ints[K.I_LAYOUT:]
-    offset = 0
-    for i, name in enumerate(K.ARENA_ORDER):
-        rows, cols = shapes[name]
-        layout[3 * i:3 * i + 3] = offset, rows, cols
-        offset += -(-rows * cols // per_line) * per_line
-    arena = aligned_zeros(max(offset, 1))
-    arrays: dict[str, np.ndarray] = {}
-    for i, name in enumerate(K.ARENA_ORDER):
-        o, rows, cols = (int(v) for v in layout[3 * i:3 * i + 3])
-        view = arena[o:o + rows * cols]
-        arrays[name] = view.reshape(rows, cols) if name in K.ARENA_2D else view
-    arrays["cfg"][:] = pack_cfg(config)
-    arrays["w_r_t"][...] = w_r_t
-    arrays["w_in"][:] = w_in
-    arrays["cnt"] = ints[:K.N_CNT]
-    arrays = {name: arrays[name] for name in K.STATE_ORDER}
-    _reset_readout(config, arrays)
-    return arena, ints, arrays
-
-
-def readout_shape(readout: str, d: int) -> tuple[int, int]:
-    """Rows and columns of the readout's block (the arena's ``P``) for a regressor of
-    ``d`` values: RLS's P (d x d), or the ftf's predictors and gains."""
-    return ftf_state_shape(d) if readout == "ftf" else (d, d)
-
-
-def _reset_readout(config: ControllerConfig, arrays: dict[str, np.ndarray]) -> None:
-    """The readout's initial state: ``w = 0`` and nothing learned."""
-    if config.readout == "ftf":
-        taps = channel_taps(config.method, config.taps, config.lookahead)
-        ftf_init(arrays["P"], arrays["w"], np.array(taps, dtype=np.int64))
-    else:
-        rls_reset(arrays["w"], arrays["P"], arrays["hp"], config.alpha,
-                  config.state_size + config.lookahead)
 
 
 class Controller:
@@ -431,7 +351,7 @@ class Controller:
     def reset_readout(self) -> None:
         """``w = 0``, nothing learned (RLS: ``P = I / alpha``): the readout starts learning
         again from scratch."""
-        _reset_readout(self.config, self.arrays)
+        A.reset_readout(self.config, self.arrays)
 
     def counters(self) -> dict[str, int]:
         """The readout's and the input counters by name."""

@@ -86,9 +86,10 @@ MAX_CHANNELS = 2
 # pass needs for a tap are adjacent (one cache line) instead of in six rows.
 # Scalars: channels, each channel's taps, 1 / gamma, the forward and backward energies
 # (p x p, row-major), started, the step of the last update, gamma (1 / S_GINV, kept to
-# spare a division).
+# spare a division), the samples pushed into the delay lines since the last restart (the
+# lines hold the kernel's regressor once it reaches the longest channel's taps).
 S_P, S_L0, S_L1, S_GINV, S_AF, S_BB, S_STARTED, S_LASTK = 0, 1, 2, 3, 4, 8, 12, 13
-S_GAMMA = 14
+S_GAMMA, S_PUSHED = 14, 15
 N_SCALARS = 16
 T_A, T_B, T_C, T_PSI = 0, MAX_CHANNELS, 2 * MAX_CHANNELS, 2 * MAX_CHANNELS + 1
 TAP = 8  # values per tap record (A pair, B pair, gain, delay line, 2 unused: 64 bytes)
@@ -141,6 +142,7 @@ def _restart(S, alpha, lam):
     s[S_GINV] = 1.0
     s[S_GAMMA] = 1.0
     s[S_STARTED] = 1.0
+    s[S_PUSHED] = 0.0
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -262,15 +264,22 @@ def _backward_scalars(s, p, lam, ginv_x, m0, m1, ebf0, ebf1):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _update(S, w, p, q0, q1, e0, e1, m0, m1, g0, g1, step):
+def _update(S, w, p, q0, q1, e0, e1, m0, m1, g0, g1, step, z0, zl):
     """One pass over the taps: the extended gain ``[q; c_{k-1} - A q]`` (each channel's
     newest entry ``q_c``, its last one ``m_c`` dropped), ``A += c_{k-1} e_f gamma_{k-1}``,
-    ``c_k = c_x + B m``, ``B += c_k e_b gamma_k`` and ``w -= step c_k`` (kernel order)."""
+    ``c_k = c_x + B m``, ``B += c_k e_b gamma_k`` and ``w -= step c_k`` (kernel order);
+    return ``w_k . z``, the prediction on the regressor ``z`` (kernel order: ``z0`` the
+    entries of the channels before the last, ``zl`` those of the last channel, each from
+    its own index 0), summed as the pass visits the taps (the readout's order)."""
     st = S[0]
     i = 0
+    acc = 0.0
     for c in range(p):
         L = int(st[S_L0 + c])
-        wb, ws = (i + L - 1, -1) if c == p - 1 else (i, 1)  # w of tap j: w[wb + ws j]
+        last = c == p - 1
+        wb, ws = (i + L - 1, -1) if last else (i, 1)  # w of tap j: w[wb + ws j]
+        z = zl if last else z0
+        zb = wb - i if last else wb  # z of tap j: z[zb + ws j]
         cx = q0 if c == 0 else q1  # the channel's newest extended-gain entry
         r = N_SCALARS + TAP * i
         if p == 2:
@@ -284,7 +293,9 @@ def _update(S, w, p, q0, q1, e0, e1, m0, m1, g0, g1, step):
                 st[r + T_B] = bk0 + cn * g0
                 st[r + T_B + 1] = bk1 + cn * g1
                 st[r + T_C] = cn
-                w[wb + ws * j] -= step * cn
+                wn = w[wb + ws * j] - step * cn
+                w[wb + ws * j] = wn
+                acc += wn * z[zb + ws * j]
                 cx = nxt
                 r += TAP
         else:
@@ -295,37 +306,54 @@ def _update(S, w, p, q0, q1, e0, e1, m0, m1, g0, g1, step):
                 cn = cx + bk0 * m0
                 st[r + T_B] = bk0 + cn * g0
                 st[r + T_C] = cn
-                w[wb + ws * j] -= step * cn
+                wn = w[wb + ws * j] - step * cn
+                w[wb + ws * j] = wn
+                acc += wn * z[zb + ws * j]
                 cx = nxt
                 r += TAP
         i += L
+    return acc
 
 
 @njit(cache=True, nogil=True, inline="always")
-def ftf_update(S: np.ndarray, w: np.ndarray, v0: float, v1: float, target: float,
-               lam: float, alpha: float, k: int, counters: np.ndarray) -> bool:
-    """One least-squares step on the new samples ``v0`` (channel 0) and ``v1`` (channel 1,
-    ignored with one channel) towards ``target``; return True when accepted.
+def ftf_filter(S: np.ndarray, w: np.ndarray, v0: float, v1: float, target: float,
+               lam: float, alpha: float, k: int, counters: np.ndarray, gap_check: bool):
+    """The first half of ``ftf_update``: the checks, a restart on a gap (``gap_check``),
+    the shift of the new samples into the delay lines and the first pass (``_filters``).
 
-    ``w`` is the kernel's weight vector (``[channel 0 newest first; last channel oldest
-    first]``, the order of ``kernel._learn``'s ``phi``); the readout updates it in place.
-    ``k`` is the controller's step: a step that does not follow the last update restarts
-    the recursions (see the module docstring). ``alpha``: the prior ``R_{-1}`` scale.
-
-    Two passes over the taps (``_filters``, ``_update``) with O(1) work between them: the
-    checks come before anything but the delay lines and the scalars has changed.
-    """
+    Returns ``(ok, full, wphi, filtered)``: ``ok`` False when a sample or the target is
+    not finite (counted, nothing changed); ``full`` when the delay lines hold the
+    kernel's regressor (every tap's sample pushed since the last restart), so that
+    ``wphi - target`` is the a-priori error on it (summed in the readout's order);
+    ``filtered`` what ``ftf_finish`` takes."""
     s = S[0]
+    nothing = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     if not (math.isfinite(v0) and math.isfinite(v1) and math.isfinite(target)):
         counters[CNT_REJECT_NONFINITE] += 1
-        return False
-    if s[S_STARTED] == 0.0 or k != int(s[S_LASTK]) + 1:
+        return False, False, 0.0, nothing
+    if s[S_STARTED] == 0.0 or (gap_check and k != int(s[S_LASTK]) + 1):
         if s[S_STARTED] != 0.0:
             counters[CNT_RESTARTS] += 1
         _restart(S, alpha, lam)
     s[S_LASTK] = k
     p = int(s[S_P])
     f0, f1, b0, b1, wphi, o0, o1 = _filters(S, w, v0, v1, p)
+    pushed = s[S_PUSHED] + 1.0
+    s[S_PUSHED] = pushed
+    full = pushed >= s[S_L0] and (p == 1 or pushed >= s[S_L1])
+    return True, full, wphi, (f0, f1, b0, b1, o0, o1)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def ftf_finish(S: np.ndarray, w: np.ndarray, v0: float, v1: float, target: float,
+               lam: float, alpha: float, k: int, counters: np.ndarray, wphi: float,
+               filtered, z0: np.ndarray, zl: np.ndarray):
+    """The second half of ``ftf_update`` after ``ftf_filter`` returned ``ok``: the O(1)
+    scalars, the checks, the second pass (``_update``). Return ``(accepted, w_k . z)``,
+    the prediction on the regressor ``z`` (``_update``; meaningful when accepted)."""
+    s = S[0]
+    p = int(s[S_P])
+    f0, f1, b0, b1, o0, o1 = filtered
     # Forward: prediction errors, the extended gain's newest entries q, 1 / gamma_x.
     ef0, ef1 = v0 - f0, v1 - f1
     q0, q1 = _solve(s, S_AF, p, ef0, ef1)
@@ -347,16 +375,40 @@ def ftf_update(S: np.ndarray, w: np.ndarray, v0: float, v1: float, target: float
         counters[CNT_RESTARTS] += 1
         _restart(S, alpha, lam)
         s[S_LASTK] = k
-        return False
+        return False, 0.0
     step = (wphi - target) / s[S_GINV]
     if not math.isfinite(step):
         counters[CNT_REJECT_NONFINITE] += 1
         step = 0.0  # the predictors are updated; the weights are kept
-    _update(S, w, p, q0, q1, e0, e1, m0, m1, g0, g1, step)
+    pred = _update(S, w, p, q0, q1, e0, e1, m0, m1, g0, g1, step, z0, zl)
     if step == 0.0 and not math.isfinite(wphi - target):
-        return False
+        return False, pred
     counters[CNT_UPDATES] += 1
-    return True
+    return True, pred
+
+
+@njit(cache=True, nogil=True, inline="always")
+def ftf_update(S: np.ndarray, w: np.ndarray, v0: float, v1: float, target: float,
+               lam: float, alpha: float, k: int, counters: np.ndarray) -> bool:
+    """One least-squares step on the new samples ``v0`` (channel 0) and ``v1`` (channel 1,
+    ignored with one channel) towards ``target``; return True when accepted.
+
+    ``w`` is the kernel's weight vector (``[channel 0 newest first; last channel oldest
+    first]``, the order of ``kernel._learn``'s ``phi``); the readout updates it in place.
+    ``k`` is the controller's step: a step that does not follow the last update restarts
+    the recursions (see the module docstring). ``alpha``: the prior ``R_{-1}`` scale.
+
+    Two passes over the taps (``ftf_filter``, ``ftf_finish``) with O(1) work between
+    them: the checks come before anything but the delay lines and the scalars has
+    changed. The kernel calls the two halves itself (its a-priori error and its
+    feed-forward come from the passes); this is the whole step for other callers.
+    """
+    ok, full, wphi, filtered = ftf_filter(S, w, v0, v1, target, lam, alpha, k, counters,
+                                          True)
+    if not ok:
+        return False
+    return ftf_finish(S, w, v0, v1, target, lam, alpha, k, counters, wphi, filtered, w,
+                      w)[0]
 
 
 @njit(cache=True, nogil=True, inline="always")

@@ -32,7 +32,8 @@ import math
 from numba import njit
 
 from prc_control.edge.control.esn import esn_update, esn_update2
-from prc_control.edge.control.ftf import ftf_reopen, ftf_update
+from prc_control.edge.control.ftf import CNT_REOPENS as FTF_CNT_REOPENS
+from prc_control.edge.control.ftf import ftf_filter, ftf_finish, ftf_reopen
 from prc_control.edge.control.prc import prc_update
 from prc_control.edge.control.rls import CNT_UPDATES, rls_reopen, rls_uncertainty, rls_update
 
@@ -45,9 +46,9 @@ from prc_control.edge.control.state import *  # noqa: F403
 _prc_update = njit(nogil=True, inline="always")(prc_update.py_func)
 
 @njit(cache=True, nogil=True, inline="always")
-def _learn(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, k, delta, r, method):
+def _regressor(phi, xh, x2, yh, k, delta, r, method):
+    """``phi = [x_{k-delta}; y~_{k-delta+1} .. y~_k]`` (esn2: ``[x^L_k; ...]``)."""
     h = delta + 1
-    phi = work[1]
     if method == ESN2:
         for i in range(r):
             phi[i] = x2[i]
@@ -63,24 +64,92 @@ def _learn(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, k, delta, r, method):
     off = r + delta - start
     for j in range(start):
         phi[off + j] = yh[j]
-    target = uh[(k - delta) % h]
-    if int(cfg[C_GUARD]) == G_ERROR:
-        _track_error(cfg, fst, w, phi, target, r + delta)
-    lam = cfg[C_LAM]
-    if int(cfg[C_DRIFT]) != D_OFF:
-        e = -target
-        for i in range(r + delta):
-            e += w[i] * phi[i]
-        lam = _drift(cfg, fst, cnt, P, hp, e, r + delta)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _apriori(w, phi, target, d):
+    """The readout's a-priori error ``w . phi - target``."""
+    e = -target
+    for i in range(d):
+        e += w[i] * phi[i]
+    return e
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _prewindow(phi, n, r, delta):
+    """Zero the taps of ``phi`` whose sample is from before the readout's first update,
+    ``n`` updates ago: each line's taps with a delay above ``n`` (channel 0 newest first,
+    the outputs oldest first), as the ftf readout's delay lines hold them."""
+    if n >= r + delta:
+        return
+    for i in range(n + 1, r):
+        phi[i] = 0.0
+    for j in range(max(0, delta - 1 - n)):
+        phi[r + j] = 0.0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _learn(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, ref_win, k, delta, r, method):
+    """The readout's update on this step's regressor; return the feed-forward it computed
+    on the way (``w_k . [x_k; y^d_{k+1} .. y^d_{k+delta}]``; NaN: none, the caller takes
+    ``_feedforward``)."""
+    target = uh[(k - delta) % (delta + 1)]
     if int(cfg[C_READOUT]) == R_FTF:
-        # The new sample of each delay line: Pbar_{k-delta} (prc), y~_k.
-        if r > 0:
-            ftf_update(P, w, phi[0], phi[r + delta - 1], target, lam, cfg[C_ALPHA], k, cnt)
+        return _learn_ftf(cfg, fst, cnt, w, P, hp, work, xh, yh, ref_win, target, k, delta,
+                          r)
+    phi = work[1]
+    _regressor(phi, xh, x2, yh, k, delta, r, method)
+    guard_error = int(cfg[C_GUARD]) == G_ERROR
+    lam = cfg[C_LAM]
+    if guard_error or int(cfg[C_DRIFT]) != D_OFF:
+        e = _apriori(w, phi, target, r + delta)
+        if guard_error:
+            _track_error(cfg, fst, e, target)
+        if int(cfg[C_DRIFT]) != D_OFF:
+            lam = _drift(cfg, fst, cnt, P, hp, e, r + delta)
+    if cfg[C_PREWIN] != 0.0:
+        _prewindow(phi, cnt[CNT_UPDATES], r, delta)
+    rls_update(w, P, hp, phi, target, lam, cfg[C_ALPHA], cfg[C_DENMIN], cfg[C_TRMAX],
+               int(cfg[C_TRPOL]), work[0], cnt, r + delta)
+    return math.nan
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _learn_ftf(cfg, fst, cnt, w, P, hp, work, xh, yh, ref_win, target, k, delta, r):
+    """``_learn`` for the ftf readout, which is handed the new sample of each delay line
+    (``Pbar_{k-delta}`` for prc, ``y~_k``). Its first pass gives ``w . phi`` once its
+    lines hold the kernel's regressor, the a-priori error of the guard and the drift
+    detector (``phi`` is built only before that, or for a sample it refuses), and its
+    second the feed-forward. A drift re-open after the first pass (which has shifted the
+    new samples in) filters again from the emptied lines: the state is then that of a
+    re-open before the step, as the detection precedes the update."""
+    h = delta + 1
+    y_new = yh[k % delta]
+    v0, v1 = (xh[(k - delta) % h][0], y_new) if r > 0 else (y_new, 0.0)
+    lam = cfg[C_LAM]
+    alpha = cfg[C_ALPHA]
+    ok, full, wphi, filtered = ftf_filter(P, w, v0, v1, target, lam, alpha, k, cnt, True)
+    guard_error = int(cfg[C_GUARD]) == G_ERROR
+    if guard_error or int(cfg[C_DRIFT]) != D_OFF:
+        if ok and full:
+            e = wphi - target
         else:
-            ftf_update(P, w, phi[delta - 1], 0.0, target, lam, cfg[C_ALPHA], k, cnt)
-    else:
-        rls_update(w, P, hp, phi, target, lam, cfg[C_ALPHA], cfg[C_DENMIN], cfg[C_TRMAX],
-                   int(cfg[C_TRPOL]), work[0], cnt, r + delta)
+            phi = work[1]
+            _regressor(phi, xh, xh[0], yh, k, delta, r, PRC)
+            e = _apriori(w, phi, target, r + delta)
+        if guard_error:
+            _track_error(cfg, fst, e, target)
+        if int(cfg[C_DRIFT]) != D_OFF:
+            reopens = cnt[FTF_CNT_REOPENS]
+            lam = _drift(cfg, fst, cnt, P, hp, e, r + delta)
+            if ok and cnt[FTF_CNT_REOPENS] != reopens:
+                ok, full, wphi, filtered = ftf_filter(P, w, v0, v1, target, cfg[C_LAM],
+                                                      alpha, k, cnt, False)
+    if not ok:
+        return math.nan
+    accepted, u_ff = ftf_finish(P, w, v0, v1, target, lam, alpha, k, cnt, wphi, filtered,
+                                xh[k % h], ref_win[1:])
+    return u_ff if accepted else math.nan
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -173,12 +242,9 @@ def _drift_track(cfg, fst, e):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _track_error(cfg, fst, w, phi, target, d):
-    """EMAs of the readout's squared a-priori error ``(w . phi - target)^2`` and of the
-    squared target (both start at the first sample: the gate starts shut)."""
-    e = -target
-    for i in range(d):
-        e += w[i] * phi[i]
+def _track_error(cfg, fst, e, target):
+    """EMAs of the readout's squared a-priori error ``e`` and of the squared target (both
+    start at the first sample: the gate starts shut)."""
     if fst[S_GTGT] == 0.0:
         fst[S_GERR] = e * e
         fst[S_GTGT] = target * target
@@ -306,9 +372,14 @@ def controller_step(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, 
     e = ref_win[0] - y_meas
     u_ff = 0.0
     if method != PD and k >= delta:
+        u_ff = math.nan
         if cfg[C_LEARN] != 0.0:
-            _learn(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, k, delta, r, method)
-        u_ff = _feedforward(w, work, xh, ref_win, k, delta, r)
+            u_ff = _learn(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, ref_win, k, delta,
+                          r, method)
+        if math.isnan(u_ff):
+            u_ff = _feedforward(w, work, xh, ref_win, k, delta, r)
+        else:
+            work[2][0] = u_ff
         if cfg[C_GUARD] != G_OFF:
             if fst[S_PRIME] != 0.0:
                 fst[S_UFF] = u_ff  # a slew starts from the new readout's value

@@ -99,6 +99,8 @@ C_DTFAST = CFG.slot("drift_track_fast", pack=_rate("drift_track_fast_s", 2.0))
 C_DTSTART = CFG.slot("drift_track_start", "periods", pack=_steps("drift_track_start_s"))
 # The readout (``shared.methods.READOUTS``).
 C_READOUT = CFG.slot("readout", pack=lambda c: M.get_readout(c.readout).code)
+# RLS prewindowed (``_learn``): 1: taps older than the readout's accepted updates are zero.
+C_PREWIN = CFG.slot("prewindow", pack=lambda c: float(c.prewindow))
 N_CFG = CFG.size
 
 # fst: mutable float64 scalars (also what telemetry reads).

@@ -32,6 +32,9 @@ SOURCES = {
     "experiment_guard.json": ("prc-host simulate experiment --methods linear,prc "
                               "--guard off,slew,hold --seeds 10 --json",
                               "Guarded start: the experiment"),
+    "experiment_ftf.json": ("prc-host simulate experiment --methods prc,prc-ftf --prewindowed "
+                            "--seeds 10 --json",
+                            "The O(d) readout against RLS: the experiment"),
     "drift.json": ("prc-host simulate drift --json", "Drift: re-convergence after a plant change"),
     "warmstart.json": ("prc-host bench warmstart --json",
                        "Warm start after an edge restart (real processes over zenoh)"),
@@ -106,6 +109,40 @@ def _experiment(doc: dict) -> list[str]:
     if "prc_vs_linear_reduction" in doc:
         lines += ["", f"PRC+PD against Linear+PD: mean RMSE reduction "
                       f"{100 * doc['prc_vs_linear_reduction']:.1f} % (the paper: > 37 %)."]
+    return lines
+
+
+#: How close the O(d) readout's RMSE must be to RLS's on every reference (issue 24).
+FTF_WITHIN = 0.02
+
+
+def _experiment_ftf(doc: dict) -> list[str]:
+    """prc-ftf against prc (RLS from its own start) and prc+prewindow (RLS on the
+    prewindowed regressor, the least squares ftf learns): RMSE and the differences."""
+    lines = [f"{doc['seeds']} seeds x {doc['steps']} steps; RMSE of the measured angle after "
+             "10 s (deg), mean +- std over seeds. `prc+prewindow` is RLS with the taps from "
+             "before its first update zeroed, the problem `prc-ftf` solves; the difference "
+             "to `prc` is the start (docs/controller.md). Largest seed: the largest "
+             "abs(difference) of one seed's RMSE.", "",
+             "| reference | prc | prc+prewindow | prc-ftf | ftf vs prc | ftf vs prc+prewindow "
+             "| largest seed vs prc+prewindow |", "|---|---:|---:|---:|---:|---:|---:|"]
+    within = {"prc": True, "prc+prewindow": True}
+    for ref, per in doc["references"].items():
+        f = per["prc-ftf"]
+        cells, rel = [], {}
+        for m in ("prc", "prc+prewindow", "prc-ftf"):
+            cells.append(f"{per[m]['rmse_mean']:.3f} +- {per[m]['rmse_std']:.3f}")
+        for m in within:
+            rel[m] = f["rmse_mean"] / per[m]["rmse_mean"] - 1.0
+            within[m] = within[m] and abs(rel[m]) <= FTF_WITHIN
+        seed = max(abs(a / b - 1.0) for a, b in zip(f["rmse_seeds"],
+                                                    per["prc+prewindow"]["rmse_seeds"],
+                                                    strict=True))
+        lines.append(f"| {ref} | " + " | ".join(cells) + f" | {100 * rel['prc']:+.2f} % "
+                     f"| {100 * rel['prc+prewindow']:+.2f} % | {100 * seed:.2f} % |")
+    lines += ["", "Within 2 % on every reference: against `prc` "
+              f"{'yes' if within['prc'] else 'no'}; against `prc+prewindow` "
+              f"{'yes' if within['prc+prewindow'] else 'no'}."]
     return lines
 
 
@@ -289,6 +326,7 @@ def _ros2(doc: dict) -> list[str]:
 RENDER = {"paper.json": _paper, "experiment.json": _experiment, "cost.json": _cost,
           "loop.json": _loop, "latency.json": _latency, "paper_guard.json": _paper,
           "experiment_guard.json": _experiment_guard, "drift.json": _drift,
+          "experiment_ftf.json": _experiment_ftf,
           "warmstart.json": _warmstart,
           "warmstart_off_rest.json": _warmstart, "loop_ros2.json": _loop_ros2,
           "loop_ros2_60s.json": _loop_ros2, "ros2.json": _ros2, "compile.json": _compile,

@@ -123,6 +123,10 @@ def peak_time_s(angle_deg: np.ndarray, ref: np.ndarray, window_s=PEAK_WINDOW_S) 
     return (a + k) * PERIOD_S
 
 
+#: The suffix of a prewindowed RLS variant's name (``prc+prewindow``).
+PREWINDOW = "prewindow"
+
+
 def label(method: str, guard: str) -> str:
     """A study's name for a method with a guard: ``prc`` (unguarded) or ``prc+slew``."""
     return method if guard == "off" else f"{method}+{guard}"
@@ -132,12 +136,15 @@ def run_experiment(references: list[str], methods: list[str], seeds: int,
                    workers: int | None = None, progress: bool = True,
                    duration_s: float = DURATION_S, plants: PlantFactory | None = None,
                    guards: tuple[str, ...] = ("off",),
-                   guard_changes: dict[str, float] | None = None) -> dict:
+                   guard_changes: dict[str, float] | None = None,
+                   prewindowed: bool = False) -> dict:
     """Run every (reference, method, seed); return metrics and seed-averaged traces.
 
     Each guard other than ``off`` adds the methods with a feed-forward as
     ``METHOD+GUARD``; ``guard_changes`` sets guard fields (``guard_band_deg=1.0``) of
-    every guard but ``off``."""
+    every guard but ``off``. ``prewindowed`` adds each RLS method of delay-line features
+    (prc, linear) with ``prewindow`` on as ``METHOD+prewindow``: the least squares that its
+    ftf readout learns, started the same way (``docs/controller.md``)."""
     import os
 
     for g in guards:
@@ -158,8 +165,12 @@ def run_experiment(references: list[str], methods: list[str], seeds: int,
     skip = int(round(SKIP_S / PERIOD_S))
     profile = load_profile()
     ref_arrays = {r: REFERENCES[r].make(n) for r in references}
-    variants = {label(m, g): (m, g) for m in methods for g in guards
+    variants = {label(m, g): (m, g, {}) for m in methods for g in guards
                 if not (g != "off" and not M.get(M.split_pair(m)[0]).learns)}
+    if prewindowed:
+        variants.update({label(label(m, g), PREWINDOW): (m, g, {"prewindow": True})
+                         for (m, g, _) in list(variants.values())
+                         if M.split_pair(m) in (("prc", "rls"), ("linear", "rls"))})
     rmse = {r: {v: np.empty(seeds) for v in variants} for r in references}
     peak = {r: {v: np.empty(seeds) for v in variants} for r in references}
     peak_at = {r: {v: np.empty(seeds) for v in variants} for r in references}
@@ -168,8 +179,8 @@ def run_experiment(references: list[str], methods: list[str], seeds: int,
     bar = Progress(len(jobs), "experiment") if progress else None
 
     def work(r: str, v: str, s: int) -> None:
-        m, g = variants[v]
-        changes = (guard_changes or {}) if g != "off" else {}
+        m, g, start = variants[v]
+        changes = {**((guard_changes or {}) if g != "off" else {}), **start}
         out = run_one(m, s, ref_arrays[r], plants, profile, guard=g, **changes)
         angles[r][v][s] = out["angle_meas_deg"]
         rmse[r][v][s] = rmse_after(out["angle_meas_deg"], ref_arrays[r], skip)

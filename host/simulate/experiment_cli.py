@@ -36,6 +36,7 @@ examples:
   prc-host simulate experiment                      # everything, 10 seeds
   prc-host simulate experiment --methods linear,prc --references complex --seeds 3
   prc-host simulate experiment --methods prc,prc-ftf,linear,linear-ftf --seeds 10
+  prc-host simulate experiment --methods prc,prc-ftf --prewindowed --seeds 10
   prc-host simulate experiment --methods linear,prc --guard off,slew,hold,error,info
   prc-host simulate experiment --methods prc --guard slew --guard-set guard_slew_kpa_per_s=100
   prc-host simulate experiment --out results/ --json results/experiment.json
@@ -62,6 +63,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--guard-set", action="append", metavar="NAME=VALUE",
                    help="a guard setting for every guard but off (repeatable), e.g. "
                         "--guard-set guard_slew_kpa_per_s=5000")
+    p.add_argument("--prewindowed", action="store_true",
+                   help="also run each RLS method of delay-line features (prc, linear) "
+                        "prewindowed, as METHOD+prewindow: the least squares its ftf "
+                        "readout learns, from the same start")
     study.json()
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="write one PNG per reference (tracking and errors) and CSV traces")
@@ -110,7 +115,8 @@ def run(args: argparse.Namespace) -> int:
     plants = load_plant_factory(args.plant) if args.plant else None
     result = ex.run_experiment(refs, methods, args.seeds, workers=args.workers,
                                progress=not args.quiet, duration_s=args.duration,
-                               plants=plants, guards=guards, guard_changes=changes)
+                               plants=plants, guards=guards, guard_changes=changes,
+                               prewindowed=args.prewindowed)
     print(ex.format_table(result))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
