@@ -197,7 +197,8 @@ class ControllerConfig:
         if r.constant_forgetting_below_one and not self.forgetting < 1.0:
             out.append(f"forgetting={self.forgetting}: readout={self.readout!r} needs "
                        f"lambda < 1 (its stability theory)")
-        if self.prewindow and (self.readout != "rls" or self.method not in ("prc", "linear")):
+        delay_lines = "ftf" in M.get(self.method).readouts  # the features ftf admits
+        if self.prewindow and (self.readout != "rls" or not delay_lines):
             out.append(f"prewindow=True: for readout 'rls' on the delay lines of prc or "
                        f"linear (ftf is prewindowed by construction), not method="
                        f"{self.method!r} readout={self.readout!r}")

@@ -119,30 +119,35 @@ FTF_WITHIN = 0.02
 def _experiment_ftf(doc: dict) -> list[str]:
     """prc-ftf against prc (RLS from its own start) and prc+prewindow (RLS on the
     prewindowed regressor, the least squares ftf learns): RMSE and the differences."""
+    from prc_control.host.simulate.experiment import PREWINDOW, label
+    from prc_control.shared import methods as M
+
+    rls = M.DEFAULT  # prc, with its default readout
+    pre, ftf = label(rls, PREWINDOW), M.pair_name(rls, "ftf")
     lines = [f"{doc['seeds']} seeds x {doc['steps']} steps; RMSE of the measured angle after "
              "10 s (deg), mean +- std over seeds. `prc+prewindow` is RLS with the taps from "
              "before its first update zeroed, the problem `prc-ftf` solves; the difference "
              "to `prc` is the start (docs/controller.md). Largest seed: the largest "
-             "abs(difference) of one seed's RMSE.", "",
+             "relative difference of one seed's RMSE to its `prc+prewindow` RMSE.", "",
              "| reference | prc | prc+prewindow | prc-ftf | ftf vs prc | ftf vs prc+prewindow "
-             "| largest seed vs prc+prewindow |", "|---|---:|---:|---:|---:|---:|---:|"]
-    within = {"prc": True, "prc+prewindow": True}
+             "| largest seed |", "|---|---:|---:|---:|---:|---:|---:|"]
+    within = {rls: True, pre: True}
     for ref, per in doc["references"].items():
-        f = per["prc-ftf"]
+        f = per[ftf]
         cells, rel = [], {}
-        for m in ("prc", "prc+prewindow", "prc-ftf"):
+        for m in (rls, pre, ftf):
             cells.append(f"{per[m]['rmse_mean']:.3f} +- {per[m]['rmse_std']:.3f}")
         for m in within:
             rel[m] = f["rmse_mean"] / per[m]["rmse_mean"] - 1.0
             within[m] = within[m] and abs(rel[m]) <= FTF_WITHIN
         seed = max(abs(a / b - 1.0) for a, b in zip(f["rmse_seeds"],
-                                                    per["prc+prewindow"]["rmse_seeds"],
+                                                    per[pre]["rmse_seeds"],
                                                     strict=True))
-        lines.append(f"| {ref} | " + " | ".join(cells) + f" | {100 * rel['prc']:+.2f} % "
-                     f"| {100 * rel['prc+prewindow']:+.2f} % | {100 * seed:.2f} % |")
-    lines += ["", "Within 2 % on every reference: against `prc` "
-              f"{'yes' if within['prc'] else 'no'}; against `prc+prewindow` "
-              f"{'yes' if within['prc+prewindow'] else 'no'}."]
+        lines.append(f"| {ref} | " + " | ".join(cells) + f" | {100 * rel[rls]:+.2f} % "
+                     f"| {100 * rel[pre]:+.2f} % | {seed:.1e} |")
+    lines += ["", f"Within 2 % on every reference: against `{rls}` "
+              f"{'yes' if within[rls] else 'no'}; against `{pre}` "
+              f"{'yes' if within[pre] else 'no'}."]
     return lines
 
 

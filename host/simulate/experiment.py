@@ -170,7 +170,8 @@ def run_experiment(references: list[str], methods: list[str], seeds: int,
     if prewindowed:
         variants.update({label(label(m, g), PREWINDOW): (m, g, {"prewindow": True})
                          for (m, g, _) in list(variants.values())
-                         if M.split_pair(m) in (("prc", "rls"), ("linear", "rls"))})
+                         if M.split_pair(m)[1] == "rls"
+                         and "ftf" in M.get(M.split_pair(m)[0]).readouts})
     rmse = {r: {v: np.empty(seeds) for v in variants} for r in references}
     peak = {r: {v: np.empty(seeds) for v in variants} for r in references}
     peak_at = {r: {v: np.empty(seeds) for v in variants} for r in references}
