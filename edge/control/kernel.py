@@ -89,34 +89,28 @@ def _prewindow(phi, n, r, delta):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _learn(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, ref_win, k, delta, r, method):
-    """The readout's update on this step's regressor; return the feed-forward it computed
-    on the way (``w_k . [x_k; y^d_{k+1} .. y^d_{k+delta}]``; NaN: none, the caller takes
-    ``_feedforward``)."""
-    target = uh[(k - delta) % (delta + 1)]
-    if int(cfg[C_READOUT]) == R_FTF:
-        return _learn_ftf(cfg, fst, cnt, w, P, hp, work, xh, yh, ref_win, target, k, delta,
-                          r)
+def _learn(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, k, delta, r, method):
+    """The RLS readout's update on this step's regressor (ftf: ``_learn_ftf``)."""
     phi = work[1]
     _regressor(phi, xh, x2, yh, k, delta, r, method)
-    guard_error = int(cfg[C_GUARD]) == G_ERROR
+    target = uh[(k - delta) % (delta + 1)]
+    if int(cfg[C_GUARD]) == G_ERROR:
+        _track_error(cfg, fst, _apriori(w, phi, target, r + delta), target)
     lam = cfg[C_LAM]
-    if guard_error or int(cfg[C_DRIFT]) != D_OFF:
-        e = _apriori(w, phi, target, r + delta)
-        if guard_error:
-            _track_error(cfg, fst, e, target)
-        if int(cfg[C_DRIFT]) != D_OFF:
-            lam = _drift(cfg, fst, cnt, P, hp, e, r + delta)
+    if int(cfg[C_DRIFT]) != D_OFF:
+        lam = _drift(cfg, fst, cnt, P, hp, _apriori(w, phi, target, r + delta), r + delta)
     if cfg[C_PREWIN] != 0.0:
         _prewindow(phi, cnt[CNT_UPDATES], r, delta)
     rls_update(w, P, hp, phi, target, lam, cfg[C_ALPHA], cfg[C_DENMIN], cfg[C_TRMAX],
                int(cfg[C_TRPOL]), work[0], cnt, r + delta)
-    return math.nan
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _learn_ftf(cfg, fst, cnt, w, P, hp, work, xh, yh, ref_win, target, k, delta, r):
-    """``_learn`` for the ftf readout, which is handed the new sample of each delay line
+def _learn_ftf(cfg, fst, cnt, w, P, hp, work, xh, yh, uh, ref_win, k, delta, r):
+    """``_learn`` for the ftf readout; return the feed-forward it computed (``w_k . [x_k;
+    y^d_{k+1} .. y^d_{k+delta}]``; NaN: none, the caller takes ``_feedforward``).
+
+    The readout is handed the new sample of each delay line
     (``Pbar_{k-delta}`` for prc, ``y~_k``). Its first pass gives ``w . phi`` once its
     lines hold the kernel's regressor, the a-priori error of the guard and the drift
     detector (``phi`` is built only before that, or for a sample it refuses), and its
@@ -124,6 +118,7 @@ def _learn_ftf(cfg, fst, cnt, w, P, hp, work, xh, yh, ref_win, target, k, delta,
     new samples in) filters again from the emptied lines: the state is then that of a
     re-open before the step, as the detection precedes the update."""
     h = delta + 1
+    target = uh[(k - delta) % h]
     y_new = yh[k % delta]
     v0, v1 = (xh[(k - delta) % h][0], y_new) if r > 0 else (y_new, 0.0)
     lam = cfg[C_LAM]
@@ -372,14 +367,17 @@ def controller_step(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, 
     e = ref_win[0] - y_meas
     u_ff = 0.0
     if method != PD and k >= delta:
-        u_ff = math.nan
-        if cfg[C_LEARN] != 0.0:
-            u_ff = _learn(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, ref_win, k, delta,
-                          r, method)
-        if math.isnan(u_ff):
-            u_ff = _feedforward(w, work, xh, ref_win, k, delta, r)
+        if cfg[C_LEARN] != 0.0 and int(cfg[C_READOUT]) == R_FTF:
+            u_ff = _learn_ftf(cfg, fst, cnt, w, P, hp, work, xh, yh, uh, ref_win, k, delta,
+                              r)
+            if math.isnan(u_ff):
+                u_ff = _feedforward(w, work, xh, ref_win, k, delta, r)
+            else:
+                work[2][0] = u_ff
         else:
-            work[2][0] = u_ff
+            if cfg[C_LEARN] != 0.0:
+                _learn(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, k, delta, r, method)
+            u_ff = _feedforward(w, work, xh, ref_win, k, delta, r)
         if cfg[C_GUARD] != G_OFF:
             if fst[S_PRIME] != 0.0:
                 fst[S_UFF] = u_ff  # a slew starts from the new readout's value
