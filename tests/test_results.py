@@ -104,3 +104,21 @@ def test_keep_updates_the_sections_measured_and_keeps_the_others(tmp_path):
     assert "(not measured: " in text and "cost.json` is missing" in text
     proc = run_cli("prc-host", "results", str(folder), "--keep", check=False)
     assert proc.returncode != 0 and "--keep needs --out" in proc.stderr
+
+
+def test_the_ftf_section_compares_prc_ftf_with_rls_and_with_rls_prewindowed(tmp_path):
+    run_cli("prc-host", "simulate", "experiment", "--seeds", "2", "--duration", "11",
+            "--references", "sine_0.5hz", "--methods", "prc,prc-ftf", "--prewindowed",
+            "--quiet", "--json", str(tmp_path / "experiment_ftf.json"))
+    doc = json.loads((tmp_path / "experiment_ftf.json").read_text())
+    per = doc["references"]["sine_0.5hz"]
+    assert set(per) == {"prc", "prc+prewindow", "prc-ftf"}
+    assert per["prc+prewindow"]["rmse_seeds"] != per["prc"]["rmse_seeds"]
+    text = run_cli("prc-host", "results", str(tmp_path)).stdout
+    vs_prc = 100 * (per["prc-ftf"]["rmse_mean"] / per["prc"]["rmse_mean"] - 1)
+    row = (f"| sine_0.5hz | {per['prc']['rmse_mean']:.3f} +- {per['prc']['rmse_std']:.3f} "
+           f"| {per['prc+prewindow']['rmse_mean']:.3f} +- "
+           f"{per['prc+prewindow']['rmse_std']:.3f} | {per['prc-ftf']['rmse_mean']:.3f} +- "
+           f"{per['prc-ftf']['rmse_std']:.3f} | {vs_prc:+.2f} % |")
+    assert row in text
+    assert "Within 2 % on every reference: against `prc` " in text
