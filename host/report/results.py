@@ -51,7 +51,7 @@ SOURCES = {
                      "Compile time per entry point (prc-host compile, an empty numba cache)"),
     "firstrun.json": ("prc-host bench firstrun --json",
                       "First runs: an empty numba cache, and after prc-edge / prc-host compile"),
-    "scale.json": ("prc-edge bench scale --seconds 10 --json",
+    "scale.json": ("prc-edge bench scale --seconds 5 --json",
                    "Channels per core: how many actuators one loop keeps on time"),
     "loop_16ch_1khz.json": ("prc-edge bench loop --channels 16 --rate 1000 --seconds 60 --json",
                             "16 PRC channels in one loop at 1 kHz, 60 s"),
