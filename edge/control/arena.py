@@ -8,7 +8,7 @@ parameters (``state.CFG``); the readout's block starts empty (``reset_readout``)
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Any
 
 import numpy as np
 
@@ -21,8 +21,9 @@ from prc_control.edge.control.rls import padded_size, rls_reset
 from prc_control.shared import methods as M
 from prc_control.shared.seeds import esn_rng
 
-if TYPE_CHECKING:
-    from prc_control.edge.control.controller import ControllerConfig
+#: ``edge.control.controller.ControllerConfig`` (not imported: controller.py imports this
+#: module, and an import back, even for type checking, would tie the two in a cycle).
+ControllerConfig = Any
 
 
 def pack_cfg(config: ControllerConfig) -> np.ndarray:

@@ -29,6 +29,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from prc_control.shared import methods as M
 from prc_control.shared.endpoints import free_port
 
 EDGE_CONFIG = """\
@@ -289,8 +290,8 @@ def add_parser(sub) -> None:
                    help="seconds of each reference (default 60); the RMSE skips the first 10")
     p.add_argument("--reference", default="sine_0.2hz", choices=list(ex.REFERENCES),
                    help="the experiment's reference (default sine_0.2hz)")
-    p.add_argument("--method", default="prc", choices=list(ex.METHODS),
-                   help="the experiment's method (default prc)")
+    p.add_argument("--method", default=M.DEFAULT, choices=list(ex.METHODS),
+                   help=f"the experiment's method (default {M.DEFAULT})")
     p.add_argument("--time-scale", type=float, default=10.0, metavar="X",
                    help="simulated seconds per wall second (default 10)")
     p.add_argument("--config", default="", metavar="EDGE.toml",
