@@ -19,9 +19,8 @@ from prc_control.shared import protocol as P
 from tests.conftest import ROOT
 from tests.edges import running_edge
 
-# A real edge on its real-time schedule, and bounds on how fast it stops (quiet part).
-pytestmark = pytest.mark.quiet
-
+# No figure here is timed (each wait is a bounded poll for a state or a count), and the
+# edges run without overrun faults: these tests share the machine (make test's parallel part).
 CONFIG = """
 [device]
 name = "hand"
