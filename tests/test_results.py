@@ -100,7 +100,7 @@ def test_keep_updates_the_sections_measured_and_keeps_the_others(tmp_path):
     text = out.read_text()
     assert "| overruns | 7 |" in text and "`old command`, then." in text  # kept whole
     assert "an old table" not in text  # re-rendered from its file
-    assert "| prc | 1000 | 32 | 64 | 10.0 | 5.0 | 300.0, 5 |" in text
+    assert "| prc | 1000 | 32 | 0 (0) | 64 | 10.0 | 5.0 | 300.0, 5 (0) |" in text
     assert "(not measured: " in text and "cost.json` is missing" in text
     proc = run_cli("prc-host", "results", str(folder), "--keep", check=False)
     assert proc.returncode != 0 and "--keep needs --out" in proc.stderr

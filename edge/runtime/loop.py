@@ -83,6 +83,9 @@ class ControlLoop:
         self.events: collections.deque = collections.deque(maxlen=256)
         self.cycles = 0
         self.overruns = 0
+        #: The skipped periods of overruns whose cycle woke more than half a period late:
+        #: the thread was not scheduled (a busy or virtualised machine), not its own work.
+        self.overruns_late_wake = 0
         self.consecutive_overruns = 0
         # The overruns since the last report: cycles, skipped periods, worst end past the
         # next deadline and worst lateness (us), since the perf_counter time _burst_t0.
@@ -372,6 +375,8 @@ class ControlLoop:
             if end > deadline:
                 missed = int((end - deadline) / period) + 1
                 self._note_overrun(missed, (end - deadline) * 1e6, lateness_us, end)
+                if lateness_us > 0.5e6 * period:
+                    self.overruns_late_wake += missed
                 deadline += missed * period
                 self.overruns += missed
                 self.consecutive_overruns += 1
