@@ -86,7 +86,7 @@ def bench_loop(seconds: float, rate_hz: float | None = None, config: str | None 
     result = {"rate_hz": cfg["loop"]["rate_hz"], "cycles": loop.cycles,
             "overruns": loop.overruns,
             "overrun_fraction": loop.overruns / max(1, loop.cycles),
-            "overruns_late_wake": loop.overruns_late_wake,
+            "overruns_descheduled": loop.overruns_descheduled,
             "lateness_us": {"p50": lat["p50"], "p99": lat["p99"], "p999": lat["p999"],
                             "max": lat["max"]},
             "compute_us": {"p50": comp["p50"], "p99": comp["p99"]},

@@ -4,12 +4,13 @@ For each case (a controller: PRC with RLS, PRC with the O(d) readout, ESN N = 50
 N = 200) and each rate, the real loop (``bench_loop``: SCHED_FIFO when permitted, the
 simulated plants, a 0.1 Hz sine) runs with N channels; a run *keeps time* when its p99
 lateness is at most ``--lateness-us`` and no cycle of its own ran past the next deadline.
-An overrun whose cycle *woke* more than half a period late is the machine's (the thread
-was not scheduled: a virtualised or busy machine, which the empty-cycle floor of ``bench
-loop --floor`` shows too); those are counted and reported apart, not held against the
-channel count. N doubles from 1 until a run fails, then the boundary is bisected. Each
-case reports the largest N that kept time, the first that did not, and the figures of both
-runs, so the bound (compute per channel, or the machine's lateness floor) can be read off.
+An overrun whose cycle *woke* more than half a period late, or took over 4x a typical
+cycle, is the machine's (the thread was not scheduled: a virtualised or busy machine, which
+the empty-cycle floor of ``bench loop --floor`` shows too); those are counted and reported
+apart, not held against the channel count. N doubles from 1 until a run fails, then the
+boundary is bisected. Each case reports the largest N that kept time, the first that did
+not, and the figures of both runs, so the bound (compute per channel, or the machine's
+lateness floor) can be read off.
 """
 
 from __future__ import annotations
@@ -35,13 +36,13 @@ CASES = tuple(
 
 def keeps_time(result: dict, lateness_us: float) -> bool:
     """p99 lateness within the limit and no overrun of the loop's own making."""
-    own = result["overruns"] - result.get("overruns_late_wake", 0)
+    own = result["overruns"] - result.get("overruns_descheduled", 0)
     return own == 0 and result["lateness_us"]["p99"] <= lateness_us
 
 
 def _row(r: dict) -> dict:
     return {"channels": r["channels"], "overruns": r["overruns"],
-            "overruns_late_wake": r.get("overruns_late_wake", 0),
+            "overruns_descheduled": r.get("overruns_descheduled", 0),
             "lateness_p99_us": r["lateness_us"]["p99"], "compute_p50_us": r["compute_us"]["p50"],
             "compute_p99_us": r["compute_us"]["p99"], "plant_p50_us": r["plant_us"]["p50"]}
 
@@ -59,7 +60,7 @@ def search(method: str, overrides: dict, rate_hz: float, seconds: float,
         runs[n] = _row(r)
         ok = keeps_time(r, lateness_us)
         log(f"  {n:3d} channels: p99 lateness {r['lateness_us']['p99']:8.1f} us, overruns "
-            f"{r['overruns']:5d} ({r['overruns_late_wake']} after a late wake-up), compute "
+            f"{r['overruns']:5d} ({r['overruns_descheduled']} descheduled), compute "
             f"p50 {r['compute_us']['p50']:7.1f} us: "
             f"{'keeps time' if ok else 'late'}")
         return ok

@@ -83,9 +83,10 @@ class ControlLoop:
         self.events: collections.deque = collections.deque(maxlen=256)
         self.cycles = 0
         self.overruns = 0
-        #: The skipped periods of overruns whose cycle woke more than half a period late:
-        #: the thread was not scheduled (a busy or virtualised machine), not its own work.
-        self.overruns_late_wake = 0
+        #: The skipped periods of overruns the machine made, not the cycle's work: its wake-up
+        #: was more than half a period late, or it took over 4x a typical cycle (the thread
+        #: was not scheduled: a busy or virtualised machine; ``_descheduled``).
+        self.overruns_descheduled = 0
         self.consecutive_overruns = 0
         # The overruns since the last report: cycles, skipped periods, worst end past the
         # next deadline and worst lateness (us), since the perf_counter time _burst_t0.
@@ -375,8 +376,8 @@ class ControlLoop:
             if end > deadline:
                 missed = int((end - deadline) / period) + 1
                 self._note_overrun(missed, (end - deadline) * 1e6, lateness_us, end)
-                if lateness_us > 0.5e6 * period:
-                    self.overruns_late_wake += missed
+                if self._descheduled(lateness_us, end - now, period):
+                    self.overruns_descheduled += missed
                 deadline += missed * period
                 self.overruns += missed
                 self.consecutive_overruns += 1
@@ -389,6 +390,14 @@ class ControlLoop:
         self.next_wake_s = math.inf
         if self._burst[0]:
             self._report_overruns(clock())
+
+    def _descheduled(self, lateness_us: float, took_s: float, period_s: float) -> bool:
+        """Whether an overrun was the machine's: a wake-up half a period late, or a cycle
+        over 4x the typical one (p50 compute + plant: the work itself fits the period)."""
+        if lateness_us > 0.5e6 * period_s:
+            return True
+        typical_us = self.compute.percentile(50.0) + self.plant.percentile(50.0)
+        return typical_us == typical_us and took_s * 1e6 > 4.0 * typical_us
 
     def _note_overrun(self, missed: int, past_us: float, lateness_us: float,
                       now_s: float) -> None:

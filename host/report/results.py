@@ -217,15 +217,16 @@ def _scale(doc: dict) -> list[str]:
     la = doc.get("loadavg") or [math.nan] * 6
     lines = [f"A run keeps time with p99 lateness <= {doc['lateness_limit_us']:g} us and no "
              f"overrun of its own in {doc['seconds']:g} s (an overrun whose cycle woke more "
-             f"than half a period late is the machine's: counted apart, in brackets); the "
+             f"than half a period late, or took over 4x a typical cycle, is the machine's: "
+             f"counted apart, in brackets); the "
              f"count doubles from 1 until a run does "
              f"not, then the boundary is bisected (at most 64 channels, a loop's limit). "
              f"Compute is the whole cycle's (every channel's read, step and write); the "
              f"simulated plants' time is the plant column. One core "
              f"(SCHED_FIFO where permitted); load average (1 min) {la[0]:.1f} before, "
              f"{la[3]:.1f} after.", "",
-             "| controller | rate (Hz) | channels that keep time | their overruns (after a "
-             "late wake-up) | first late | compute p50 per channel (us) | plant p50 per "
+             "| controller | rate (Hz) | channels that keep time | their overruns (the "
+             "machine's) | first late | compute p50 per channel (us) | plant p50 per "
              "channel (us) | at the first late: p99 lateness (us), overruns |",
              "|---|---:|---:|---|---:|---:|---:|---|"]
     for c in doc["cases"]:
@@ -235,8 +236,8 @@ def _scale(doc: dict) -> list[str]:
         late = runs.get(c["first_late"])
         late_text = ("-" if late is None else
                      f"{late['lateness_p99_us']:.1f}, {late['overruns']} "
-                     f"({late.get('overruns_late_wake', 0)})")
-        kept = (f"{top['overruns']} ({top.get('overruns_late_wake', 0)})"
+                     f"({late.get('overruns_descheduled', 0)})")
+        kept = (f"{top['overruns']} ({top.get('overruns_descheduled', 0)})"
                  if c["keeps_time"] else "-")
         lines.append(f"| {c['case']} | {c['rate_hz']:g} | {c['keeps_time']} | {kept} | "
                      f"{c['first_late'] if c['first_late'] is not None else '-'} | "
