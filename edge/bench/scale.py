@@ -19,7 +19,9 @@ import argparse
 import json
 import os
 import platform
+import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 from prc_control.edge.bench.cost import cpu_name
@@ -47,16 +49,35 @@ def _row(r: dict) -> dict:
             "compute_p99_us": r["compute_us"]["p99"], "plant_p50_us": r["plant_us"]["p50"]}
 
 
+def _bench_in_child(method: str, overrides: dict, rate_hz: float, seconds: float,
+                    channels: int) -> dict:
+    """``bench_loop`` in a process of its own, as an edge runs: each run starts with the
+    memory and caches of a fresh process (runs in one process would pile up every earlier
+    loop's state, which gc.freeze keeps)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "loop.json"
+        code = ("import json, sys; from prc_control.edge.bench.loop import bench_loop; "
+                "a = json.loads(sys.argv[1]); "
+                "r = bench_loop(a['seconds'], a['rate_hz'], method=a['method'], "
+                "overrides={'controller': a['overrides']}, channels=a['channels']); "
+                "open(a['out'], 'w').write(json.dumps(r))")
+        args = {"seconds": seconds, "rate_hz": rate_hz, "method": method,
+                "overrides": overrides, "channels": channels, "out": str(out)}
+        proc = subprocess.run([sys.executable, "-c", code, json.dumps(args)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        if proc.returncode != 0:
+            raise SystemExit(f"prc-edge bench scale: the run of {channels} channels failed "
+                             f"({proc.returncode}): {proc.stderr[-400:]}")
+        return json.loads(out.read_text())
+
+
 def search(method: str, overrides: dict, rate_hz: float, seconds: float,
            lateness_us: float, most: int, log) -> dict:
     """The largest channel count in [1, most] that keeps time (0: not even one)."""
-    from prc_control.edge.bench.loop import bench_loop
-
     runs: dict[int, dict] = {}
 
     def run(n: int) -> bool:
-        r = bench_loop(seconds, rate_hz, method=method, overrides={"controller": overrides},
-                       channels=n)
+        r = _bench_in_child(method, overrides, rate_hz, seconds, n)
         runs[n] = _row(r)
         ok = keeps_time(r, lateness_us)
         log(f"  {n:3d} channels: p99 lateness {r['lateness_us']['p99']:8.1f} us, overruns "

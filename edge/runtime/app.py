@@ -95,7 +95,10 @@ class EdgeApp:
         # A controller for local runs and tests; over zenoh, Commands builds them off the
         # loop's thread from the running one's configuration (``RunningController``).
         first = controller_config(specs[0].cfg)
-        ring = TelemetryRing(cfg["telemetry"]["ring_records"] * len(specs))
+        # ring_records rows in all (a channel's row each cycle): with several channels, at
+        # least 4 s of every channel's rows, the recorder's and the publisher's margin.
+        ring = TelemetryRing(max(cfg["telemetry"]["ring_records"],
+                                 int(4 * cfg["loop"]["rate_hz"]) * len(specs)))
         self.loop = ControlLoop(specs[0].cfg, self.hw, lambda: Controller(first),
                                 self._supervisor(specs[0].cfg), self._buffer(cfg), ring, ts,
                                 specs[0].name, specs[0].group)
