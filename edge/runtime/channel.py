@@ -120,6 +120,9 @@ class Channel:
         self.k_ref = 0
         if self.source is not None:
             self.source.next = 0
+            # Filled now, between cycles: the first cycle would otherwise fill half the
+            # buffer for every channel at once and overrun its period.
+            self.source.fill(self.ref, 0)
 
     # ---- the phases of a cycle -------------------------------------------------------
     def sense(self, cycle: int) -> None:
