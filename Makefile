@@ -73,7 +73,7 @@ results: $(STAMP_RUN)
 	$(BIN)/prc-edge bench cost --json results/cost.json
 	$(BIN)/prc-edge bench loop --seconds 60 --floor --json results/loop.json
 	$(BIN)/prc-edge bench scale --seconds 5 --json results/scale.json
-	$(BIN)/prc-edge bench loop --channels 16 --rate 1000 --seconds 60 --json results/loop_16ch_1khz.json
+	$(BIN)/prc-edge bench loop --channels 16 --rate 1000 --seconds 60 --floor --json results/loop_16ch_1khz.json
 	$(BIN)/prc-host bench latency --seconds 20 --json results/latency.json
 	$(BIN)/prc-edge bench loop --ros2-compare 3 --seconds 20 --json results/loop_ros2.json
 	$(BIN)/prc-edge bench loop --ros2-compare 1 --seconds 60 --json results/loop_ros2_60s.json

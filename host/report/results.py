@@ -53,7 +53,8 @@ SOURCES = {
                       "First runs: an empty numba cache, and after prc-edge / prc-host compile"),
     "scale.json": ("prc-edge bench scale --seconds 5 --json",
                    "Channels per core: how many actuators one loop keeps on time"),
-    "loop_16ch_1khz.json": ("prc-edge bench loop --channels 16 --rate 1000 --seconds 60 --json",
+    "loop_16ch_1khz.json": ("prc-edge bench loop --channels 16 --rate 1000 --seconds 60 "
+                            "--floor --json",
                             "16 PRC channels in one loop at 1 kHz, 60 s"),
 }
 
@@ -199,6 +200,7 @@ def _loop(doc: dict) -> list[str]:
     rows = [("channels, method, rate (Hz)",
              f"{doc.get('channels', 1)}, {doc['method']}, {doc['rate_hz']:g}"),
             ("cycles", doc["cycles"]), ("overruns", doc["overruns"]),
+            ("overruns the machine made (descheduled)", doc.get("overruns_descheduled", "-")),
             ("lateness p50 / p99 / p99.9 / max (us)",
              f"{lat['p50']:.1f} / {lat['p99']:.1f} / {lat['p999']:.1f} / {lat['max']:.0f}"),
             ("compute p50 / p99 (us)", f"{comp['p50']:.1f} / {comp['p99']:.1f}"),
