@@ -1,5 +1,7 @@
 """An edge of three channels as a real process over zenoh: the channel fields of the
-protocol, and a host that dies or is interrupted stopping every channel."""
+protocol, ``prc-host devices``' line per channel, and a host that dies, freezes (SIGSTOP:
+as a cut network, zenoh ends its session after the lease) or is interrupted stopping
+every channel."""
 
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ import zenoh
 from prc_control.host.net.cli import free_port
 from prc_control.host.net.client import CommandFailed, EdgeClient, open_session
 from prc_control.shared import protocol as P
-from tests.conftest import ROOT
+from tests.conftest import ROOT, run_cli
 from tests.edges import running_edge
 
 # No figure here is timed (each wait is a bounded poll for a state or a count), and the
@@ -99,6 +101,12 @@ def test_channel_fields_of_the_protocol(tmp_path):
         assert {c["state"] for c in st["channels"]} == {"RUNNING"}
         assert client.command("stop")["state"] == "ARMED"
         assert {c["state"] for c in client.command("status")["channels"]} == {"ARMED"}
+        listing = run_cli("prc-host", "devices", "--connect", f"tcp/127.0.0.1:{_port}",
+                          "--timeout", "3").stdout.splitlines()
+        mine = [line.split() for line in listing if line.lstrip().startswith("hand/")]
+        assert [w[0] for w in mine] == [f"hand/{n}" for n in NAMES], listing
+        assert all(w[1] == "ARMED" for w in mine), listing
+        assert any(line.startswith("hand ") for line in listing), listing  # the edge's own
 
 
 def _send(port: int) -> subprocess.Popen:
@@ -109,6 +117,7 @@ def _send(port: int) -> subprocess.Popen:
 
 
 @pytest.mark.parametrize("sig,state,fault", [(signal.SIGKILL, "FAULT", "DRIVER_LOST"),
+                                             (signal.SIGSTOP, "FAULT", "DRIVER_LOST"),
                                              (signal.SIGINT, "ARMED", "NONE")])
 def test_a_host_killed_or_interrupted_stops_every_channel(tmp_path, sig, state, fault):
     with gripper(tmp_path, time_scale=1.0) as (client, session, port, _proc):

@@ -233,13 +233,29 @@ listen = ["tcp/127.0.0.1:{port}"]
 """
 
 
+def _demo_channels(text: str) -> int:
+    """``--channels``: a whole number of channels the edge accepts."""
+    from prc_control.edge.runtime.config import MAX_CHANNELS
+
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if not 1 <= n <= MAX_CHANNELS:
+        raise argparse.ArgumentTypeError(f"{n}: an edge has 1 to {MAX_CHANNELS} channels")
+    return n
+
+
 def _demo(args: argparse.Namespace) -> int:
     """Start a simulated edge, run the experiment over zenoh against it, stop it."""
     port = free_port()
     tmp = Path(tempfile.mkdtemp(prefix="prc-demo-"))
     cfg = tmp / "edge.toml"
-    cfg.write_text(DEMO_CONFIG.format(time_scale=args.time_scale, port=port))
-    print(f"[demo] starting a simulated edge (time_scale {args.time_scale:g}) on "
+    cfg.write_text(DEMO_CONFIG.format(time_scale=args.time_scale, port=port)
+                   + "".join(f"[channels.ch{k + 1}]\n" for k in range(args.channels)
+                             if args.channels > 1))
+    what = f"{args.channels} channels, " if args.channels > 1 else ""
+    print(f"[demo] starting a simulated edge ({what}time_scale {args.time_scale:g}) on "
           f"tcp/127.0.0.1:{port}", file=sys.stderr)
     edge = subprocess.Popen([sys.executable, "-m", "prc_control.edge.cli", "run", "--config",
                              str(cfg)],
@@ -313,4 +329,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     d.set_defaults(out=Path("demo-output"))
     d.add_argument("--time-scale", type=float, default=20.0, metavar="X",
                    help="simulated seconds per wall second (default 20)")
+    d.add_argument("--channels", type=_demo_channels, default=1, metavar="N",
+                   help="simulated actuators on the one edge, ch1..chN in one group, each "
+                        "plant seeded apart; the experiment runs on every channel at once "
+                        "and reports each one's RMSE (default 1; docs/channels.md)")
     d.set_defaults(func=_demo, needs=("scipy", "matplotlib"))

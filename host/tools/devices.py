@@ -7,6 +7,7 @@ import json
 import sys
 
 from prc_control.host.net import common as C
+from prc_control.shared import methods as M
 
 DESCRIPTION = """\
 List the devices that are alive right now and their state.
@@ -14,8 +15,10 @@ List the devices that are alive right now and their state.
 Every edge holds a zenoh liveliness token <prefix>/<device>/alive while it runs; this
 command finds them all (<prefix>/*/alive), then asks each device's command queryable for
 its status at the same time, waiting at most --timeout seconds. A device that holds a
-token but does not answer in time is listed with state '?' and the reason. Exit status 1
-when no device is alive."""
+token but does not answer in time is listed with state '?' and the reason. An edge of
+several actuator channels (docs/channels.md) has a line of its own, then one line per
+channel, `<device>/<channel>`, with that channel's state, fault, method, reference index
+and buffer level. Exit status 1 when no device is alive."""
 
 EXAMPLES = """\
   prc-host devices                                  # the edge on tcp/127.0.0.1:7447
@@ -53,6 +56,26 @@ def row(d: dict) -> list:
             d.get("telemetry_seq", ""), rejected]
 
 
+def channel_rows(d: dict) -> list[list]:
+    """A line per channel of a multi-channel edge's status (none for one channel)."""
+    channels = d.get("channels") or []
+    if "error" in d or len(channels) < 2:
+        return []
+    out = []
+    for ch in channels:
+        fault = ch.get("fault", "")
+        if ch.get("fault_detail"):
+            fault += f" ({ch['fault_detail'][:40]})"
+        method = ch.get("method", "")
+        known = M.BY_NAME.get(method)
+        if known is not None and ch.get("readout") not in (None, known.readouts[0]):
+            method += f"/{ch['readout']}"  # a readout other than the method's default
+        out.append([f"  {d['device']}/{ch.get('name', '?')}", ch.get("state", "?"), fault,
+                    method, ch.get("ref_index", ""), ch.get("buffer_level", ""),
+                    "", "", "", ""])
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     prefix = C.check_prefix(args.prefix)
     session = C.open_from_args(args)
@@ -68,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"no live device under {prefix}/*/alive (is an edge running and reachable "
               f"through {args.zenoh_config or args.connect or C.DEFAULT_CONNECT}?)")
         return 1
-    print(C.table(COLUMNS, [row(d) for d in found]))
+    print(C.table(COLUMNS, [r for d in found for r in (row(d), *channel_rows(d))]))
     return 0
 
 
