@@ -136,6 +136,36 @@ def test_first_channel_of_many_runs_as_the_one_channel_edge_does():
     assert np.array_equal(one[:, same], first[:, same])
 
 
+def test_a_coupled_channel_senses_its_body_and_still_learns_to_track():
+    app = make_app({"a": {"sim": {"coupling": 0.3}}, "b": {}, "c": {"group": "other"}})
+    t = run(app, 1500)
+    a, b, c = app.hardware
+    assert a.body == (b,)  # its group's other plant, not another group's
+    assert b.body == () and c.body == ()
+    # One more reading, outside the loop: every plant holds the same instant's state.
+    angle_a, angle_b = a.read()[0], b.read()[0]
+    assert abs(b.true_angle_deg) > 10.0  # the body is bent: the coupling can show
+    assert angle_a - a.true_angle_deg == pytest.approx(0.3 * b.true_angle_deg, abs=0.5)
+    assert angle_b - b.true_angle_deg == pytest.approx(0.0, abs=0.5)  # b is not coupled
+    ch = t[:, F["channel"]]
+    late = t[(ch == 0) & (t[:, F["cycle"]] >= 750)]
+    rmse = np.sqrt(np.mean((late[:, F["ref_deg"]] - late[:, F["angle_deg"]]) ** 2))
+    assert rmse < 5.0, rmse  # the learner took the body's share into its model
+
+
+@pytest.mark.parametrize("text,expected", [
+    ("[hardware.sim]\ncoupling = 0.2\n", "this edge has one channel"),
+    ('[channels.a]\ngroup = "x"\n[channels.a.sim]\ncoupling = 0.2\n[channels.b]\n',
+     "channels.a: hardware.sim.coupling: group 'x' has no other channel"),
+    ("[channels.a.sim]\ncoupling = 0.7\n[channels.b]\n",
+     "channels.a.sim.coupling: 0.7 is out of range"),
+])
+def test_a_coupling_without_a_body_to_couple_to_is_refused(tmp_path, text, expected):
+    with pytest.raises(ConfigError) as err:
+        load_config(write(tmp_path, text))
+    assert expected in str(err.value)
+
+
 def test_a_fault_on_one_channel_vents_its_whole_group_in_the_same_cycle():
     app = make_app({"finger1": {"group": "hand"},
                     "finger2": {"group": "hand", "sim": {"faults": ["angle_high@1.0"]}},

@@ -184,6 +184,8 @@ class SimHardware(Hardware):
         self._chunk = 0          # flow path: chunks of the current period integrated
         self._pending = False    # flow path: a write whose chunk is not integrated yet
         self._drifted: set[int] = set()  # drift faults applied to the plant now
+        self.coupling = float(sim_cfg.get("coupling", 0.0))
+        self.body: tuple[SimHardware, ...] = ()  # the group's other plants (couple_body)
 
     def _configure(self) -> None:
         try:
@@ -291,6 +293,8 @@ class SimHardware(Hardware):
             new[R_P_OUT] += o_out
             new[R_P_ACT] += o_act
             new[R_P_IN] += o_in
+        if self.body:
+            self.readings[R_ANGLE] += self.coupling * self._body_bend_deg()
         self.t_s += self.period_s
         self.cycles += 1
         if self.faults:
@@ -317,6 +321,14 @@ class SimHardware(Hardware):
         self._ahead = False
         self.readings, self._next = self._next, out
         self._next_args, self._spare_args = self._spare_args, self._next_args
+
+    def _body_bend_deg(self) -> float:
+        """The mean true bend of the body's other plants at the end of this period (each
+        channel's plant integrated the period in the cycle's actuate phase)."""
+        total = 0.0
+        for other in self.body:
+            total += other.actuator.angle_deg
+        return total / len(self.body)
 
     def _drift(self, i: int, f: InjectedFault) -> None:
         """Apply (active) or undo (ended) drift fault ``i`` on the plant's parameters."""
@@ -362,3 +374,16 @@ class SimHardware(Hardware):
         """The commands the simulated valves currently hold (actuator, reservoir): kPa for
         a regulator, V for a flow valve."""
         return float(self._cmd[0]), float(self._cmd[1])
+
+
+def couple_body(channels) -> None:
+    """Give each simulated channel whose ``hardware.sim.coupling`` is not 0 the other
+    simulated channels of its group: a shared body (``docs/channels.md``).
+
+    The coupling is kinematic and quasi-static: a finger on a compliant palm, whose bend
+    sensor reads against the palm the other fingers' bending tilts. ``channels`` are
+    ``edge/runtime/channel.Channel`` objects (``hw``, ``group``)."""
+    for ch in channels:
+        if isinstance(ch.hw, SimHardware) and ch.hw.coupling:
+            ch.hw.body = tuple(o.hw for o in channels if o is not ch and o.group == ch.group
+                               and isinstance(o.hw, SimHardware))

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from prc_control.edge.control.controller import Controller, ControllerConfig
 from prc_control.edge.hardware import HardwareError, OutputStage, make_hardware
+from prc_control.edge.hardware.sim import couple_body
 from prc_control.edge.runtime.channels import channel_specs
 from prc_control.edge.runtime.commands import Commands, admit_at_start, controller_config
 from prc_control.edge.runtime.loop import ControlLoop
@@ -113,6 +114,7 @@ class EdgeApp:
                                        spec.name, spec.group)
             ch.make_controller = lambda ch=ch: Controller(ch.ctrl.config)
         self.hardware = [ch.hw for ch in self.loop.channels]
+        couple_body(self.loop.channels)  # a shared simulated body, if configured
         spec = reference if reference is not None else cfg["reference"]["source"]
         for ch in self.loop.channels:
             ch.source = parse_local_source(spec, self.period_s) if spec else None

@@ -212,6 +212,10 @@ SCHEMA: dict[str, Any] = {
             "seed": Key(int, 0, 0, 2 ** 31 - 1),
             "profile": Key(str, "", doc="plant profile TOML; empty: built-in"),
             "faults": Key(list, [], doc="injected faults KIND@START_S[+DURATION_S][:VALUE]"),
+            "coupling": Key(float, 0.0, -0.5, 0.5,
+                            doc="a shared body (channels of one group): this channel's bend "
+                                "sensor sees this fraction of the mean true bend of the "
+                                "group's other channels, deg/deg (0: independent)"),
         },
         "iio": {
             "root": Key(str, "/sys/bus/iio/devices"),
@@ -526,6 +530,7 @@ def check_channels(data: object, cfg: dict, schema: dict) -> list[str]:
     if data and cfg["ros2"]["enabled"]:
         problems.append("channels: ros2.enabled is for one-channel edges (a JointState of "
                         "several joints is not built yet)")
+    coupled: dict[str, list[str]] = {}  # group -> its channels; * marks a coupled one
     for index, (name, table) in enumerate(data.items()):
         where = f"channels.{name}"
         try:
@@ -545,8 +550,29 @@ def check_channels(data: object, cfg: dict, schema: dict) -> list[str]:
                                            tree_at(schema, path), f"{where}.{key}.")
             if not mine_problems:
                 mine_problems = [f"{where}: {p}" for p in cross_checks(mine)]
+            group = table.get("group", DEFAULT_GROUP)
+            coupled.setdefault(group, []).append(
+                ("*" if mine["hardware"]["sim"]["coupling"] else "") + str(name))
         problems += mine_problems
-    return problems
+    return problems + coupling_problems(coupled, cfg)
+
+
+def coupling_problems(groups: dict[str, list[str]], cfg: dict) -> list[str]:
+    """A coupled channel (``hardware.sim.coupling``, marked ``*`` in ``groups``) needs a
+    simulated body: the sim backend and another channel in its group."""
+    out = []
+    if not groups and cfg["hardware"]["sim"]["coupling"]:
+        out.append("hardware.sim.coupling: couples the channels of a group; this edge has "
+                   "one channel (declare [channels.<name>] tables, or set it to 0)")
+    for group, names in groups.items():
+        for name in (n[1:] for n in names if n.startswith("*")):
+            if len(names) < 2:
+                out.append(f"channels.{name}: hardware.sim.coupling: group {group!r} has no "
+                           f"other channel to couple to")
+            elif cfg["hardware"]["backend"] != "sim":
+                out.append(f"channels.{name}: hardware.sim.coupling: a simulated body needs "
+                           f"hardware.backend = \"sim\"")
+    return out
 
 
 def _key_problems(where: str, table: dict) -> list[str]:
