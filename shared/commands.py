@@ -119,18 +119,21 @@ TABLE = (
     Command("set_gains", (_KP, _KD, _CHANNEL), _ANY, False, False, "_set_gains",
             "PD gains changed in place (bumpless); on the `channel` named, else on every "
             "channel", "status"),
-    Command("get_config", (), _ANY, False, True, "_get_config", "none",
+    Command("get_config", (_CHANNEL,), _ANY, False, True, "_get_config", "none",
             "`{\"config\": {...}}` the whole edge configuration (sections as maps; "
-            "non-finite floats as strings such as `\"inf\"`)"),
+            "non-finite floats as strings such as `\"inf\"`); with `channel`, that "
+            "channel's configuration as it runs"),
     Command(
-        "set_config", (Arg("changes", "sections", required=True),),
+        "set_config", (Arg("changes", "sections", required=True), _CHANNEL),
         ("VENTED", "ARMED", "FAULT"), True, False, "_set_config",
         "validated against the configuration schema (types, ranges, cross-checks); a "
         "changed `controller` section builds a new controller (learning restarts), a "
         "changed `supervisor` section a new supervisor (state and fault carried over), "
         "and every key takes effect in the loop, `safe_pressure_kpa` on the outputs "
-        "included; `controller.lookahead` is refused (it sizes the loop's buffers)",
-        "`{\"config\": {...}}`",
+        "included; `controller.lookahead` is refused (it sizes the loop's buffers); on "
+        "an edge of several channels, on the `channel` named, else on every channel "
+        "(each its own configuration; all or none)",
+        "`{\"config\": {...}}`; several channels: `{\"channels\": {NAME: {...}}}`",
         states_note="`controller`: not RUNNING; `supervisor` (the safety values): VENTED "
                     "only"),
     Command(
@@ -141,7 +144,8 @@ TABLE = (
         "the JSON report of `prc-edge bench cost` plus `wall_s`; **the reply comes only "
         "when the child ends** (tens of seconds: use a long timeout)"),
     Command(
-        "learned", (Arg("action", "choice", required=True, choices=LEARNED_ACTIONS),),
+        "learned", (Arg("action", "choice", required=True, choices=LEARNED_ACTIONS),
+                    _CHANNEL),
         _ANY, False, True, "_learned",
         "the device's learned-state files (`docs/learned_state.md`): `save` writes the "
         "current controller's state now (off the loop's thread); `load` loads this "
@@ -149,7 +153,10 @@ TABLE = (
         "reason, for a mismatch, a corrupt file or another format version); `clear` "
         "removes every file of the device and forgets the learning kept in memory from "
         "the last run (so the next `arm` starts fresh); without a state directory `clear` "
-        "only forgets, and the others are refused, saying how to configure one",
+        "only forgets, and the others are refused, saying how to configure one; on an "
+        "edge of several channels each channel has its own files (`<device>-<channel>`): "
+        "`save` and `load` need the `channel`, `list` and `clear` act on the one named or "
+        "on every channel (`list`: `{\"directory\", \"channels\": {NAME: list}}`)",
         "`save`: `{\"saved\": PATH, \"reason\"}` (reply when written); `list`: "
         "`{\"directory\", \"current\": FILE, \"states\": [{\"file\", \"bytes\", "
         "\"config_hash\", \"method\", \"steps\", \"saved_unix_s\", \"reason\"} or "

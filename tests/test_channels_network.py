@@ -44,10 +44,10 @@ NAMES = ["finger1", "finger2", "finger3"]
 
 
 @contextlib.contextmanager
-def gripper(tmp_path, time_scale: float = 10.0):
+def gripper(tmp_path, time_scale: float = 10.0, extra: str = ""):
     port = free_port()
     cfg = tmp_path / "edge.toml"
-    cfg.write_text(CONFIG.format(port=port, time_scale=time_scale))
+    cfg.write_text(CONFIG.format(port=port, time_scale=time_scale) + extra)
     with running_edge(cfg) as proc:
         session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
         try:
@@ -94,8 +94,6 @@ def test_channel_fields_of_the_protocol(tmp_path):
         with pytest.raises(CommandFailed, match="set_gains: channel 'finger9': this edge "
                                                 "has finger1, finger2, finger3"):
             client.command("set_gains", kp=0.02, channel="finger9")
-        with pytest.raises(CommandFailed, match="set_config: this edge has 3 channels"):
-            client.command("set_config", changes={"controller": {"kp": 0.02}})
         st = client.command("start")
         assert st["state"] == "RUNNING"
         assert {c["state"] for c in st["channels"]} == {"RUNNING"}
@@ -107,6 +105,47 @@ def test_channel_fields_of_the_protocol(tmp_path):
         assert [w[0] for w in mine] == [f"hand/{n}" for n in NAMES], listing
         assert all(w[1] == "ARMED" for w in mine), listing
         assert any(line.startswith("hand ") for line in listing), listing  # the edge's own
+
+
+def test_set_config_get_config_and_learned_name_a_channel_or_act_on_all(tmp_path):
+    state = tmp_path / "state"
+    state.mkdir()
+    with gripper(tmp_path, extra=f'[learning]\nstate_dir = "{state}"\n') as (client, *_):
+        st = client.command("set_config", changes={"controller": {"kp": 0.02}},
+                            channel="finger2")
+        assert list(st["channels"]) == ["finger2"]
+        assert st["channels"]["finger2"]["controller"]["kp"] == 0.02
+        assert [c["kp"] for c in client.command("status")["channels"]] == [0.01, 0.02, 0.01]
+        st = client.command("set_config", changes={"supervisor": {"angle_max_deg": 60.0}})
+        assert list(st["channels"]) == NAMES  # no channel: every channel
+        assert all(c["supervisor"]["angle_max_deg"] == 60.0 for c in st["channels"].values())
+        got = client.command("get_config", channel="finger2")["config"]
+        assert got["controller"]["kp"] == 0.02 and got["supervisor"]["angle_max_deg"] == 60.0
+        assert client.command("get_config", channel="finger1")["config"]["controller"][
+            "kp"] == 0.01
+        with pytest.raises(CommandFailed, match="set_config: channel finger1: controller.kp"):
+            client.command("set_config", changes={"controller": {"kp": -1.0}})
+        assert [c["kp"] for c in client.command("status")["channels"]] == [0.01, 0.02, 0.01]
+        with pytest.raises(CommandFailed, match="channel 'finger9': this edge has"):
+            client.command("get_config", channel="finger9")
+        client.command("arm")
+        with pytest.raises(CommandFailed, match="supervisor's safety values change only "
+                                                "while VENTED"):
+            client.command("set_config", changes={"supervisor": {"angle_max_deg": 50.0}},
+                           channel="finger3")
+        with pytest.raises(CommandFailed, match="learned save: this edge has 3 channels"):
+            client.command("learned", action="save")
+        saved = client.command("learned", timeout_s=30.0, action="save", channel="finger2")
+        assert saved["saved"].endswith(".prcstate") and "hand-finger2-" in saved["saved"], saved
+        listing = client.command("learned", action="list")
+        assert sorted(listing["channels"]) == NAMES
+        assert len(listing["channels"]["finger2"]["states"]) == 1
+        assert listing["channels"]["finger1"]["states"] == []
+        one = client.command("learned", action="list", channel="finger2")
+        assert one["current"].startswith("hand-finger2") and len(one["states"]) == 1
+        client.command("disarm")
+        removed = client.command("learned", action="clear")["removed"]
+        assert len(removed) == 1 and "hand-finger2" in removed[0]
 
 
 def _send(port: int) -> subprocess.Popen:

@@ -110,7 +110,16 @@ class Commands:
         return self.status()
 
     def _get_config(self, args: dict) -> dict:
-        return {"config": jsonable(self.cfg)}
+        if args.get("channel") is None:
+            return {"config": jsonable(self.cfg)}
+        ch = self._targets("get_config", args)[0]
+        return {"config": jsonable(self._channel_cfg(ch))}
+
+    @staticmethod
+    def _channel_cfg(ch) -> dict:
+        """Channel ``ch``'s configuration as it runs: its controller section from its
+        running controller (gains changed by ``set_gains`` included)."""
+        return {**ch.cfg, "controller": ch.ctrl.section()}
 
     def _start(self, args: dict) -> dict:
         return self._transition("start", self.loop.start)
@@ -225,15 +234,35 @@ class Commands:
 
     # ---- learned state ---------------------------------------------------------------
     def _learned(self, args: dict) -> dict | Pending:
-        """save (now), load (into the armed controller), list, clear the learned states."""
+        """save (now), load (into the armed controller), list, clear the learned states;
+        on an edge of several channels, of the ``channel`` named (``list`` and ``clear``:
+        of every channel without one)."""
+        action = args["action"]
+        if self.loop.body is None:
+            self._targets("learned", args)  # a name the edge lacks is refused
+            return self._learned_one(action, self.learned, self.loop.ctrl, self.loop.sup)
+        named = args.get("channel") is not None
+        if not named and action in ("save", "load"):
+            raise CommandError(f"learned {action}: this edge has {len(self.loop.channels)} "
+                               f"channels, each with its own learned state: name one "
+                               f"(channel = one of {', '.join(self.names())})")
+        chans = self._targets("learned", args)
+        said = {ch.name: self._learned_one(action, self.channel_stores[ch.index], ch.ctrl,
+                                           ch.sup if action == "load" else self.loop.sup)
+                for ch in chans}
+        if named:
+            return said[chans[0].name]
+        if action == "clear":
+            return {"removed": [f for one in said.values() for f in one["removed"]]}
+        return {"directory": str(self.learned.directory), "channels": said}
+
+    def names(self) -> list[str]:
+        return [ch.name for ch in self.loop.channels]
+
+    def _learned_one(self, action: str, store: LearnedStore, ctrl: Controller,
+                     sup) -> dict | Pending:
         from prc_control.edge.control import learned_state as LS
 
-        action = args["action"]
-        store, sup = self.learned, self.loop.sup
-        if self.loop.body is not None:
-            raise CommandError(f"learned {action}: not built for an edge of several "
-                               f"channels yet; each channel keeps its learning for the next "
-                               f"arm by itself (files <device>-<channel>)")
         if not store.enabled and action != "clear":
             raise CommandError(f"learned {action}: no state directory: set "
                                f"learning.state_dir in the edge's configuration file (or "
@@ -243,10 +272,10 @@ class Commands:
         if action == "list":
             return {"directory": str(store.directory),
                     "states": LS.listing(store.directory, store.device),
-                    "current": LS.file_name(store.device, self.loop.ctrl.config)}
+                    "current": LS.file_name(store.device, ctrl.config)}
         if action == "save":
             pending = Pending("learned")
-            store.snapshot(self.loop.ctrl, "request", pending)
+            store.snapshot(ctrl, "request", pending)
             return pending
         if sup.state == State.RUNNING:
             raise CommandError(f"learned {action}: not while RUNNING; stop it first")
@@ -257,7 +286,7 @@ class Commands:
         if sup.state != State.ARMED:
             raise CommandError(f"learned load: needs state ARMED (it loads into the armed "
                                f"controller), state is {sup.state.name}")
-        said = store.load_file(self.loop.ctrl)
+        said = store.load_file(ctrl)
         if "refused" in said or said.startswith("no learned"):
             raise CommandError(f"learned load: {said}")
         return {**self.status(), "learned": said}
@@ -314,11 +343,7 @@ class Commands:
     def _set_config(self, args: dict) -> dict | Pending:
         changes = args["changes"]
         sup = self.loop.sup
-        if self.loop.body is not None:
-            raise CommandError(f"set_config: this edge has {len(self.loop.channels)} "
-                               f"channels, each configured by its file's sections and "
-                               f"[channels.<name>] tables: edit the file and restart (gains "
-                               f"and methods change per channel with set_gains, set_method)")
+        chans = self._targets("set_config", args)  # a name the edge lacks is refused
         bad = [k for k in changes if k not in RUNTIME_SECTIONS]
         if bad:
             raise CommandError(f"set_config: section(s) {name_list(bad)} cannot change at "
@@ -331,6 +356,8 @@ class Commands:
                                f"while VENTED, state is {sup.state.name}"
                                + (" (disarm first)" if sup.state == State.ARMED
                                   else _hint(sup)))
+        if self.loop.body is not None:
+            return self._set_channels_config(changes, chans)
         trial = copy.deepcopy(self.cfg)
         problems = merge(trial, changes) or cross_checks(trial)
         if problems:
@@ -354,6 +381,49 @@ class Commands:
         if trial["controller"] == self.cfg["controller"]:
             return apply(None)  # the controller and its learning stay as they are
         return self._later("set_config", config, apply)
+
+    def _set_channels_config(self, changes: dict, chans: list) -> dict | Pending:
+        """``set_config`` on an edge of several channels: each channel named (every one
+        without ``channel``) takes the changes on its own configuration; all or none."""
+        trials = []
+        for ch in chans:
+            trial = copy.deepcopy(self._channel_cfg(ch))
+            problems = merge(trial, changes) or cross_checks(trial)
+            if not problems and trial["controller"]["lookahead"] != ch.cfg["controller"][
+                    "lookahead"]:
+                problems = ["controller.lookahead sizes the loop's buffers; change it in "
+                            "the file and restart"]
+            if problems:
+                raise CommandError(f"set_config: channel {ch.name}: " + "; ".join(problems))
+            trials.append(trial)
+        rebuild = [(ch, t) for ch, t in zip(chans, trials, strict=True)
+                   if t["controller"] != ch.ctrl.section()]
+        try:
+            configs = [controller_config(t) for _, t in rebuild]
+        except ValueError as exc:
+            raise CommandError(f"set_config: {exc}") from None
+
+        def apply(ctrls: list[Controller]) -> dict:
+            state = self.loop.sup.state
+            if state == State.RUNNING or (changes.get("supervisor")
+                                          and state != State.VENTED):
+                raise CommandError(f"set_config: state changed to {state.name} while the "
+                                   f"controllers were built; nothing changed")
+            for ch, trial in zip(chans, trials, strict=True):
+                if trial["supervisor"] != ch.cfg["supervisor"]:
+                    self.running.reconfigure_channel(ch, trial["supervisor"])
+            for (ch, _), ctrl in zip(rebuild, ctrls, strict=True):
+                if ch.index == 0:
+                    self.running.replace(ctrl)
+                else:
+                    ch.ctrl = ctrl
+                self.channel_stores[ch.index].forget()  # another configuration: from zero
+            for ch, trial in zip(chans, trials, strict=True):
+                ch.cfg["controller"] = trial["controller"]
+            return {"channels": {ch.name: jsonable(self._channel_cfg(ch)) for ch in chans}}
+        if not rebuild:
+            return apply([])
+        return self._later("set_config", configs, apply, [ch.ctrl for ch, _ in rebuild])
 
     def _apply_config(self, trial: dict, ctrl: Controller | None) -> None:
         if trial["supervisor"] != self.cfg["supervisor"]:

@@ -71,6 +71,16 @@ class RunningController:
         self.hw.safe_kpa = float(loop.sup.checks[L_SAFE_KPA])
         self.cfg["supervisor"] = section
 
+    def reconfigure_channel(self, ch, section: dict) -> None:
+        """New supervisor limits for channel ``ch`` of a loop of several (while VENTED),
+        as ``reconfigure_supervisor`` does for a loop of one."""
+        ch.sup = ch.sup.reconfigured(section, self.loop.period_s,
+                                     self.cfg["loop"]["max_consecutive_overruns"])
+        ch.rls_policy = section["rls_policy"]
+        ch.weight_limit = float(section["rls_weight_limit"])
+        ch.hw.safe_kpa = float(ch.sup.checks[L_SAFE_KPA])
+        ch.cfg["supervisor"] = section
+
     def report(self) -> dict:
         """The running controller's configuration as the ``[controller]`` section."""
         return self.loop.ctrl.section()
