@@ -523,9 +523,10 @@ def check_channels(data: object, cfg: dict, schema: dict) -> list[str]:
         problems.append(f"channels: {len(data)} channels need hardware.backend = \"sim\" "
                         f"(got {cfg['hardware']['backend']!r}): one rig's signals per "
                         f"channel are not built yet; run one edge per actuator")
-    if data and cfg["ros2"]["enabled"]:
-        problems.append("channels: ros2.enabled is for one-channel edges (a JointState of "
-                        "several joints is not built yet)")
+    if data:  # one ROS 2 joint per channel (docs/ros2.md)
+        from prc_control.shared.ros2.names import joint_problems
+
+        problems += joint_problems(data, cfg["ros2"]["enabled"])
     for index, (name, table) in enumerate(data.items()):
         where = f"channels.{name}"
         try:
@@ -558,8 +559,8 @@ def _key_problems(where: str, table: dict) -> list[str]:
             except ValueError:
                 out.append(f"{where}.group: {value!r}: a name of letters, digits, '-' and "
                            f"'_'")
-        elif key not in CHANNEL_OVERRIDES:
-            out.append(f"{where}.{key}: unknown key (known here: group, "
+        elif key not in CHANNEL_OVERRIDES and key != "joint":  # joint: joint_problems
+            out.append(f"{where}.{key}: unknown key (known here: group, joint, "
                        f"{', '.join(CHANNEL_OVERRIDES)})")
     return out
 

@@ -27,6 +27,7 @@ import time
 
 import numpy as np
 
+from prc_control.edge.runtime import ros2_joints as J
 from prc_control.edge.runtime import ros2_trajectory as RT
 from prc_control.edge.runtime.ros2_driver import DriverWatch
 from prc_control.edge.runtime.ros2_params import ParameterServices
@@ -44,7 +45,7 @@ from prc_control.shared.zenoh_config import make_config
 PUBLISH_PERIOD_S = 0.2        #: the thread's wake-up when the loop does not kick it
 RETRY_S = 2.0                 #: joining the graph again after this while unreachable
 DIAGNOSTICS_PERIOD_S = 1.0    #: /diagnostics at most this often (its usual 1 Hz)
-MAX_ROWS_PER_WAKE = 400       #: cycles published at one wake, at most (2 s at 200 Hz)
+MAX_CYCLES_PER_WAKE = 400     #: cycles published at one wake, at most (2 s at 200 Hz)
 TRAJECTORIES_MAX = 8          #: trajectories waiting for the thread (more: counted, dropped)
 #: A slice of the thread's work (one message's decoding or encoding and put) starts only
 #: while the loop's next wake is at least this far away: a slice holds the interpreter
@@ -114,6 +115,9 @@ class Ros2Participant:
         self.namespace = N.check_namespace(ros["namespace"])
         self.device = cfg["device"]["name"]
         self.node = N.node_name(self.device)
+        self.joints = N.joint_names(cfg.get("channels") or {})  #: one per channel, in order
+        self._pressure = tuple(zip(J.pressure_topics(self.joints),
+                                   J.pressure_frames(self.node, self.joints), strict=True))
         self.logger = ".".join([*self.namespace.strip("/").split("/"), self.node]).strip(".")
         self.rejections: dict[str, int] = dict.fromkeys((*P.CAUSES, "buffer"), 0)
         self.published = collections.Counter()
@@ -168,8 +172,8 @@ class Ros2Participant:
         self.pubs = {
             "joint_states": self._publisher(self.name("joint_states"), M.JOINT_STATE),
             "telemetry": self._publisher(self.name("telemetry"), M.MULTI_ARRAY),
-            "reservoir_pressure": self._publisher(self.name("reservoir_pressure"),
-                                                  M.FLUID_PRESSURE),
+            **{topic: self._publisher(self.name(topic), M.FLUID_PRESSURE)
+               for topic, _ in self._pressure},
             "diagnostics": self._publisher("/diagnostics", M.DIAGNOSTIC_ARRAY),
             "rosout": self._publisher("/rosout", M.LOG, QOS_ROSOUT),
         }
@@ -339,11 +343,16 @@ class Ros2Participant:
             self._yield_to_loop()
             try:
                 traj = M.decode_trajectory(payload)
-                message = RT.place(traj, self.loop, self.loop.ctrl.config.lookahead)
+                if len(self.joints) == 1:
+                    messages = [RT.place(traj, self.loop, self.loop.ctrl.config.lookahead,
+                                         self.joints)]
+                else:  # a message per channel, each with its channel's name
+                    messages = RT.place_joints(traj, self.loop, self.joints)
             except M.MessageError as exc:
                 self._reject("reference_trajectory", exc.cause, str(exc))
                 continue
-            self.bridge.offer_reference(message, len(message))
+            for message in messages:
+                self.bridge.offer_reference(message, len(message))
 
     def _yield_to_loop(self) -> None:
         """Return once the loop is idle for at least ``SLICE_MARGIN_S`` (its cycle done,
@@ -379,26 +388,29 @@ class Ros2Participant:
         time.sleep(0)  # the interpreter lock to a waiting loop: one message's Python at most
 
     def _publish_rows(self) -> None:
-        """The rows as one telemetry message; one JointState per cycle, or for the
-        batch's last cycle (``ros2.joint_states``)."""
-        tel = self.loop.tel
-        end = tel.written
-        start = max(self._rows_sent, end - MAX_ROWS_PER_WAKE)
-        self.rows_skipped += start - self._rows_sent
+        """The rows as one telemetry message; one JointState (every joint, from the rows
+        of one cycle) per cycle, or for the batch's last cycle (``ros2.joint_states``)."""
+        tel, n_ch = self.loop.tel, len(self.joints)
+        end = tel.written  # whole cycles: the loop commits a cycle's rows together
+        start = max(self._rows_sent, end - MAX_CYCLES_PER_WAKE * n_ch)
+        self.rows_skipped += (start - self._rows_sent) // n_ch
         if end <= start:
             return
         rows = tel.rows[np.arange(start, end) % tel.capacity]
         self._rows_sent = end
         epoch_minus_mono = time.time() - time.monotonic()
-        for row in rows if self.cfg["joint_states"] == "cycle" else rows[-1:]:
-            t_s = row[F["t_wall_s"]] + epoch_minus_mono
-            angle_rad = float(np.radians(row[F["angle_deg"]]))
-            self._put("joint_states", lambda t=t_s, a=angle_rad: M.joint_state(
-                t, RT.JOINTS, [a]), int(t_s * 1e9))
+        cycles = J.cycles_of(rows, n_ch)
+        for cycle in cycles if self.cfg["joint_states"] == "cycle" else cycles[-1:]:
+            t_s = cycle[0, F["t_wall_s"]] + epoch_minus_mono
+            angles_rad = np.radians(cycle[:, F["angle_deg"]])
+            self._put("joint_states", lambda t=t_s, a=angles_rad: M.joint_state(
+                t, self.joints, a), int(t_s * 1e9))
         self._put("telemetry", lambda: M.telemetry_rows(rows))
-        last = rows[-1]
-        self._put("reservoir_pressure", lambda: M.fluid_pressure(
-            last[F["t_wall_s"]] + epoch_minus_mono, self.node, last[F["p_out_kpa"]] * 1e3))
+        last = cycles[-1]
+        t_last_s = last[0, F["t_wall_s"]] + epoch_minus_mono
+        for (topic, frame), row in zip(self._pressure, last, strict=True):
+            self._put(topic, lambda f=frame, p=row[F["p_out_kpa"]] * 1e3: M.fluid_pressure(
+                t_last_s, f, p))
 
     def _publish_status(self) -> None:
         sup, loop = self.loop.sup, self.loop
@@ -411,9 +423,12 @@ class Ros2Participant:
                   "references_accepted": self.bridge.references_accepted,
                   "rejections": sum(self.bridge.rejections.values()),
                   "ros2_rejections": sum(self.rejections.values())}
-        self._put("diagnostics", lambda: M.diagnostics(
-            time.time(), M.DIAG_ERROR if fault else M.DIAG_OK, f"{self.node}: controller",
-            message, self.device, values))
+        statuses = [M.diagnostic_status(M.DIAG_ERROR if fault else M.DIAG_OK,
+                                        f"{self.node}: controller", message, self.device,
+                                        values)]
+        if len(loop.channels) > 1:  # then one per joint
+            statuses += J.joint_statuses(loop, self.node, self.device, self.joints)
+        self._put("diagnostics", lambda: M.diagnostic_array(time.time(), statuses))
 
     # ---- events to /rosout (the events thread tees each one here) -----------------------
     def tee_events(self, publisher):

@@ -26,7 +26,7 @@ TRIGGER = "std_srvs/srv/Trigger"
 # diagnostic_msgs/DiagnosticStatus levels; rcl_interfaces/Log levels
 DIAG_OK, DIAG_WARN, DIAG_ERROR = 0, 1, 2
 LOG_DEBUG, LOG_INFO, LOG_WARN, LOG_ERROR = 10, 20, 30, 40
-MAX_JOINTS = 16                 #: joint names in one trajectory, at most
+MAX_JOINTS = 64                 #: joint names in one trajectory, at most (an edge's channels)
 MAX_POINTS = 4096               #: points in one trajectory, at most (about 128 KiB)
 #: A trajectory's payload, at most: the receive limit of the edge's zenoh sessions, which
 #: drop a larger message before the edge sees it.
@@ -92,11 +92,22 @@ def telemetry_rows(rows: np.ndarray) -> bytes:
     return w.bytes()
 
 
+def diagnostic_status(level: int, name: str, message: str, hardware_id: str,
+                      values: dict[str, str]) -> dict:
+    """One diagnostic_msgs/DiagnosticStatus, for ``diagnostic_array``."""
+    return {"level": level, "name": name, "message": message, "hardware_id": hardware_id,
+            "values": [{"key": k, "value": str(v)} for k, v in values.items()]}
+
+
+def diagnostic_array(t_s: float, statuses: list[dict]) -> bytes:
+    return encode(DIAGNOSTIC_ARRAY, {"header": {"stamp": stamp(t_s)}, "status": statuses})
+
+
 def diagnostics(t_s: float, level: int, name: str, message: str, hardware_id: str,
                 values: dict[str, str]) -> bytes:
-    status = {"level": level, "name": name, "message": message, "hardware_id": hardware_id,
-              "values": [{"key": k, "value": str(v)} for k, v in values.items()]}
-    return encode(DIAGNOSTIC_ARRAY, {"header": {"stamp": stamp(t_s)}, "status": [status]})
+    """A DiagnosticArray of one status."""
+    return diagnostic_array(t_s, [diagnostic_status(level, name, message, hardware_id,
+                                                    values)])
 
 
 def log(t_s: float, level: int, logger: str, text: str, function: str) -> bytes:

@@ -53,3 +53,40 @@ def resolve(namespace: str, node: str, name: str) -> str:
     _check_tokens(name, "name")
     ns = check_namespace(namespace)
     return f"{ns.rstrip('/')}/{node}/{name}"
+
+
+# ---- joints: one per actuator channel (docs/ros2.md, "Several joints") ------------------
+DEFAULT_JOINT = "bend"  #: the joint of an edge without [channels]: its one actuator
+
+
+def joint_names(channels: dict) -> tuple[str, ...]:
+    """The edge's joints in channel order, from its ``[channels]`` table: ``("bend",)``
+    without one; else each channel's ``joint`` key, or its name."""
+    if not channels:
+        return (DEFAULT_JOINT,)
+    return tuple(str(table.get("joint", name)) if isinstance(table, dict) else str(name)
+                 for name, table in channels.items())
+
+
+def joint_problems(channels: dict, ros2_enabled: bool) -> list[str]:
+    """Problems of the joints of a ``[channels]`` table: a ``joint`` that is not a ROS
+    name token, a joint named twice, and (with ROS 2 on) a channel name used as its joint
+    that is not a ROS name token (its topics carry the joint's name)."""
+    out: list[str] = []
+    seen: dict[str, str] = {}
+    for name, table in channels.items():
+        if not isinstance(table, dict):
+            continue  # the channel check names it
+        given = "joint" in table
+        joint = table.get("joint", name)
+        where = f"channels.{name}.joint" if given else f"channels.{name}"
+        if not isinstance(joint, str) or not _TOKEN.match(joint):
+            if given or ros2_enabled:
+                fix = "" if given else f" (set {where}.joint to one)"
+                out.append(f"{where}: joint {joint!r} is not a ROS name (letters, digits "
+                           f"and '_', not starting with a digit){fix}")
+            continue
+        if joint in seen:
+            out.append(f"{where}: joint {joint!r} is channel {seen[joint]}'s already")
+        seen[joint] = str(name)
+    return out
