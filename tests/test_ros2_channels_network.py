@@ -178,3 +178,40 @@ def test_a_trajectory_with_an_unknown_or_a_missing_joint_is_refused_and_counted(
     assert st["references_accepted"] == before["references_accepted"]  # nothing went
     assert st["state"] == "ARMED" and [c["buffer_level"] for c in st["channels"]] == [0] * 3
     assert _call(peer, "disarm")[0].success
+
+
+def test_each_joint_s_gains_are_parameters_set_through_its_channel_s_command(grip):
+    peer, client = grip.peer, grip.client
+    t, srv = peer.store.types, "rcl_interfaces/srv"
+    listed, _ = peer.call("/lab/edge_1/list_parameters", f"{srv}/ListParameters",
+                          t[f"{srv}/ListParameters_Request"]([], 0), timeout_s=30.0)
+    assert listed.result.names == [f"{j}.{g}" for j in JOINTS for g in ("kp", "kd")]
+    under, _ = peer.call("/lab/edge_1/list_parameters", f"{srv}/ListParameters",
+                         t[f"{srv}/ListParameters_Request"](["ch2"], 0), timeout_s=30.0)
+    assert under.result.names == ["ch2.kp", "ch2.kd"] and under.result.prefixes == ["ch2"]
+    Value, Param = t["rcl_interfaces/msg/ParameterValue"], t["rcl_interfaces/msg/Parameter"]
+
+    def double(d):
+        return Value(3, False, 0, d, "", np.empty(0, dtype=np.uint8), np.empty(0, dtype=bool),
+                     np.empty(0, dtype=np.int64), np.empty(0), [])
+
+    before = {c["name"]: c for c in client.command("status")["channels"]}
+    req = t[f"{srv}/SetParameters_Request"]([Param("ch2.kp", double(0.031)),
+                                             Param("kp", double(0.5)),
+                                             Param("ch3.kd", double(0.0042))])
+    res, _ = peer.call("/lab/edge_1/set_parameters", f"{srv}/SetParameters", req,
+                       timeout_s=30.0)
+    assert [r.successful for r in res.results] == [True, False, True], res.results
+    assert "'kp' is not declared" in res.results[1].reason
+    now = {c["name"]: c for c in client.command("status")["channels"]}
+    assert (now["ch2"]["kp"], now["ch3"]["kd"]) == (0.031, 0.0042)
+    assert now["ch1"] == before["ch1"] and now["ch2"]["kd"] == before["ch2"]["kd"]
+    got, _ = peer.call("/lab/edge_1/get_parameters", f"{srv}/GetParameters",
+                       t[f"{srv}/GetParameters_Request"](["ch2.kp", "ch1.kp"]), timeout_s=30.0)
+    assert [v.double_value for v in got.values] == [0.031, before["ch1"]["kp"]]
+    atomic = t[f"{srv}/SetParametersAtomically_Request"]([Param("ch1.kp", double(0.07)),
+                                                         Param("ch2.kp", double(0.07))])
+    res, _ = peer.call("/lab/edge_1/set_parameters_atomically",
+                       f"{srv}/SetParametersAtomically", atomic, timeout_s=30.0)
+    assert not res.result.successful and "one joint at a time" in res.result.reason
+    assert client.command("status")["channels"][0]["kp"] == before["ch1"]["kp"]
