@@ -112,6 +112,7 @@ def test_each_joint_has_its_reservoir_pressure_and_its_diagnostic_status(grip):
     assert [s.name for s in status] == ["edge_1: controller",
                                         *(f"edge_1: joint {j}" for j in JOINTS)]
     assert {v.key: v.value for v in status[3].values}["channel"] == "ch3"
+    assert grip.client.command("status")["ros2"]["joints"] == list(JOINTS)
 
 
 def test_a_three_joint_trajectory_makes_each_channel_track_its_own_reference(grip):

@@ -48,7 +48,8 @@ def _bench_loop(args: argparse.Namespace) -> int:
         if args.ros2_compare:
             from prc_control.edge.bench.loop_ros2 import compare
 
-            result = compare(args.seconds, args.ros2_compare, args.config)
+            result = compare(args.seconds, args.ros2_compare, args.config,
+                             channels=args.channels)
         else:
             result = bench_loop(args.seconds, args.rate, args.config, args.method,
                                 zenoh=args.zenoh, floor=args.floor, valves=args.valves,

@@ -43,24 +43,28 @@ def _figures(r: dict) -> dict:
         out["ros2_slice_us"] = r["ros2"]["slice_us"]
         out["ros2_slices_deferred"] = r["ros2"]["slices_deferred"]
         out["ros2_scheduling"] = r["ros2"]["scheduling"]
+        out["ros2_published"] = sum(r["ros2"]["published"].values())
     return out
 
 
-def compare(seconds: float, rounds: int, config: str | None = None) -> dict:
-    """``rounds`` x (ROS 2 off, ROS 2 on) of ``seconds`` each; medians and ratios."""
+def compare(seconds: float, rounds: int, config: str | None = None, channels: int = 1
+            ) -> dict:
+    """``rounds`` x (ROS 2 off, ROS 2 on) of ``seconds`` each; medians and ratios.
+    ``channels``: that many actuator channels (one joint each on the ROS 2 side)."""
     if not 1 <= rounds <= 20:
         raise ValueError(f"--ros2-compare {rounds}: 1 to 20 rounds")
     load_before = os.getloadavg()[0]
     off, on, delivered = [], [], []
     listen = [f"tcp/127.0.0.1:{free_port()}"]
     for _ in range(rounds):
-        off.append(_figures(bench_loop(seconds, config=config, zenoh=True,
+        off.append(_figures(bench_loop(seconds, config=config, zenoh=True, channels=channels,
                                        overrides={"zenoh": {"listen": listen}})))
         port = free_port()
         sink = _sink(port)
         try:
             ros = {"enabled": True, "connect": [f"tcp/127.0.0.1:{port}"]}
             on.append(_figures(bench_loop(seconds, config=config, zenoh=True,
+                                          channels=channels,
                                           overrides={"zenoh": {"listen": listen},
                                                      "ros2": ros})))
         finally:
@@ -75,6 +79,6 @@ def compare(seconds: float, rounds: int, config: str | None = None) -> dict:
         summary[key] = {"off": a, "on": b, "on_over_off": b / a if a > 0 else float("nan")}
     summary["overruns"] = {"off": sum(r["overruns"] for r in off),
                            "on": sum(r["overruns"] for r in on)}
-    return {"seconds": seconds, "rounds": rounds, "off": off, "on": on,
+    return {"seconds": seconds, "rounds": rounds, "channels": channels, "off": off, "on": on,
             "load_avg_1min": [load_before, os.getloadavg()[0]], "cpus": os.cpu_count(),
             "ros2_samples_delivered": delivered, "summary": summary}

@@ -248,7 +248,7 @@ class Ros2Participant:
         driver = self.bridge.ros_driver
         return {"rejections": {k: v for k, v in self.rejections.items() if v},
                 "driver": "" if driver is None else driver.node,
-                "graph_nodes": len(self.driver_watch.nodes),
+                "graph_nodes": len(self.driver_watch.nodes), "joints": list(self.joints),
                 "starts_refused": self.driver_watch.refused,
                 "driver_heartbeats": self.driver_watch.beats,
                 "published": dict(self.published), "failed_puts": self.failed_puts,
