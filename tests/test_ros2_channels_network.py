@@ -84,16 +84,20 @@ def test_joint_states_carry_the_three_joints_each_from_its_channel_s_row_of_one_
     assert all(g.msg.name == list(JOINTS) for g in got)
     rows: list = []
 
+    def first_rows() -> np.ndarray:  # channel 0's rows whose angle is the joint's first
+        r = np.concatenate(rows)
+        return np.flatnonzero((r[:, F["channel"]] == 0) & (
+            np.radians(r[:, F["angle_deg"]]) == got[-1].msg.position[0]))
+
     def found_in_rows() -> bool:  # the rows of the last JointState's cycle have arrived
         rows.append(_rows(tel))
-        r = np.concatenate(rows)
-        return bool(np.any(np.radians(r[:, F["angle_deg"]]) == got[-1].msg.position[0]))
+        return first_rows().shape[0] > 0
 
     assert _wait(found_in_rows)
     r = np.concatenate(rows)
     assert r.shape[0] % 3 == 0 and np.all(r[:, F["channel"]] == np.tile([0, 1, 2],
                                                                            r.shape[0] // 3))
-    first = int(np.flatnonzero(np.radians(r[:, F["angle_deg"]]) == got[-1].msg.position[0])[0])
+    first = int(first_rows()[-1])
     cycle = r[first:first + 3]
     assert np.all(cycle[:, F["cycle"]] == cycle[0, F["cycle"]])
     assert np.array_equal(np.radians(cycle[:, F["angle_deg"]]), got[-1].msg.position)
