@@ -159,3 +159,85 @@ def test_one_declared_channel_keeps_one_message_without_a_channel_field():
     with pytest.raises(M.MessageError) as exc:
         RT.place(_traj(("bend",), ((0.0, [0.1]),)), _loop(), 50, ("finger1",))
     assert exc.value.cause == "unknown_field"
+
+
+class _Pub:
+    def __init__(self) -> None:
+        self.payloads: list[bytes] = []
+
+    def put(self, payload: bytes, attachment: bytes) -> None:
+        self.payloads.append(payload)
+
+
+def _participant(n_channels: int, joint_states: str):
+    """The real participant's publishing over a real telemetry ring, its puts captured
+    (no session: ``pubs`` are stand-ins)."""
+    from prc_control.edge.runtime.config import defaults
+    from prc_control.edge.runtime.ros2 import Ros2Participant
+    from prc_control.edge.runtime.telemetry import TelemetryRing
+
+    cfg = defaults()
+    cfg["ros2"]["joint_states"] = joint_states
+    cfg["channels"] = {f"ch{i + 1}": {} for i in range(n_channels)} if n_channels > 1 else {}
+    loop = types.SimpleNamespace(tel=TelemetryRing(4096), next_wake_s=float("inf"),
+                                 spin_s=0.0, channels=[None] * n_channels)
+    p = Ros2Participant(cfg, types.SimpleNamespace(loop=loop))
+    p.pubs = {topic: [_Pub(), bytes(16), 0] for topic in
+              ("joint_states", "telemetry", *J.pressure_topics(p.joints))}
+    return p, loop.tel
+
+
+def _write_cycles(tel, n_cycles: int, n_channels: int) -> None:
+    for _ in range(n_cycles):
+        cycle = tel.written // n_channels
+        for ch in range(n_channels):
+            row = tel.row_at(tel.written + ch)
+            row[:] = 0.0
+            row[0], row[4], row[9], row[23] = cycle, cycle + 0.1 * ch, 100.0 + ch, ch
+        tel.commit(n_channels)
+
+
+def test_the_participant_publishes_a_joint_state_per_cycle_of_every_joint_from_its_rows():
+    ts = make_typestore("jazzy")
+    p, tel = _participant(3, "cycle")
+    _write_cycles(tel, 5, 3)
+    p._publish_rows()
+    states = [ts.deserialize_cdr(b, M.JOINT_STATE) for b in p.pubs["joint_states"][0].payloads]
+    assert [s.name for s in states] == [["ch1", "ch2", "ch3"]] * 5
+    for cycle, s in enumerate(states):
+        assert s.position.tolist() == np.radians([cycle, cycle + 0.1, cycle + 0.2]).tolist()
+    pressures = [ts.deserialize_cdr(p.pubs[f"ch{i}/reservoir_pressure"][0].payloads[0],
+                                    M.FLUID_PRESSURE) for i in (1, 2, 3)]
+    assert [(f.header.frame_id, f.fluid_pressure) for f in pressures] == [
+        ("edge_1/ch1", 100e3), ("edge_1/ch2", 101e3), ("edge_1/ch3", 102e3)]
+    tel_msg = ts.deserialize_cdr(p.pubs["telemetry"][0].payloads[0], M.MULTI_ARRAY)
+    assert tel_msg.layout.dim[0].size == 15  # every channel's rows
+
+
+def test_a_participant_far_behind_skips_whole_cycles_and_counts_them():
+    from prc_control.edge.runtime.ros2 import MAX_CYCLES_PER_WAKE
+
+    p, tel = _participant(3, "batch")
+    _write_cycles(tel, MAX_CYCLES_PER_WAKE + 7, 3)
+    p._publish_rows()
+    assert p.rows_skipped == 7
+    ts = make_typestore("jazzy")
+    (state,) = [ts.deserialize_cdr(b, M.JOINT_STATE) for b in p.pubs["joint_states"][0].payloads]
+    last = MAX_CYCLES_PER_WAKE + 6
+    assert state.position.tolist() == np.radians([last, last + 0.1, last + 0.2]).tolist()
+    tel_msg = ts.deserialize_cdr(p.pubs["telemetry"][0].payloads[0], M.MULTI_ARRAY)
+    rows = tel_msg.data.reshape(tel_msg.layout.dim[0].size, -1)
+    assert rows.shape[0] == 3 * MAX_CYCLES_PER_WAKE and rows[0, 0] == 7 and rows[0, 23] == 0
+
+
+def test_one_channel_publishes_what_it_always_did():
+    p, tel = _participant(1, "batch")
+    assert p.joints == ("bend",) and p._pressure == (("reservoir_pressure", "edge_1"),)
+    _write_cycles(tel, 10, 1)
+    p._publish_rows()
+    ts = make_typestore("jazzy")
+    (js,) = [ts.deserialize_cdr(b, M.JOINT_STATE) for b in p.pubs["joint_states"][0].payloads]
+    assert js.name == ["bend"] and js.position.tolist() == [float(np.radians(9.0))]
+    (fp,) = [ts.deserialize_cdr(b, M.FLUID_PRESSURE)
+             for b in p.pubs["reservoir_pressure"][0].payloads]
+    assert (fp.header.frame_id, fp.fluid_pressure) == ("edge_1", 100e3)
