@@ -280,7 +280,8 @@ class ZenohBridge:
         self.drain_references(until_s)
         for pending in self.commands.poll():
             self._finish(pending)
-        if loop.tel.written - self.published_rows >= self.batch:
+        # telemetry_batch cycles, each a row per channel (docs/protocol.md section 7)
+        if loop.tel.written - self.published_rows >= self.batch * len(loop.channels):
             self.publish_telemetry()
             if self.ros is not None:
                 self.ros.kick()

@@ -8,7 +8,8 @@ loop's thread except, per command, the Trigger reply's encoding (inside the brid
 answer). Every ROS input is checked, then handed to the msgpack protocol's own path:
 
 - a JointTrajectory becomes a reference message in the bridge's inbox
-  (``ros2_trajectory.place``), so the reference checks and causes are the same;
+  (``ros2_trajectory.place``; one per channel, ``place_joints``, on an edge of several
+  joints: ``ros2_joints``), so the reference checks and causes are the same;
 - a Trigger call becomes that command's message in the bridge's command queue, answered
   by the bridge like any other (``_ServiceCall`` turns the reply into a Trigger
   response with the request's sequence number and GID); a ``start`` first has its caller
