@@ -220,3 +220,36 @@ def test_each_joint_s_gains_are_parameters_set_through_its_channel_s_command(gri
                        f"{srv}/SetParametersAtomically", atomic, timeout_s=30.0)
     assert not res.result.successful and "one joint at a time" in res.result.reason
     assert client.command("status")["channels"][0]["kp"] == before["ch1"]["kp"]
+
+
+def test_a_trajectory_sent_while_running_replaces_each_channel_s_future_and_ends_the_run(grip):
+    peer, client = grip.peer, grip.client
+    tel = peer.subscribe("/lab/edge_1/telemetry", MULTI)
+    assert _call(peer, "arm")[0].success
+    accepted = client.command("status")["references_accepted"]
+    first = {j: np.radians(CENTRE_DEG[j]) for j in JOINTS}
+    peer.publish("/lab/edge_1/reference_trajectory", TRAJ, _trajectory(
+        peer, JOINTS, [0.0, 40.0], [[first[j] for j in JOINTS]] * 2))
+    assert _wait(lambda: client.command("status")["references_accepted"] >= accepted + 3)
+    completed = client.command("status")["completed_runs"]
+    assert _call(peer, "start")[0].success
+    assert _wait(lambda: client.command("status")["ref_index"] >= 400)
+    then = {j: first[j] + np.radians(5.0) for j in JOINTS}  # 5 deg up, for 2 s
+    peer.publish("/lab/edge_1/reference_trajectory", TRAJ, _trajectory(
+        peer, JOINTS, [0.0, 2.0], [[then[j] for j in JOINTS]] * 2))
+    assert _wait(lambda: client.command("status")["completed_runs"] > completed)
+    st = client.command("status")
+    assert st["state"] == "ARMED" and st["fault"] == "NONE", st
+    ends = [c["ref_index"] for c in st["channels"]]
+    assert len(set(ends)) == 1 and 400 + 401 < ends[0] < 8001, ends  # not the first's end
+    rows: list = []
+    assert _wait(lambda: rows.append(_rows(tel)) or np.sum(
+        np.concatenate(rows)[:, F["state"]] == 1) >= 30)
+    r = np.concatenate(rows)
+    for index, joint in enumerate(JOINTS):
+        mine = r[(r[:, F["channel"]] == index) & (r[:, F["state"]] == 2)]
+        ref = mine[:, F["ref_deg"]]
+        assert set(np.round(ref, 9)) == {round(float(np.degrees(first[joint])), 9),
+                                         round(float(np.degrees(then[joint])), 9)}, joint
+        assert ref[-1] == pytest.approx(np.degrees(then[joint]))  # the run ends on it
+    assert _call(peer, "disarm")[0].success
