@@ -18,7 +18,7 @@ from prc_control.edge.hardware.base import (
 from prc_control.edge.hardware.pressure_loop import OutputStage
 
 __all__ = ["R_ANGLE", "R_P_ACT", "R_P_IN", "R_P_OUT", "Hardware", "HardwareError",
-           "Lifecycle", "OutputStage", "make_hardware"]
+           "Lifecycle", "OutputStage", "make_channel_hardware", "make_hardware"]
 
 
 def _build(cfg: dict, period_s: float) -> Hardware:
@@ -73,3 +73,23 @@ def make_hardware(cfg: dict, period_s: float) -> Hardware:
         except CalibrationError as exc:
             raise HardwareError(f"hardware.calibration: {exc}") from None
     return hw
+
+
+def make_channel_hardware(cfg: dict, channels: list[tuple[str, dict]],
+                          period_s: float) -> list[Hardware]:
+    """Each actuator channel's hardware (not yet configured), from the edge configuration
+    ``cfg`` and each channel's ``(name, configuration)``: its own backend each, except on a
+    rig of several channels, where every channel is a view of the one rig's devices
+    (``edge/hardware/rig_channels.py``)."""
+    if len(channels) == 1 or cfg["hardware"]["backend"] != "rig":
+        return [make_hardware(c, period_s) for _, c in channels]
+    from prc_control.edge.hardware.rig_channels import make_rig_channels
+
+    if cfg["hardware"]["calibration"]:
+        raise HardwareError("hardware.calibration: one file calibrates one channel's "
+                            "sensors; a rig of several channels takes none yet (correct "
+                            "each signal's gain and offset in its channel's signals table)")
+    views = make_rig_channels(cfg, channels, period_s)
+    for hw, (_, c) in zip(views, channels, strict=True):
+        hw.set_output_stage(OutputStage.from_config(c["hardware"], period_s))
+    return views

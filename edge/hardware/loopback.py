@@ -71,7 +71,14 @@ class LoopbackBus:
 
 
 class LoopbackDevice(Device):
-    """The plant-in-the-loop device (see the module docstring); it maps no signal."""
+    """The plant-in-the-loop device (see the module docstring); it maps no signal.
+
+    On a rig of several actuator channels (``edge/hardware/rig_channels.py``) it holds one
+    plant per channel, each built from that channel's ``[hardware.sim]`` (its own seed and
+    overrides), fed by that channel's outputs on the board and feeding its inputs; each
+    loopback Bend Labs sensor gets its own bus, answered from the angle of the channel that
+    maps it.
+    """
 
     backend = "loopback"
     FEEDS = True
@@ -83,18 +90,25 @@ class LoopbackDevice(Device):
 
     def __init__(self, name: str, cfg: dict) -> None:
         super().__init__(name, cfg)
-        self.plant = None
-        self.bus = LoopbackBus()
-        self._ai: list[tuple[int, int, float, float, float, float]] = []
-        self._ao: list[tuple[int, int, int, float, float]] = []
-        self._angle = False
-        self._values = np.zeros(2)
+        self.plants: list = []
+        self.bus = LoopbackBus()  # the first loopback sensor's bus
+        self._ai: list[list[tuple[int, int, int, float, float, float]]] = []
+        self._ao: list[list[tuple[int, int, int, float, float]]] = []
+        self._buses: list[tuple[LoopbackBus, int]] = []  # (bus, channel whose angle)
+        self._values: list[np.ndarray] = []
         self._p2 = np.zeros(2)
 
-    def attach(self, rig, cfg: dict, period_s: float) -> None:
-        """Find the rig's Contec and Bend Labs devices and build the plant."""
+    @property
+    def plant(self):
+        """The first channel's plant (the one plant of a one-channel rig)."""
+        return self.plants[0] if self.plants else None
+
+    def attach(self, rig, cfgs: list[dict], period_s: float) -> None:
+        """Find the rig's Contec and Bend Labs devices and build one plant per channel
+        (``cfgs``: each channel's configuration; ``rig.signal_map()``: who maps what)."""
         from prc_control.edge.hardware.contec import RANGES
         from prc_control.edge.hardware.pressure_loop import OutputStage
+        from prc_control.edge.hardware.rig import INPUTS, OUTPUTS
         from prc_control.edge.hardware.sim import SimHardware
 
         try:
@@ -106,72 +120,82 @@ class LoopbackDevice(Device):
         except (OSError, AttributeError) as exc:
             raise self.error(None, False, f"library: {self.cfg['library']!r} is not the "
                                           f"test suite's fake libcaio.so ({exc})") from None
+        n = len(cfgs)
+        self._ai, self._ao = [[] for _ in range(n)], [[] for _ in range(n)]
+        self._values = [np.zeros(2) for _ in range(n)]
+        buses: dict[str, LoopbackBus] = {}
         for dev in rig.devices.values():
             if dev.backend == "bendlabs" and dev.cfg["bus"] == "loopback":
-                dev.bus = self.bus
-        for m in rig.mapped:
-            dev = m.device
+                dev.bus = buses[dev.name] = self.bus if not buses else LoopbackBus()
+        for k, name, dev, s in rig.signal_map():
+            if dev.backend == "bendlabs" and name == "angle" and dev.name in buses:
+                self._buses.append((buses[dev.name], k))
             if dev.backend != "contec":
-                self._angle |= "angle" in m.in_names and dev.backend == "bendlabs"
                 continue
             ident = int(self.lib.FakeCaioId(dev.cfg["device_name"].encode()))
-            _, lo, hi = RANGES[dev.cfg["ai_range"]]
-            for j, name in enumerate(m.in_names):
-                s = rig.signals[name]
-                self._ai.append((int(m.in_slots[j]), ident, s["channel"], s["gain"],
-                                 s["offset"], (hi - lo) / 65536.0))
-            for j, name in enumerate(m.out_names):
-                s = rig.signals[name]
-                self._ao.append((int(m.out_index[j]), ident, s["channel"], s["gain"],
-                                 s["offset"]))
-        self.plant = SimHardware(cfg["hardware"]["sim"], period_s,
-                                 safe_kpa=cfg["supervisor"]["safe_pressure_kpa"])
-        self.plant.set_output_stage(OutputStage.from_config(cfg["hardware"], period_s))
+            if name in INPUTS:
+                _, lo, hi = RANGES[dev.cfg["ai_range"]]
+                self._ai[k].append((INPUTS[name], ident, s["channel"], s["gain"],
+                                    s["offset"], (hi - lo) / 65536.0))
+            else:
+                self._ao[k].append((OUTPUTS[name], ident, s["channel"], s["gain"],
+                                    s["offset"]))
+        for cfg in cfgs:
+            plant = SimHardware(cfg["hardware"]["sim"], period_s,
+                                safe_kpa=cfg["supervisor"]["safe_pressure_kpa"])
+            plant.set_output_stage(OutputStage.from_config(cfg["hardware"], period_s))
+            self.plants.append(plant)
 
     def _open(self) -> None:
-        if self.plant is None:
+        if not self.plants:
             raise self.error(None, False, "not attached to a rig")
-        self.plant.configure()
-        self.plant.activate()
+        for plant in self.plants:
+            plant.configure()
+            plant.activate()
 
-    def _feed(self, r: np.ndarray, slots: tuple[int, ...] | None) -> None:
-        for slot, ident, ch, gain, offset, lsb in self._ai:
+    def _feed(self, r: np.ndarray, entries: list, slots: tuple[int, ...] | None) -> None:
+        for slot, ident, ch, gain, offset, lsb in entries:
             if slots is None or slot in slots:
                 value = float(r[slot])  # a Python float: round() of a numpy one is slow
                 if math.isfinite(value):
                     value = round((value - offset) / gain / lsb) * lsb
                 self.lib.FakeCaioSetAi(ident, ch, value)
-        if self._angle and slots is None:
-            self.bus.set_angle(float(r[R_ANGLE]))
 
     def read(self) -> None:
-        self._feed(self.plant.read(), None)
+        ai = self._ai
+        for k, plant in enumerate(self.plants):
+            self._feed(plant.read(), ai[k], None)
+        for bus, k in self._buses:
+            bus.set_angle(float(self.plants[k].readings[R_ANGLE]))
 
     def read_pressures(self) -> None:
-        p = self._p2
-        self.plant._read_pressures(p)
-        r = self.plant._scratch_readings
-        r[R_P_ACT], r[R_P_IN] = p[0], p[1]
-        self._feed(r, (R_P_ACT, R_P_IN))
+        p, ai = self._p2, self._ai
+        for k, plant in enumerate(self.plants):
+            plant._read_pressures(p)
+            r = plant._scratch_readings
+            r[R_P_ACT], r[R_P_IN] = p[0], p[1]
+            self._feed(r, ai[k], (R_P_ACT, R_P_IN))
 
     def write(self) -> None:
         return None
 
     def advance(self) -> None:
-        """Drive the plant with what the board's outputs hold now, then integrate."""
-        if self.plant is None or not self._ao:
-            return
-        v = self._values
-        for index, ident, ch, gain, offset in self._ao:
-            v[index] = gain * float(self.lib.FakeCaioGetAo(ident, ch)) + offset
-        if not (math.isfinite(v[0]) and math.isfinite(v[1])):
-            raise HardwareError("loopback: the fake board holds a non-finite output")
-        self.plant._write(v[0], v[1])
-        self.plant.advance()
+        """Drive each plant with what the board's outputs hold now, then integrate."""
+        for k, plant in enumerate(self.plants):
+            ao = self._ao[k]
+            if not ao:
+                continue
+            v = self._values[k]
+            for index, ident, ch, gain, offset in ao:
+                v[index] = gain * float(self.lib.FakeCaioGetAo(ident, ch)) + offset
+            if not (math.isfinite(v[0]) and math.isfinite(v[1])):
+                raise HardwareError("loopback: the fake board holds a non-finite output")
+            plant._write(v[0], v[1])
+            plant.advance()
 
-    def reference_angle_deg(self) -> float:
-        return self.plant.reference_angle_deg()
+    def reference_angle_deg(self, channel: int = 0) -> float:
+        return self.plants[channel].reference_angle_deg()
 
     def close(self) -> None:
-        if self.plant is not None:
-            self.plant.close()
+        for plant in self.plants:
+            plant.close()

@@ -3,8 +3,9 @@
 A preset fills the keys of one table that the configuration leaves out; every key given
 overrides it (``apply_presets`` runs on the parsed file, before validation).
 
-* ``[hardware.rig.signals.<input>] preset = "smc_pse540a_r06"``: gain, offset and unit
-  of an SMC PSE540A pressure sensor read in volts;
+* ``[hardware.rig.signals.<input>] preset = "smc_pse540a_r06"`` (or a channel's
+  ``[channels.<name>.signals.<input>]``): gain, offset and unit of an SMC PSE540A
+  pressure sensor read in volts;
 * ``[hardware.rig.signals.<output>] preset = "festo_mpye5"``: the Festo MPYE-5 command in
   volts, and ``[hardware.outputs.<output>] preset = "festo_mpye5"``: the flow-valve mode
   with the valve's voltages as the defaults of the edge's PI loop.
@@ -58,9 +59,16 @@ def apply_presets(data: dict) -> list[str]:
             _fill(table, OUTPUT_PRESETS, f"hardware.outputs.{name}", problems)
     rig = hw.get("rig")
     signals = rig.get("signals") if isinstance(rig, dict) else None
+    return problems + apply_signal_presets(signals, "hardware.rig.signals")
+
+
+def apply_signal_presets(signals: object, where: str) -> list[str]:
+    """Fill the keys the presets of one signal map give (``[hardware.rig.signals]`` or a
+    channel's ``[channels.<name>.signals]``, named by ``where``); problems."""
+    problems: list[str] = []
     if isinstance(signals, dict):
         for name, table in signals.items():
             presets = {k: v for k, v in SIGNAL_PRESETS.items()
                        if (v["unit"] == "V") != (name in INPUT_SIGNALS)}
-            _fill(table, presets, f"hardware.rig.signals.{name}", problems)
+            _fill(table, presets, f"{where}.{name}", problems)
     return problems

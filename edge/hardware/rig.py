@@ -32,12 +32,12 @@ The cycle's cost is one loop over the devices, each a read into its preallocated
 ``raw_in`` and one compiled scatter into the readings (no dict lookup, no allocation
 beyond what a device's own I/O call makes).
 
-Several actuator channels on one edge (issue 28): a signal is resolved once, at
-configure, to a slot of the readings and an index of the outputs; the cycle only follows
-those arrays. A channel owning its own set of signals is then a channel-major slot
-(``channel * 4 + R_*``, ``channel * 2 + output``) in the same per-device arrays, and the
-configuration's ``signals`` table one level deeper (``signals.<channel>.<signal>``); the
-devices, the scatter, the gather and the order of the cycle do not change.
+Several actuator channels on one edge (issue 28) share one rig's devices:
+``edge/hardware/rig_channels.py`` resolves each channel's signals
+(``[channels.<name>.signals]``) to channel-major slots (``channel * 4 + R_*``,
+``channel * 2 + output``) of the same per-device arrays and gives each channel a view;
+the scatter, the gather and the order of the devices do not change. This class stays
+the one-channel rig.
 """
 
 from __future__ import annotations
@@ -152,8 +152,14 @@ class RigHardware(Hardware):
         for dev in rig.devices.values():
             attach = getattr(dev, "attach", None)
             if attach is not None:
-                attach(rig, cfg, period_s)
+                attach(rig, [cfg], period_s)
         return rig
+
+    def signal_map(self) -> list[tuple[int, str, Device, dict]]:
+        """``(channel, signal, device, signal table)`` of every mapped signal (channel 0:
+        this rig drives one); a loopback device closes the loop with it."""
+        return [(0, name, self.devices[s["device"]], s) for name, s in self.signals.items()
+                if s["device"] in self.devices]
 
     @property
     def simulated(self) -> bool:

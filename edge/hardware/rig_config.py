@@ -46,12 +46,13 @@ def rig_devices(data: dict) -> dict[str, tuple[str, dict | None]]:
     return out
 
 
-def rig_checks(cfg: dict) -> list[str]:
+def rig_checks(cfg: dict, signals: bool = True) -> list[str]:
     """Constraints of a rig: devices exist, every required signal mapped, units agree,
-    no channel used twice."""
+    no channel used twice (``signals`` false: the devices only; ``check_channels`` then
+    checks each actuator channel's map with ``channel_signal_checks``)."""
     hw = cfg["hardware"]
     rig = hw["rig"]
-    devices, signals = rig["devices"], rig["signals"]
+    devices = rig["devices"]
     out = []
     kinds = device_kinds()
     if not devices:
@@ -65,9 +66,20 @@ def rig_checks(cfg: dict) -> list[str]:
                        f"a plug-in)")
         elif table["backend"] in kinds:
             out += kinds[table["backend"]].check_config(table, where)
-    used: dict[tuple[str, bool, int], str] = {}
+    if signals:
+        out += signal_checks(hw, rig["signals"], "hardware.rig.signals", {})
+    return out
+
+
+def signal_checks(hw: dict, signals: dict, prefix: str,
+                  used: dict[tuple[str, bool, int], str], owner: str = "{}") -> list[str]:
+    """Problems of one signal map, each named ``<prefix>.<signal>``; ``used`` collects
+    each device channel's user (``owner`` formatted with the signal: ``"{}"`` names a
+    signal alone, as a one-channel rig does) across the maps checked with it."""
+    devices = hw["rig"]["devices"]
+    out = []
     for name, s in signals.items():
-        where = f"hardware.rig.signals.{name}"
+        where = f"{prefix}.{name}"
         output = name in OUTPUT_NAMES
         if not s["device"]:
             if name in ("angle", "p_out", *OUTPUT_NAMES):
@@ -88,7 +100,30 @@ def rig_checks(cfg: dict) -> list[str]:
         if key in used:
             out.append(f"{where}: {s['device']} {'output' if output else 'input'} "
                        f"{s['channel']} is already {used[key]}'s")
-        used[key] = name
+        used[key] = owner.format(name)
+    return out
+
+
+def channel_signal_checks(cfg: dict, channels: dict, mines: dict[str, dict]) -> list[str]:
+    """Each actuator channel's signal map on the edge's one rig: complete, units right,
+    and no device channel used by two channels or twice in one (the error names both
+    users by their key paths). ``mines``: each channel's merged configuration."""
+    out: list[str] = []
+    used: dict[tuple[str, bool, int], str] = {}
+    shared_by = ""
+    for name, table in channels.items():
+        own = isinstance(table, dict) and "signals" in table
+        prefix = f"channels.{name}.signals" if own else "hardware.rig.signals"
+        if not own:
+            if shared_by:
+                out.append(f"channels.{name}.signals: missing: {shared_by} maps "
+                           f"hardware.rig.signals already, and two channels cannot drive "
+                           f"the same valves (give each channel its own signals table)")
+                continue
+            shared_by = f"channels.{name}"
+        owner = f"{prefix}.{{}}" if own else f"hardware.rig.signals.{{}} (channels.{name})"
+        out += signal_checks(cfg["hardware"], mines[name]["hardware"]["rig"]["signals"],
+                             prefix, used, owner)
     return out
 
 

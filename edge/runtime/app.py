@@ -17,7 +17,7 @@ import threading
 from pathlib import Path
 
 from prc_control.edge.control.controller import Controller, ControllerConfig
-from prc_control.edge.hardware import HardwareError, OutputStage, make_hardware
+from prc_control.edge.hardware import HardwareError, OutputStage, make_channel_hardware
 from prc_control.edge.runtime.channels import channel_specs
 from prc_control.edge.runtime.commands import Commands, admit_at_start, controller_config
 from prc_control.edge.runtime.loop import ControlLoop
@@ -88,7 +88,9 @@ class EdgeApp:
         self.seconds = seconds
         self.commands: Commands | None = None
         specs = channel_specs(cfg)
-        self.hw = make_hardware(specs[0].cfg, self.period_s)
+        hardware = make_channel_hardware(cfg, [(s.name, s.cfg) for s in specs],
+                                         self.period_s)
+        self.hw = hardware[0]
         simulated = cfg["hardware"]["backend"] == "sim" or getattr(self.hw, "simulated", False)
         ts = cfg["hardware"]["sim"]["time_scale"] if simulated else 1.0
         self.time_scale = ts
@@ -105,9 +107,9 @@ class EdgeApp:
         # The loop's first controller comes from the file; each later one (a local run's
         # arm) from the running one's configuration.
         self.loop.make_controller = self._next_controller
-        for spec in specs[1:]:
+        for spec, hw in zip(specs[1:], hardware[1:], strict=True):
             ctrl_cfg = controller_config(spec.cfg)
-            ch = self.loop.add_channel(spec.cfg, make_hardware(spec.cfg, self.period_s),
+            ch = self.loop.add_channel(spec.cfg, hw,
                                        lambda c=ctrl_cfg: Controller(c),
                                        self._supervisor(spec.cfg), self._buffer(cfg),
                                        spec.name, spec.group)

@@ -11,6 +11,8 @@ order) overrides the edge's sections for that channel::
     [channels.finger1.controller]   # keys of [controller]
     [channels.finger1.supervisor]   # keys of [supervisor]
     [channels.finger1.sim]          # keys of [hardware.sim]
+    [channels.finger1.signals.angle]  # hardware.backend = "rig": this finger's own
+                                      # signal map (keys of [hardware.rig.signals])
 
 A fault on a channel vents every channel of its group in the same cycle
 (``edge/runtime/body.py``); ``stop``, the driver watch and the watchdog act on all.
@@ -23,13 +25,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from prc_control.edge.runtime.config import (
-    CHANNEL_OVERRIDES,
     DEFAULT_GROUP,
     SCHEMA,
+    apply_channel_overrides,
     apply_shorthand,
     channel_cfg,
-    merge,
-    tree_at,
 )
 
 DEFAULT_NAME = "main"    #: the one channel of an edge without [channels]
@@ -54,8 +54,6 @@ def channel_specs(cfg: dict) -> list[ChannelSpec]:
     out = []
     for index, (name, over) in enumerate(table.items()):
         mine = channel_cfg(cfg, index)
-        for key, path in CHANNEL_OVERRIDES.items():
-            if key in over:
-                merge(tree_at(mine, path), over[key], tree_at(SCHEMA, path))
+        apply_channel_overrides(mine, over, SCHEMA)
         out.append(ChannelSpec(name, index, over.get("group", DEFAULT_GROUP), mine))
     return out

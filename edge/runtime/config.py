@@ -309,8 +309,9 @@ def merge(base: dict, data: dict, schema: dict | None = None, prefix: str = "") 
     return problems
 
 
-def cross_checks(cfg: dict) -> list[str]:
-    """Constraints between keys."""
+def cross_checks(cfg: dict, rig_signals: bool = True) -> list[str]:
+    """Constraints between keys; ``rig_signals`` false leaves a rig's signal map to
+    ``check_channels`` (an edge of several channels checks each channel's map)."""
     out = []
     c, s = cfg["controller"], cfg["supervisor"]
     if not c["u_min_kpa"] < c["u_max_kpa"]:
@@ -343,7 +344,7 @@ def cross_checks(cfg: dict) -> list[str]:
     if cfg["hardware"]["backend"] == "rig":
         from prc_control.edge.hardware.rig_config import rig_checks
 
-        out += rig_checks(cfg)
+        out += rig_checks(cfg, signals=rig_signals)
     return out
 
 
@@ -487,7 +488,11 @@ DEFAULT_GROUP = "body"   #: the group of a channel that names none: the whole ro
 MAX_CHANNELS = 64        #: one loop's channels (each costs a cycle's compute and memory)
 #: The tables a channel may override, and where each lives in the edge configuration.
 CHANNEL_OVERRIDES = {"controller": ("controller",), "supervisor": ("supervisor",),
-                     "sim": ("hardware", "sim")}
+                     "sim": ("hardware", "sim"), "signals": ("hardware", "rig", "signals")}
+#: Overrides whose table replaces the edge's (from the defaults) instead of amending it: a
+#: channel's own signal map inherits nothing of [hardware.rig.signals].
+REPLACING = ("signals",)
+MULTI_CHANNEL_BACKENDS = ("sim", "rig")
 
 
 def shorthand(n: int) -> dict:
@@ -519,13 +524,15 @@ def check_channels(data: object, cfg: dict, schema: dict) -> list[str]:
     if len(data) > MAX_CHANNELS:
         return [f"channels: {len(data)} channels, at most {MAX_CHANNELS}"]
     problems: list[str] = []
-    if data and cfg["hardware"]["backend"] != "sim":
+    backend = cfg["hardware"]["backend"]
+    if data and backend not in MULTI_CHANNEL_BACKENDS:
         problems.append(f"channels: {len(data)} channels need hardware.backend = \"sim\" "
-                        f"(got {cfg['hardware']['backend']!r}): one rig's signals per "
-                        f"channel are not built yet; run one edge per actuator")
+                        f"or \"rig\" (got {backend!r}): a backend of one actuator; map "
+                        f"each channel's signals on a rig of devices (hardware.rig)")
     if data and cfg["ros2"]["enabled"]:
         problems.append("channels: ros2.enabled is for one-channel edges (a JointState of "
                         "several joints is not built yet)")
+    mines: dict[str, dict] = {}
     for index, (name, table) in enumerate(data.items()):
         where = f"channels.{name}"
         try:
@@ -537,16 +544,43 @@ def check_channels(data: object, cfg: dict, schema: dict) -> list[str]:
             problems.append(f"{where}: expected a table, got {type(table).__name__}")
             continue
         mine_problems = _key_problems(where, table)
+        if "signals" in table and backend != "rig":
+            mine_problems.append(f"{where}.signals: a channel's signal map is for "
+                                 f"hardware.backend = \"rig\" (got {backend!r})")
         if not mine_problems:
             mine = channel_cfg(cfg, index)
-            for key, path in CHANNEL_OVERRIDES.items():
-                if key in table:
-                    mine_problems += merge(tree_at(mine, path), table[key],
-                                           tree_at(schema, path), f"{where}.{key}.")
+            mine_problems = apply_channel_overrides(mine, table, schema, f"{where}.")
             if not mine_problems:
-                mine_problems = [f"{where}: {p}" for p in cross_checks(mine)]
+                mine_problems = [f"{where}: {p}" for p in cross_checks(mine, False)]
+            mines[str(name)] = mine
         problems += mine_problems
+    if data and backend == "rig" and not problems:
+        from prc_control.edge.hardware.rig_config import channel_signal_checks
+
+        problems = channel_signal_checks(cfg, data, mines)
     return problems
+
+
+def apply_channel_overrides(mine: dict, table: dict, schema: dict,
+                            prefix: str = "") -> list[str]:
+    """Merge one ``[channels.<name>]`` table's overrides into ``mine`` (the channel's
+    copy of the edge configuration); problems, each key named from ``prefix``. A
+    ``signals`` table is the channel's whole signal map: its presets are filled and it
+    starts from the defaults, not from ``[hardware.rig.signals]``."""
+    from prc_control.edge.hardware.presets import apply_signal_presets
+
+    out: list[str] = []
+    for key, path in CHANNEL_OVERRIDES.items():
+        if key not in table:
+            continue
+        sch = tree_at(schema, path)
+        if key in REPLACING:
+            parent = tree_at(mine, path[:-1])
+            parent[path[-1]] = defaults(sch)
+            out += apply_signal_presets(table[key], f"{prefix}{key}")
+        if not out:
+            out += merge(tree_at(mine, path), table[key], sch, f"{prefix}{key}.")
+    return out
 
 
 def _key_problems(where: str, table: dict) -> list[str]:
@@ -606,7 +640,7 @@ def load_config(path: str | Path | None) -> dict:
     channels = data.pop("channels", {})  # a table of names: checked against the merged file
     problems = apply_presets(data) or merge(cfg, data, schema)
     if not problems:
-        problems = cross_checks(cfg)
+        problems = cross_checks(cfg, rig_signals=not channels)
     if not problems:
         problems = check_channels(channels, cfg, schema)
         cfg["channels"] = channels

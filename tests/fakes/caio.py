@@ -22,6 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 SOURCE = Path(__file__).with_name("fake_caio.c")
 PAPER_RIG = ROOT / "deploy" / "rigs" / "paper-rig.toml"
+GRIPPER_RIG = ROOT / "deploy" / "rigs" / "gripper-rig.toml"
 AI_ID, AO_ID = 0, 1  # the fake's ids of AIO000 and AIO001
 
 
@@ -97,6 +98,22 @@ def fake_paper_rig(out_dir: Path, lib: Path, extra: str = "") -> Path:
                         f'library = "{lib}"\n\n[hardware.rig.devices.ai] ', 1)
     assert "devices.plant" in text and text.count(str(lib)) == 3, "paper-rig.toml changed"
     out = Path(out_dir) / "paper-rig-fake.toml"
+    out.write_text(text + "\n" + extra)
+    return out
+
+
+def fake_gripper_rig(out_dir: Path, lib: Path, extra: str = "") -> Path:
+    """``deploy/rigs/gripper-rig.toml`` on the fakes (the board's library, the three Bend
+    Labs buses the loopback plants'), plus ``extra`` TOML; its path."""
+    text = GRIPPER_RIG.read_text()
+    text = text.replace('library = ""', f'library = "{lib}"')
+    text = text.replace('bus = "/dev/i2c-1"', 'bus = "loopback"')
+    text = text.replace("[hardware.rig.devices.board] ",
+                        f'[hardware.rig.devices.plant]\nbackend = "loopback"\n'
+                        f'library = "{lib}"\n\n[hardware.rig.devices.board] ', 1)
+    assert text.count(str(lib)) == 2 and text.count('"loopback"') == 4, \
+        "gripper-rig.toml changed"
+    out = Path(out_dir) / "gripper-rig-fake.toml"
     out.write_text(text + "\n" + extra)
     return out
 
