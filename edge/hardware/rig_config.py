@@ -109,6 +109,10 @@ def channel_signal_checks(cfg: dict, channels: dict, mines: dict[str, dict]) -> 
     and no device channel used by two channels or twice in one (the error names both
     users by their key paths). ``mines``: each channel's merged configuration."""
     out: list[str] = []
+    if cfg["hardware"]["calibration"]:
+        out.append("hardware.calibration: one file calibrates one channel's sensors; a rig "
+                   "of several channels takes none yet (correct each signal's gain and "
+                   "offset in its channel's signals table)")
     used: dict[tuple[str, bool, int], str] = {}
     shared_by = ""
     for name, table in channels.items():

@@ -58,6 +58,10 @@ class FakeCaio:
     def reset(self) -> None:
         self.lib.FakeCaioReset()
 
+    def reset_log(self) -> None:
+        """Empty the call log (and its count); the boards stay as they are."""
+        self.lib.FakeCaioClearLog()
+
     def log(self) -> list[str]:
         return self.lib.FakeCaioLog().decode().splitlines()
 
@@ -102,10 +106,12 @@ def fake_paper_rig(out_dir: Path, lib: Path, extra: str = "") -> Path:
     return out
 
 
-def fake_gripper_rig(out_dir: Path, lib: Path, extra: str = "") -> Path:
-    """``deploy/rigs/gripper-rig.toml`` on the fakes (the board's library, the three Bend
-    Labs buses the loopback plants'), plus ``extra`` TOML; its path."""
-    text = GRIPPER_RIG.read_text()
+def fake_gripper_rig(out_dir: Path, lib: Path, extra: str = "",
+                     source: Path = GRIPPER_RIG) -> Path:
+    """``deploy/rigs/gripper-rig.toml`` (or a variant of it, ``source``) on the fakes (the
+    board's library, the three Bend Labs buses the loopback plants'), plus ``extra`` TOML;
+    its path."""
+    text = Path(source).read_text()
     text = text.replace('library = ""', f'library = "{lib}"')
     text = text.replace('bus = "/dev/i2c-1"', 'bus = "loopback"')
     text = text.replace("[hardware.rig.devices.board] ",

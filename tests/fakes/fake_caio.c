@@ -184,6 +184,7 @@ void FakeCaioReset(void) {
     fail_fn[0] = 0;
     record = 1;
 }
+void FakeCaioClearLog(void) { log_len = 0; log_[0] = 0; calls = 0; }
 void FakeCaioRecord(int on) { record = on; }
 const char *FakeCaioLog(void) { return log_; }
 long FakeCaioCalls(void) { return calls; }
