@@ -96,7 +96,8 @@ def gripper_text(*changes: tuple[str, str]) -> str:
 # ---- configuration ----------------------------------------------------------------------
 def test_the_gripper_rig_passes_check_config() -> None:
     proc = run_cli("prc-edge", "check-config", str(GRIPPER))
-    assert "OK (rig hardware" in proc.stdout
+    assert "OK (rig hardware, prc, 200 Hz, 3 channels: finger1, finger2, finger3)" \
+        in proc.stdout
     cfg = load_config(GRIPPER)
     assert list(cfg["channels"]) == ["finger1", "finger2", "finger3"]
     # each finger's presets are filled in its own table
@@ -309,3 +310,31 @@ def test_a_non_finite_command_is_refused_naming_the_channel_and_moves_nothing(
                                      "non-finite command nan for board output 0")
     assert board_ao(fake) == before
     app._vent_all()
+
+
+def test_prc_edge_vent_vents_every_finger_on_the_board(tmp_path, lib, fake) -> None:
+    import argparse
+    import ctypes
+
+    from prc_control.edge.runtime.cli import _vent
+
+    ident = ctypes.c_short(-1)
+    fake.lib.AioInit(b"AIO000", ctypes.byref(ident))
+    fake.lib.AioSingleAoEx.argtypes = [ctypes.c_short, ctypes.c_short, ctypes.c_float]
+    for ch in range(6):
+        fake.lib.AioSingleAoEx(ident, ch, 3.0)  # every valve open, as a crashed run left it
+    fake.lib.AioExit(ident)
+    assert board_ao(fake) == [3.0] * 6
+    path = fake_gripper_rig(tmp_path, lib, FAST)
+    assert _vent(argparse.Namespace(config=str(path))) == 0
+    assert board_ao(fake) == [0.0] * 6
+    assert not fake.is_open(BOARD)
+
+
+def test_a_one_actuator_tool_refuses_the_shared_rig_naming_why(tmp_path, lib) -> None:
+    from prc_control.edge.hardware import make_hardware
+
+    cfg = load_config(fake_gripper_rig(tmp_path, lib, FAST))
+    with pytest.raises(HardwareError) as err:
+        make_hardware(cfg, 0.005)
+    assert str(err.value).startswith("channels.finger1.signals: the channels share one rig")

@@ -61,7 +61,14 @@ def _build(cfg: dict, period_s: float) -> Hardware:
 def make_hardware(cfg: dict, period_s: float) -> Hardware:
     """Build the backend named by ``cfg['hardware']['backend']`` (not yet configured),
     with its output stage (each output's mode, the flow valves' PI) and the sensor
-    calibration the configuration names."""
+    calibration the configuration names. An edge configuration whose rig maps its
+    signals per channel is refused: its channels share the rig (``make_channel_hardware``)."""
+    own = [name for name, table in (cfg.get("channels") or {}).items()
+           if isinstance(table, dict) and "signals" in table]
+    if own and cfg["hardware"]["backend"] == "rig":
+        raise HardwareError(f"channels.{own[0]}.signals: the channels share one rig; this "
+                            f"tool drives one actuator's hardware and takes no rig of "
+                            f"several channels yet (prc-edge run, vent and bench do)")
     hw = _build(cfg, period_s)
     hw.set_output_stage(OutputStage.from_config(cfg["hardware"], period_s))
     path = cfg["hardware"]["calibration"]

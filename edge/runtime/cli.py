@@ -85,24 +85,36 @@ def _endpoints(cfg: dict, args: argparse.Namespace) -> None:
 
 def _check(args: argparse.Namespace) -> int:
     cfg = _load(args.config, "prc-edge check-config")
+    n = len(cfg.get("channels") or {})
     print(f"{args.config}: OK ({cfg['hardware']['backend']} hardware, "
-          f"{cfg['controller']['method']}, {cfg['loop']['rate_hz']:g} Hz)")
+          f"{cfg['controller']['method']}, {cfg['loop']['rate_hz']:g} Hz"
+          + (f", {n} channels: {', '.join(cfg['channels'])})" if n > 1 else ")"))
     return 0
 
 
 def _vent(args: argparse.Namespace) -> int:
-    from prc_control.edge.hardware import HardwareError, make_hardware
+    from prc_control.edge.hardware import HardwareError, make_channel_hardware
+    from prc_control.edge.runtime.channels import channel_specs
 
     cfg = _load(args.config, "prc-edge vent")
-    hw = make_hardware(cfg, 1.0 / cfg["loop"]["rate_hz"])
     try:
-        hw.configure()
-        hw.safe_state()
+        every = make_channel_hardware(cfg, [(s.name, s.cfg) for s in channel_specs(cfg)],
+                                      1.0 / cfg["loop"]["rate_hz"])
+    except HardwareError as exc:
+        print(f"prc-edge vent: {exc}", file=sys.stderr)
+        return 1
+    hw = every[0]
+    try:
+        for one in every:  # every channel's outputs (a shared rig's views: all of them)
+            one.configure()
+        for one in every:
+            one.safe_state()
     except HardwareError as exc:
         print(f"prc-edge vent: {exc}", file=sys.stderr)
         return 1
     finally:
-        hw.close()
+        for one in every:
+            one.close()
     if hw.stage.any_flow:  # a flow valve vents by its own voltage
         what = ", ".join(f"{name} {v:g} {'V' if flow else 'kPa'}" for name, v, flow in
                          zip(("actuator", "reservoir"), hw.output_values, hw.stage.flow,

@@ -5,9 +5,11 @@ that runs on it.
 when gcc is absent: the tests skip with that reason). ``FakeCaio`` reads and steers it
 through its ``FakeCaio*`` functions. ``fake_paper_rig(dir)`` writes
 ``deploy/rigs/paper-rig.toml`` as it is, except the library (the fake), the Bend Labs bus
-(the loopback plant's) and a ``loopback`` device whose simulated plant feeds both.
+(the loopback plant's) and a ``loopback`` device whose simulated plant feeds both;
+``fake_gripper_rig(dir, lib)`` does the same for ``deploy/rigs/gripper-rig.toml`` (three
+fingers on one board, one plant each).
 
-    python tests/fakes/caio.py DIR             # build the fake and the rig file; its path
+    python tests/fakes/caio.py DIR             # build the fake and both rig files; paths
     python tests/fakes/caio.py DIR --compare   # then the Section 5 table: rig vs simulated
 """
 
@@ -165,8 +167,10 @@ def compare(path: Path, seed: int = 0) -> dict[str, tuple[float, float]]:
 if __name__ == "__main__":
     where = Path(sys.argv[1] if len(sys.argv) > 1 else ".")
     where.mkdir(parents=True, exist_ok=True)
-    rig_file = fake_paper_rig(where, build_fake_caio(where))
+    fake_lib = build_fake_caio(where)
+    rig_file = fake_paper_rig(where, fake_lib)
     print(rig_file)
+    print(fake_gripper_rig(where, fake_lib))
     if "--compare" in sys.argv:
         print("reference     rig (fakes)  sim flow_valve  difference   (PRC+PD, seed 0, deg)")
         for name, (rig, sim) in compare(rig_file).items():
