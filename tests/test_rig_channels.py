@@ -156,6 +156,21 @@ def test_a_channel_without_signals_uses_the_rig_table_and_only_one_may(tmp_path)
             "already") in str(err.value)
 
 
+@pytest.mark.parametrize(("table", "problem"), [
+    ("signals = 3", "channels.f1.signals: expected a table, got int"),
+    ("controller = 3", "channels.f1.controller: expected a table, got int"),
+    ('signals = {bogus = {device = "b"}}', "channels.f1.signals.bogus: unknown key"),
+    ("signals = {angle = 5}", "channels.f1.signals.angle: expected a table, got int"),
+])
+def test_a_malformed_channel_table_is_refused_not_a_crash(tmp_path, table, problem) -> None:
+    path = tmp_path / "odd.toml"
+    path.write_text(f'[hardware]\nbackend = "rig"\n[hardware.rig.devices.b]\n'
+                    f'backend = "contec"\n[channels.f1]\n{table}\n[channels.f2]\n')
+    with pytest.raises(ConfigError) as err:
+        load_config(path)
+    assert problem in str(err.value)
+
+
 def test_a_channel_signal_map_needs_a_rig(tmp_path) -> None:
     path = tmp_path / "sim.toml"
     path.write_text("[channels.f1.signals.angle]\ndevice = \"bend\"\n[channels.f2]\n")
@@ -277,6 +292,21 @@ def test_a_device_error_faults_only_its_users_across_groups(tmp_path, lib, fake)
     assert [ch.sup.state for ch in app.loop.channels] == [State.FAULT] * 3
     assert "AioMultiAiEx(9) failed: error 7" in app.loop.channels[2].sup.fault_detail
     fake.fail("AioMultiAiEx", 0, 0, 0)
+    assert board_ao(fake) == [0.0] * 6
+    app._vent_all()
+
+
+def test_a_failed_board_write_faults_every_finger_and_the_board_vents(tmp_path, lib,
+                                                                      fake) -> None:
+    app = gripper_app(tmp_path, lib)
+    run(app, 100)
+    fake.fail("AioSingleAoEx", 10002, 0, 1)  # the next write of one output fails, once
+    run(app, 2)
+    chans = app.loop.channels
+    assert [ch.sup.state for ch in chans] == [State.FAULT] * 3
+    for ch in chans:  # each finger's own fault names the board: all three use it
+        assert ch.sup.fault_detail.startswith("hardware.rig.devices.board (contec) output 0: "
+                                              "AioSingleAoEx(0, "), ch.sup.fault_detail
     assert board_ao(fake) == [0.0] * 6
     app._vent_all()
 

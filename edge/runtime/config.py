@@ -573,6 +573,9 @@ def apply_channel_overrides(mine: dict, table: dict, schema: dict,
     for key, path in CHANNEL_OVERRIDES.items():
         if key not in table:
             continue
+        if not isinstance(table[key], dict):
+            out.append(f"{prefix}{key}: expected a table, got {type(table[key]).__name__}")
+            continue
         sch = tree_at(schema, path)
         if key in REPLACING:
             parent = tree_at(mine, path[:-1])
