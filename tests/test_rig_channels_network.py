@@ -67,3 +67,60 @@ def test_ctrl_c_stops_every_finger_of_the_gripper_rig(gripper):
     assert edge.returncode == 0, edge.stderr_tail()
     text = edge.stderr_text()
     assert "stopped on SIGINT" in text and "outputs vented, hardware closed" in text
+
+
+ZENOH = """
+[loop]
+realtime = false
+max_consecutive_overruns = 0
+[hardware.sim]
+time_scale = 10.0
+[zenoh]
+listen = ["tcp/127.0.0.1:{port}"]
+"""
+
+
+@pytest.mark.quiet
+def test_prc_host_send_drives_each_finger_of_the_rig_on_its_own_reference(tmp_path):
+    from prc_control.host.net.client import EdgeClient, open_session
+    from prc_control.host.net.common import by_channel
+    from prc_control.host.net.experiment import TelemetryCollector
+    from prc_control.shared.endpoints import free_port
+
+    try:
+        lib = build_fake_caio(tmp_path)
+    except FakeUnavailable as exc:
+        pytest.skip(str(exc))
+    port = free_port()
+    config = fake_gripper_rig(tmp_path, lib, ZENOH.format(port=port))
+    centres = {"finger1": 15.0, "finger2": 25.0, "finger3": 35.0}
+    specs = [f"--channel={name}=sine:freq=0.5,min={c - 5:g},max={c + 5:g},duration=6"
+             for name, c in centres.items()]
+    with running_edge(config):
+        session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
+        try:
+            client = EdgeClient(session, "gripper-rig")
+            assert client.wait_alive(90.0), "edge did not come up"
+            tel = TelemetryCollector(session, client.keys.telemetry)
+            proc = run_cli("prc-host", "send", "--connect", f"tcp/127.0.0.1:{port}",
+                           "--device", "gripper-rig", *specs)
+            assert "sent 1200 samples to gripper-rig" in proc.stdout, proc.stdout
+            chunks, deadline = [], time.monotonic() + 30.0
+            while time.monotonic() < deadline:  # until the last steps' rows are in
+                chunks.append(tel.take())
+                rows = np.concatenate(chunks)
+                f = tel.fields
+                if f and np.sum(rows[:, f.index("ref_index")] >= 1150) >= 3:
+                    break
+                time.sleep(0.1)
+            tel.close()
+        finally:
+            session.close()
+    per = by_channel(rows[rows[:, f.index("state")] == 2], f)
+    assert sorted(per) == [0, 1, 2]
+    for index, centre in enumerate(centres.values()):
+        mine = per[index]
+        late = mine[mine[:, f.index("ref_index")] >= 800]  # the last 2 s: one period
+        assert len(late) > 300, len(late)
+        mean = float(np.mean(late[:, f.index("angle_deg")]))
+        assert abs(mean - centre) < 3.0, (index, mean, centre)
