@@ -117,7 +117,6 @@ class SharedRig:
         self.values = np.zeros(2 * self.n)     # each channel's commands, output units
         self.errors: list[HardwareError | None] = [None] * self.n
         self.views: list[RigChannel] = []
-        self.device_reads = self.device_writes = 0  # rounds of every device, for tests
         self._users = 0
         self._opened: list[Device] = []
 
@@ -188,7 +187,6 @@ class SharedRig:
                 self._failed(m, exc)
                 continue
             scatter_inputs(m.device.raw_in, m.in_slots, m.in_gain, m.in_offset, out)
-        self.device_reads += 1
 
     def read_pressures_all(self) -> None:
         """The inner loop's pressures of every channel, each device read once."""
@@ -214,7 +212,6 @@ class SharedRig:
                 self._failed(m, exc)
                 if writer in m.users:
                     first = first or exc
-        self.device_writes += 1
         if first is not None:
             self.errors[writer] = None
             raise first
