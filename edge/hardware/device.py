@@ -25,7 +25,11 @@ from typing import Any, ClassVar
 import numpy as np
 from numba import njit
 
-from prc_control.edge.hardware.base import HardwareError
+from prc_control.edge.hardware.base import R_ANGLE, R_P_ACT, R_P_IN, R_P_OUT, HardwareError
+
+#: A rig's signals: each input's slot of the readings, each output's index.
+INPUTS = {"angle": R_ANGLE, "p_out": R_P_OUT, "p_act": R_P_ACT, "p_in": R_P_IN}
+OUTPUTS = {"actuator": 0, "reservoir": 1}
 
 
 def spec(kind: type, default: Any, lo: float | None = None, hi: float | None = None,

@@ -33,7 +33,7 @@ from prc_control.edge.hardware.bendlabs import (
     ADS_TRANSFER_SIZE,
     encode_deg,
 )
-from prc_control.edge.hardware.device import Device, spec
+from prc_control.edge.hardware.device import INPUTS, OUTPUTS, Device, spec
 
 STALE = bytes([0xFF] * ADS_TRANSFER_SIZE)
 
@@ -108,7 +108,6 @@ class LoopbackDevice(Device):
         (``cfgs``: each channel's configuration; ``rig.signal_map()``: who maps what)."""
         from prc_control.edge.hardware.contec import RANGES
         from prc_control.edge.hardware.pressure_loop import OutputStage
-        from prc_control.edge.hardware.rig import INPUTS, OUTPUTS
         from prc_control.edge.hardware.sim import SimHardware
 
         try:

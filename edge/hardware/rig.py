@@ -49,17 +49,12 @@ import numpy as np
 from numba import njit
 
 from prc_control.edge.hardware.base import (
-    R_ANGLE,
     R_P_ACT,
     R_P_IN,
-    R_P_OUT,
     Hardware,
     HardwareError,
 )
-from prc_control.edge.hardware.device import Device
-
-INPUTS = {"angle": R_ANGLE, "p_out": R_P_OUT, "p_act": R_P_ACT, "p_in": R_P_IN}
-OUTPUTS = {"actuator": 0, "reservoir": 1}
+from prc_control.edge.hardware.device import INPUTS, OUTPUTS, Device
 INPUT_UNITS = {"angle": "deg", "p_out": "kPa", "p_act": "kPa", "p_in": "kPa"}
 PREFIX = "hardware.rig"
 
