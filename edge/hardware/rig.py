@@ -48,13 +48,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from prc_control.edge.hardware.base import (
-    R_P_ACT,
-    R_P_IN,
-    Hardware,
-    HardwareError,
-)
+from prc_control.edge.hardware.base import R_P_ACT, R_P_IN, Hardware, HardwareError
 from prc_control.edge.hardware.device import INPUTS, OUTPUTS, Device
+
 INPUT_UNITS = {"angle": "deg", "p_out": "kPa", "p_act": "kPa", "p_in": "kPa"}
 PREFIX = "hardware.rig"
 
