@@ -128,6 +128,8 @@ def test_the_gripper_rig_passes_check_config() -> None:
      "channels.finger1.signals.p_act.preset: 'smc_x' is not a preset here"),
     ((('device = "bend1"\nchannel = 0', 'device = "bend1"\nchanel = 0'),),
      "channels.finger1.signals.angle.chanel: unknown key"),
+    ((('[supervisor]', '[hardware.rig.signals.angle]\ndevice = "bend1"\n[supervisor]'),),
+     "hardware.rig.signals.angle: unused: every channel maps its own signals"),
     ((('backend = "rig"', 'calibration = "cal.json"\nbackend = "rig"'),),
      "hardware.calibration: one file calibrates one channel's sensors"),
 ])

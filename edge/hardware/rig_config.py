@@ -128,6 +128,10 @@ def channel_signal_checks(cfg: dict, channels: dict, mines: dict[str, dict]) -> 
         owner = f"{prefix}.{{}}" if own else f"hardware.rig.signals.{{}} (channels.{name})"
         out += signal_checks(cfg["hardware"], mines[name]["hardware"]["rig"]["signals"],
                              prefix, used, owner)
+    mapped = [n for n, s in cfg["hardware"]["rig"]["signals"].items() if s["device"]]
+    if not shared_by and mapped:
+        out.append(f"hardware.rig.signals.{mapped[0]}: unused: every channel maps its own "
+                   f"signals ([channels.<name>.signals]); remove [hardware.rig.signals]")
     return out
 
 
