@@ -5,9 +5,11 @@ that runs on it.
 when gcc is absent: the tests skip with that reason). ``FakeCaio`` reads and steers it
 through its ``FakeCaio*`` functions. ``fake_paper_rig(dir)`` writes
 ``deploy/rigs/paper-rig.toml`` as it is, except the library (the fake), the Bend Labs bus
-(the loopback plant's) and a ``loopback`` device whose simulated plant feeds both.
+(the loopback plant's) and a ``loopback`` device whose simulated plant feeds both;
+``fake_gripper_rig(dir, lib)`` does the same for ``deploy/rigs/gripper-rig.toml`` (three
+fingers on one board, one plant each).
 
-    python tests/fakes/caio.py DIR             # build the fake and the rig file; its path
+    python tests/fakes/caio.py DIR             # build the fake and both rig files; paths
     python tests/fakes/caio.py DIR --compare   # then the Section 5 table: rig vs simulated
 """
 
@@ -22,6 +24,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 SOURCE = Path(__file__).with_name("fake_caio.c")
 PAPER_RIG = ROOT / "deploy" / "rigs" / "paper-rig.toml"
+GRIPPER_RIG = ROOT / "deploy" / "rigs" / "gripper-rig.toml"
 AI_ID, AO_ID = 0, 1  # the fake's ids of AIO000 and AIO001
 
 
@@ -56,6 +59,10 @@ class FakeCaio:
 
     def reset(self) -> None:
         self.lib.FakeCaioReset()
+
+    def reset_log(self) -> None:
+        """Empty the call log (and its count); the boards stay as they are."""
+        self.lib.FakeCaioClearLog()
 
     def log(self) -> list[str]:
         return self.lib.FakeCaioLog().decode().splitlines()
@@ -101,6 +108,24 @@ def fake_paper_rig(out_dir: Path, lib: Path, extra: str = "") -> Path:
     return out
 
 
+def fake_gripper_rig(out_dir: Path, lib: Path, extra: str = "",
+                     source: Path = GRIPPER_RIG) -> Path:
+    """``deploy/rigs/gripper-rig.toml`` (or a variant of it, ``source``) on the fakes (the
+    board's library, the three Bend Labs buses the loopback plants'), plus ``extra`` TOML;
+    its path."""
+    text = Path(source).read_text()
+    text = text.replace('library = ""', f'library = "{lib}"')
+    text = text.replace('bus = "/dev/i2c-1"', 'bus = "loopback"')
+    text = text.replace("[hardware.rig.devices.board] ",
+                        f'[hardware.rig.devices.plant]\nbackend = "loopback"\n'
+                        f'library = "{lib}"\n\n[hardware.rig.devices.board] ', 1)
+    assert text.count(str(lib)) == 2 and text.count('"loopback"') == 4, \
+        "gripper-rig.toml changed"
+    out = Path(out_dir) / "gripper-rig-fake.toml"
+    out.write_text(text + "\n" + extra)
+    return out
+
+
 def rig_loop_config(path: Path, seed: int = 0) -> dict:
     """The rig file run as ``prc-host simulate valves`` runs its loop (no network, no
     real time, the paper's controller), on the plant of noise seed ``seed``."""
@@ -142,8 +167,10 @@ def compare(path: Path, seed: int = 0) -> dict[str, tuple[float, float]]:
 if __name__ == "__main__":
     where = Path(sys.argv[1] if len(sys.argv) > 1 else ".")
     where.mkdir(parents=True, exist_ok=True)
-    rig_file = fake_paper_rig(where, build_fake_caio(where))
+    fake_lib = build_fake_caio(where)
+    rig_file = fake_paper_rig(where, fake_lib)
     print(rig_file)
+    print(fake_gripper_rig(where, fake_lib))
     if "--compare" in sys.argv:
         print("reference     rig (fakes)  sim flow_valve  difference   (PRC+PD, seed 0, deg)")
         for name, (rig, sim) in compare(rig_file).items():
