@@ -307,16 +307,34 @@ def test_a_fault_event_line_names_the_channel_and_group_that_tripped():
     assert event_text(one) == "cycle 812: FAULT SENSOR_RANGE: angle 120"  # as before
 
 
-def test_a_bag_of_a_recording_of_channels_has_a_node_per_channel(tmp_path):
+def test_a_bag_of_a_recording_of_channels_is_one_node_of_a_joint_per_channel(tmp_path):
     pytest.importorskip("foxglove")
     pytest.importorskip("rosbags")
     from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
 
     from tests.conftest import run_cli
 
     path = _record(tmp_path, "grip", FINGERS, _fields())
-    run_cli("prc-host", "export", str(path), "--rosbag2", str(tmp_path / "bag"))
+    res = run_cli("prc-host", "export", str(path), "--rosbag2", str(tmp_path / "bag"))
+    assert "grip 12 cycles" in res.stdout  # each cycle once, not once per channel
+    store = get_typestore(Stores.ROS2_JAZZY)
+    states, pressures = [], {}
     with Reader(tmp_path / "bag") as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
-    tel = {t: n for t, n in counts.items() if t.endswith("/joint_states")}
-    assert tel == {f"/grip_{n}/joint_states": 12 for n in FINGERS}  # 12 cycles each
+        for conn, _t, raw in reader.messages():
+            msg = store.deserialize_cdr(raw, conn.msgtype)
+            if conn.topic == "/grip/joint_states":
+                states.append(msg)
+            elif conn.topic.endswith("/reservoir_pressure"):
+                pressures.setdefault(conn.topic, []).append(msg.header.frame_id)
+    assert counts["/grip/joint_states"] == 12  # as live: one node, every joint per cycle
+    assert all(list(m.name) == FINGERS for m in states)
+    # finger i's angle in cycle c is 10 i + c deg (the batches _record writes)
+    for c, m in enumerate(states):
+        np.testing.assert_allclose(m.position, np.radians([10 * i + c for i in range(3)]))
+    assert sorted(pressures) == [f"/grip/{n}/reservoir_pressure" for n in FINGERS]
+    assert all(frames == [f"grip/{n}"] * 12
+               for n, frames in zip(FINGERS, (pressures[f"/grip/{n}/reservoir_pressure"]
+                                               for n in FINGERS), strict=True))
+    assert not any(t.startswith("/grip_") for t in counts)  # no node per channel

@@ -314,34 +314,17 @@ def write_rosbag2(path: str, out_dir: str, namespace: str | None = None,
         bag = rosbag2.BagWriter(out_dir, {}, distro, default)
     else:
         found = rosbag2.recorded_namespaces(iter_messages(path, Recording()), path)
-        for _s, channel, _m in iter_messages(path, Recording()):  # a channel: its device's
-            device, name = channel.metadata.get("device"), channel.metadata.get("channel")
-            if name and device in found:
-                found[f"{device}-{name}"] = found[device]
         bag = rosbag2.BagWriter(out_dir, found, distro)
+    bag.joints = rosbag2.recorded_joints(iter_messages(path, Recording()))
     rec = Recording()
     try:
-        rosbag2.convert(channel_nodes(iter_messages(path, rec)), bag)
+        rosbag2.convert(iter_messages(path, rec), bag)
     except BaseException:
         bag.abort()
         raise
     summary = bag.close()
     summary.truncated = rec.truncated
     return summary
-
-
-def channel_nodes(messages: Iterator[tuple]) -> Iterator[tuple]:
-    """The telemetry of each channel of a device of several as the device
-    ``<device>-<channel>`` (a node of its own in a bag: ``<device>_<channel>``), so that
-    no topic of the bag interleaves the channels' rows; everything else as it is."""
-    import dataclasses
-
-    for schema, channel, message in messages:
-        name = channel.metadata.get("channel")
-        if name and channel.metadata.get("device"):
-            meta = {**channel.metadata, "device": f"{channel.metadata['device']}-{name}"}
-            channel = dataclasses.replace(channel, metadata=meta)
-        yield schema, channel, message
 
 
 def run_rosbag2(args: argparse.Namespace, path: str, prog: str) -> rosbag2.BagSummary:

@@ -13,6 +13,12 @@ live over ROS 2 (docs/rosbag2.md, docs/ros2.md), in SI units (REP 103):
   dim 0 ``cycle`` (size 1), dim 1 ``field`` (the columns of ``shared.telemetry.FIELDS`` in
   that order, in the units of their names; NaN where the recording has none);
 * ``reservoir_pressure`` (sensor_msgs/FluidPressure): the measured reservoir pressure in Pa;
+
+A device of several channels (its rows name their ``channel_name``) is one node of a joint
+per channel, as live (docs/ros2.md "Several joints"): one JointState per cycle of every
+joint in channel order, the cycle's telemetry with a row per channel (dim 0 of size N),
+and ``<joint>/reservoir_pressure`` per joint with frame ``<node>/<joint>``. A joint is the
+channel's name, or its recorded ``[channels.<name>] joint``.
 * ``/diagnostics`` (diagnostic_msgs/DiagnosticArray): one per recorded status, ERROR in FAULT;
 * ``/rosout`` (rcl_interfaces/Log): the edge's events (faults ERROR, rejections WARN).
 
@@ -32,6 +38,7 @@ import numpy as np
 from prc_control.shared.telemetry import FIELDS
 
 JOINT = "bend"
+WINDOW_CYCLES = 200  #: how far a channel's row may come after its cycle's others
 BAG_VERSION = 8  #: rosbag2 metadata version written (Jazzy reads <= 8; Kilted 9)
 JOINT_STATES, TELEMETRY, PRESSURE = "joint_states", "telemetry", "reservoir_pressure"
 DIAGNOSTICS, ROSOUT = "/diagnostics", "/rosout"
@@ -113,6 +120,12 @@ class BagWriter:
         self.summary = BagSummary(path)
         self._conns: dict[str, object] = {}
         self._t = self.store.types
+        self.joints: dict[str, dict[str, str]] = {}  # device -> channel -> its joint
+        # Several channels: each device's cycles not written yet, cycle -> (t_ns, rows by
+        # channel index); a cycle is written once one WINDOW_CYCLES later has a row (the
+        # channels' rows of one cycle come in one batch, their topics' order may differ).
+        self._pending: dict[str, dict[int, tuple[int, dict[int, dict]]]] = {}
+        self._written_up_to: dict[str, int] = {}
 
     def topic(self, device: str, name: str) -> str:
         """The fully qualified topic of ``device`` (absolute names are kept)."""
@@ -127,34 +140,68 @@ class BagWriter:
     def _write_raw(self, device: str, name: str, t_ns: int, data) -> None:
         topic = self.topic(device, name)
         if topic not in self._conns:
-            self._conns[topic] = self.writer.add_connection(topic, TYPES[name],
+            kind = TYPES[PRESSURE] if name.endswith("/" + PRESSURE) else TYPES[name]
+            self._conns[topic] = self.writer.add_connection(topic, kind,
                                                             typestore=self.store)
         self.writer.write(self._conns[topic], t_ns, data)
         self.summary.topics[topic] = self.summary.topics.get(topic, 0) + 1
 
     def telemetry(self, device: str, t_ns: int, row: dict) -> None:
-        """One control cycle: its joint state, telemetry row and reservoir pressure (all
-        three or, if the row does not convert, none: ValueError or TypeError)."""
+        """One control cycle's row: its joint state, telemetry row and reservoir pressure
+        (all three or, if the row does not convert, none: ValueError or TypeError). A row
+        of one channel of several waits for the rest of its cycle."""
+        if row.get("channel_name") is None:
+            self._write_cycle(device, t_ns, [(JOINT, row)])
+            return
+        cycle, index = int(_num(row.get("cycle"))), int(_num(row.get("channel")))
+        if cycle <= self._written_up_to.get(device, -1):
+            self.summary.skipped += 1  # its cycle was written already: a row too late
+            return
+        pending = self._pending.setdefault(device, {})
+        t0_ns, rows = pending.setdefault(cycle, (t_ns, {}))
+        rows[index] = row
+        pending[cycle] = (min(t0_ns, t_ns), rows)
+        for old in sorted(c for c in pending if c < cycle - WINDOW_CYCLES):
+            self._flush(device, old)
+
+    def _flush(self, device: str, cycle: int) -> None:
+        t_ns, rows = self._pending[device].pop(cycle)
+        self._written_up_to[device] = cycle
+        joints = self.joints.get(device, {})
+        try:
+            self._write_cycle(device, t_ns, [(joints.get(str(r["channel_name"]),
+                                                         str(r["channel_name"])), r)
+                                             for _i, r in sorted(rows.items())])
+        except (ValueError, TypeError):
+            self.summary.skipped += 1
+
+    def _write_cycle(self, device: str, t_ns: int, rows: list[tuple[str, dict]]) -> None:
         t = self._t
         header = t["std_msgs/msg/Header"](stamp=_stamp(self.store, t_ns), frame_id="")
-        position = np.array([math.radians(_num(row.get("angle_deg")))])
+        position = np.array([math.radians(_num(row.get("angle_deg"))) for _j, row in rows])
         empty = np.zeros(0)
-        dims = [t["std_msgs/msg/MultiArrayDimension"](label="cycle", size=1,
-                                                       stride=len(FIELDS)),
+        n = len(rows)
+        dims = [t["std_msgs/msg/MultiArrayDimension"](label="cycle", size=n,
+                                                       stride=n * len(FIELDS)),
                 t["std_msgs/msg/MultiArrayDimension"](label="field", size=len(FIELDS),
                                                        stride=len(FIELDS))]
         layout = t["std_msgs/msg/MultiArrayLayout"](dim=dims, data_offset=0)
         msgs = {
-            JOINT_STATES: t[TYPES[JOINT_STATES]](header=header, name=[JOINT],
+            JOINT_STATES: t[TYPES[JOINT_STATES]](header=header, name=[j for j, _r in rows],
                                                  position=position, velocity=empty,
                                                  effort=empty),
             TELEMETRY: t[TYPES[TELEMETRY]](
-                layout=layout, data=np.array([_num(row.get(f)) for f in FIELDS])),
-            PRESSURE: t[TYPES[PRESSURE]](
-                header=t["std_msgs/msg/Header"](stamp=header.stamp,
-                                                frame_id=node_name(device)),
-                fluid_pressure=_num(row.get("p_out_kpa")) * 1e3, variance=0.0)}
+                layout=layout,
+                data=np.array([_num(row.get(f)) for _j, row in rows for f in FIELDS]))}
+        node = node_name(device)
+        pressures = {PRESSURE if n == 1 else f"{joint}/{PRESSURE}": t[TYPES[PRESSURE]](
+            header=t["std_msgs/msg/Header"](stamp=header.stamp,
+                                            frame_id=node if n == 1 else f"{node}/{joint}"),
+            fluid_pressure=_num(row.get("p_out_kpa")) * 1e3, variance=0.0)
+            for joint, row in rows}
         data = {name: self.store.serialize_cdr(msg, TYPES[name]) for name, msg in msgs.items()}
+        data.update({topic: self.store.serialize_cdr(msg, TYPES[PRESSURE])
+                     for topic, msg in pressures.items()})
         for name, raw in data.items():
             self._write_raw(device, name, t_ns, raw)
         self.summary.cycles[device] = self.summary.cycles.get(device, 0) + 1
@@ -196,6 +243,9 @@ class BagWriter:
             msg=str(event.get("text", "")), file="", function=kind, line=0))
 
     def close(self) -> BagSummary:
+        for device, pending in self._pending.items():  # every device's last cycles
+            for cycle in sorted(pending):
+                self._flush(device, cycle)
         self.writer.close()
         return self.summary
 
@@ -222,6 +272,24 @@ def recorded_namespaces(messages, where: str) -> dict[str, str]:
             continue
         if isinstance(ns, str):
             out[device] = namespace_of(ns, f"{where}: the recorded [ros2] of {device}")
+    return out
+
+
+def recorded_joints(messages) -> dict[str, dict[str, str]]:
+    """Each device's channels' joints (``[channels.<name>] joint``) in its last recorded
+    configuration, from ``(schema, channel, message)`` of an MCAP file."""
+    from prc_control.shared.ros2.names import joint_names
+
+    out: dict[str, dict[str, str]] = {}
+    for schema, channel, message in messages:
+        if schema is None or schema.name != "prc.Config":
+            continue
+        device = channel.metadata.get("device") or channel.topic.split("/")[1]
+        try:
+            table = json.loads(message.data)["config"].get("channels") or {}
+            out[device] = dict(zip(map(str, table), joint_names(table), strict=True))
+        except (ValueError, KeyError, AttributeError, TypeError):
+            continue
     return out
 
 
