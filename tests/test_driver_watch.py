@@ -85,3 +85,27 @@ def test_bench_stop_measures_each_way_from_the_telemetry():
     assert ways["sigint"]["states"] == ["ARMED"] and ways["sigint"]["faults"] == ["NONE"]
     assert ways["sigkill"]["faults"] == ["DRIVER_LOST"]
     assert all(w["stopped"] == 1 and w["max_ms"] > 0 for w in ways.values())
+
+
+def test_bench_stop_of_three_channels_times_the_last_one_and_sees_one_cycle():
+    import json
+
+    from tests.conftest import run_cli
+
+    proc = run_cli("prc-host", "bench", "stop", "--tries", "1", "--ways", "sigkill",
+                   "--channels", "3", timeout=300)
+    doc = json.loads(proc.stdout)
+    way = doc["ways"]["sigkill"]
+    assert doc["channels"] == 3 and way["stopped"] == 1 and way["faults"] == ["DRIVER_LOST"]
+    assert way["same_cycle"] == 1  # every channel left RUNNING in one cycle
+
+
+def test_the_stop_time_is_the_last_channels_and_none_until_all_stopped():
+    from prc_control.host.bench.stop import stop_time
+
+    rows = [(0.9, 2, 0, 9), (1.0, 2, 0, 10), (1.0, 2, 1, 10), (1.005, 0, 0, 11),
+            (1.005, 2, 1, 11), (1.010, 0, 1, 12)]
+    assert stop_time(rows, 0.95, 2) == (pytest.approx(0.06), False)
+    assert stop_time(rows[:5], 0.95, 2) == (None, False)  # channel 1 still runs
+    same = [(1.0, 2, 0, 10), (1.0, 2, 1, 10), (1.005, 0, 0, 11), (1.005, 0, 1, 11)]
+    assert stop_time(same, 0.95, 2) == (pytest.approx(0.055), True)

@@ -6,12 +6,15 @@ seconds of samples buffered, and ends the host one way: SIGINT (Ctrl-C: the host
 ``stop``), SIGKILL (the host's socket closes: the edge sees its driver token end) or
 SIGSTOP (a frozen host, as a cut network: zenoh ends its session after the lease). The
 time is taken from the edge's telemetry: the first row not RUNNING, on the edge's
-CLOCK_MONOTONIC, minus the moment of the signal on the same clock.
+CLOCK_MONOTONIC, minus the moment of the signal on the same clock. With ``--channels N``
+the edge drives N simulated actuators in one loop: a try's time is the last channel's,
+and ``same_cycle`` says whether every channel left RUNNING in one control cycle.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -34,7 +37,21 @@ listen = ["tcp/127.0.0.1:{port}"]
 WAYS = {"sigint": signal.SIGINT, "sigkill": signal.SIGKILL, "sigstop": signal.SIGSTOP}
 
 
-def one_try(client, session, port: int, sig: int, rows: list) -> dict:
+def stop_time(rows: list, t_signal: float, n_channels: int) -> tuple[float | None, bool]:
+    """Seconds from ``t_signal`` to the first row not RUNNING of the last channel to stop
+    (None unless every channel stopped), and whether they all stopped in one cycle;
+    ``rows`` are ``(t_wall_s, state, channel, cycle)``."""
+    first: dict[int, tuple[float, float]] = {}
+    for t, state, channel, cycle in rows:
+        if t >= t_signal and state != 2 and int(channel) not in first:
+            first[int(channel)] = (t, cycle)
+    if len(first) < n_channels:
+        return None, False
+    return (max(t for t, _c in first.values()) - t_signal,
+            len({c for _t, c in first.values()}) == 1)
+
+
+def one_try(client, session, port: int, sig: int, rows: list, n_channels: int = 1) -> dict:
     """One host started, run, signalled; the stop time and how the device ended."""
     host = subprocess.Popen([sys.executable, "-m", "prc_control.host.cli", "send", "--reference",
                              "sine:freq=0.2,min=10,max=50", "--duration", "600", "--connect",
@@ -60,23 +77,24 @@ def one_try(client, session, port: int, sig: int, rows: list) -> dict:
     finally:
         host.kill()
         host.wait()
-    stopped = next((t - t_signal for t, s in list(rows) if t >= t_signal and s != 2), None)
+    stopped, same_cycle = stop_time(list(rows), t_signal, n_channels)
     for cmd in ("reset", "disarm"):  # back to VENTED for the next try
         try:
             client.command(cmd)
         except Exception:  # noqa: BLE001 - not every state needs both
             pass
-    return {"stopped_s": stopped, "state": st["state"], "fault": st["fault"],
-            "buffered_samples": buffered}
+    return {"stopped_s": stopped, "same_cycle": same_cycle, "state": st["state"],
+            "fault": st["fault"], "buffered_samples": buffered}
 
 
-def run(tries: int, ways, progress=None) -> dict:
+def run(tries: int, ways, progress=None, n_channels: int = 1) -> dict:
     from prc_control.host.net.cli import free_port
     from prc_control.host.net.client import EdgeClient, open_session
 
     port = free_port()
     tmp = Path(tempfile.mkdtemp(prefix="prc-bench-stop-"))
-    (tmp / "edge.toml").write_text(EDGE_CONFIG.format(port=port))
+    (tmp / "edge.toml").write_text(EDGE_CONFIG.format(port=port) + "".join(
+        f"[channels.ch{k + 1}]\n" for k in range(n_channels) if n_channels > 1))
     edge = subprocess.Popen([sys.executable, "-m", "prc_control.edge.cli", "run", "--config",
                              str(tmp / "edge.toml")], stdout=subprocess.DEVNULL,
                             stderr=open(tmp / "edge.log", "w"), start_new_session=True)
@@ -85,10 +103,12 @@ def run(tries: int, ways, progress=None) -> dict:
 
     def on_telemetry(sample) -> None:
         _, fields, batch = P.decode_telemetry(sample.payload.to_bytes())
-        i_t, i_s = fields.index("t_wall_s"), fields.index("state")
-        rows.extend((r[i_t], r[i_s]) for r in batch)
+        i_t, i_s, i_c, i_k = (fields.index(n) for n in ("t_wall_s", "state", "channel",
+                                                           "cycle"))
+        rows.extend((r[i_t], r[i_s], r[i_c], r[i_k]) for r in batch)
 
-    out: dict = {"tries": tries, "rate_hz": 200.0, "ways": {}}
+    out: dict = {"tries": tries, "rate_hz": 200.0, "channels": n_channels, "ways": {},
+                 "load_avg_1min": [os.getloadavg()[0]], "cpus": os.cpu_count()}
     try:
         client = EdgeClient(session, "stopbench")
         if not client.wait_alive(120.0):
@@ -97,7 +117,7 @@ def run(tries: int, ways, progress=None) -> dict:
         for way in ways:
             results = []
             for i in range(tries):
-                results.append(one_try(client, session, port, WAYS[way], rows))
+                results.append(one_try(client, session, port, WAYS[way], rows, n_channels))
                 if progress:
                     progress(f"{way} {i + 1}/{tries}: {results[-1]}")
             times = np.array([r["stopped_s"] for r in results if r["stopped_s"] is not None])
@@ -105,9 +125,11 @@ def run(tries: int, ways, progress=None) -> dict:
                 "p50_ms": float(np.median(times) * 1e3) if times.size else None,
                 "max_ms": float(times.max() * 1e3) if times.size else None,
                 "stopped": int(times.size), "faults": sorted({r["fault"] for r in results}),
+                "same_cycle": sum(bool(r["same_cycle"]) for r in results),
                 "states": sorted({r["state"] for r in results}),
                 "buffered_min": min(r["buffered_samples"] for r in results)}
         sub.undeclare()
+        out["load_avg_1min"].append(os.getloadavg()[0])
     finally:
         session.close()
         edge.send_signal(signal.SIGTERM)
@@ -123,8 +145,11 @@ def _run_cli(args) -> int:
                          f"{', '.join(WAYS)}")
     if args.tries < 1:
         raise SystemExit(f"prc-host bench stop: --tries {args.tries}: at least 1")
+    if not 1 <= args.channels <= 64:
+        raise SystemExit(f"prc-host bench stop: --channels {args.channels}: 1 to 64")
     result = run(args.tries, ways, progress=lambda m: print(f"[stop] {m}", file=sys.stderr,
-                                                            flush=True))
+                                                            flush=True),
+                 n_channels=args.channels)
     text = json.dumps(result, indent=2)
     print(text)
     if args.json:
@@ -141,5 +166,8 @@ def add_parser(bench_sub) -> None:
     p.add_argument("--tries", type=int, default=20, help="tries per way (default 20)")
     p.add_argument("--ways", default=",".join(WAYS),
                    help=f"comma list of {', '.join(WAYS)} (default all)")
+    p.add_argument("--channels", type=int, default=1, metavar="N",
+                   help="simulated actuators of the edge's one loop (default 1): a try's "
+                        "time is the last channel's to stop")
     p.add_argument("--json", default="", metavar="PATH", help="also write the result here")
     p.set_defaults(func=_run_cli)

@@ -56,6 +56,8 @@ SOURCES = {
     "loop_16ch_1khz.json": ("prc-edge bench loop --channels 16 --rate 1000 --seconds 60 "
                             "--floor --json",
                             "16 PRC channels in one loop at 1 kHz, 60 s"),
+    "stop_channels.json": ("prc-host bench stop --channels 3 --tries 10 --json",
+                           "A host stopped or lost: every channel of a body stops"),
 }
 
 
@@ -370,6 +372,20 @@ def _ros2(doc: dict) -> list[str]:
             f"| {p50['ros2']:.1f} | {doc['stop_p50_ros2_minus_msgpack_ms']:+.1f} ms |"]
 
 
+def _stop(doc: dict) -> list[str]:
+    lines = [f"An edge of {doc.get('channels', 1)} simulated channels at "
+             f"{doc['rate_hz']:g} Hz, {doc['tries']} tries per way; the time from the "
+             f"signal to the last channel's first row not RUNNING (the edge's clock)."
+             + _load(doc), "",
+             "| way | stopped | in one cycle | p50 (ms) | max (ms) | end state, fault |",
+             "|---|---:|---:|---:|---:|---|"]
+    for way, w in doc["ways"].items():
+        lines.append(f"| {way} | {w['stopped']} | {w.get('same_cycle', '-')} "
+                     f"| {_f(w['p50_ms'], '.1f')} | {_f(w['max_ms'], '.1f')} "
+                     f"| {', '.join(w['states'])}, {', '.join(w['faults'])} |")
+    return lines
+
+
 RENDER = {"paper.json": _paper, "experiment.json": _experiment, "cost.json": _cost,
           "loop.json": _loop, "latency.json": _latency, "paper_guard.json": _paper,
           "experiment_guard.json": _experiment_guard, "drift.json": _drift,
@@ -377,7 +393,8 @@ RENDER = {"paper.json": _paper, "experiment.json": _experiment, "cost.json": _co
           "warmstart.json": _warmstart,
           "warmstart_off_rest.json": _warmstart, "loop_ros2.json": _loop_ros2,
           "loop_ros2_60s.json": _loop_ros2, "ros2.json": _ros2, "compile.json": _compile,
-          "firstrun.json": _firstrun, "scale.json": _scale, "loop_16ch_1khz.json": _loop}
+          "firstrun.json": _firstrun, "scale.json": _scale, "loop_16ch_1khz.json": _loop,
+          "stop_channels.json": _stop}
 
 
 def sections_of(text: str) -> dict[str, list[str]]:
