@@ -28,7 +28,8 @@ def gripper(tmp_path):
     port = free_port()
     cfg = tmp_path / "edge.toml"
     cfg.write_text(EDGE_CONFIG.format(name="g1", port=port, time_scale=10.0, timeout=0.5))
-    with running_edge(cfg, "--channels", "3"):
+    with running_edge(cfg, "--channels", "3") as edge:
+        edge.wait_ready(60)  # a session opened before READY waits for zenoh's retry
         session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
         try:
             client = EdgeClient(session, "g1")
@@ -176,7 +177,8 @@ def test_a_reference_past_one_channels_own_limit_is_refused_naming_it(tmp_path):
     cfg.write_text(EDGE_CONFIG.format(name="g2", port=port, time_scale=10.0, timeout=0.5)
                    + "[channels.a]\n[channels.b]\n[channels.b.supervisor]\n"
                      "angle_max_deg = 30.0\n")
-    with running_edge(cfg):
+    with running_edge(cfg) as edge:
+        edge.wait_ready(60)
         session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
         try:
             client = EdgeClient(session, "g2")

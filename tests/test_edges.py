@@ -32,6 +32,7 @@ def test_a_running_edge_is_stopped_by_sigint_when_the_block_ends(tmp_path):
     cfg = tmp_path / "edge.toml"
     cfg.write_text(EDGE_CONFIG.format(name="e1", port=port, time_scale=10.0, timeout=0.5))
     with running_edge(cfg) as edge:
+        edge.wait_ready(60)  # a session opened before READY waits for zenoh's retry
         session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
         try:
             assert EdgeClient(session, "e1").wait_alive(60), edge.stderr_tail()

@@ -39,7 +39,8 @@ def _edge(tmp_path, name: str):
     port = free_port()
     cfg = tmp_path / "edge.toml"
     cfg.write_text(EDGE_CONFIG.format(name=name, port=port, time_scale=1.0, timeout=0.5))
-    with running_edge(cfg):
+    with running_edge(cfg) as edge:
+        edge.wait_ready(60)  # a session opened before READY waits for zenoh's retry
         session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
         try:
             client = EdgeClient(session, name)

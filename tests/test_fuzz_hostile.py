@@ -156,6 +156,7 @@ def _deployed_edge(tmp_path):
     cfg = tmp_path / "edge.toml"
     cfg.write_text(f'[device]\nname = "soak"\n[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\n')
     with running_edge(cfg) as proc:
+        proc.wait_ready(120.0)  # a session opened before READY waits for zenoh's retry
         session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
         try:
             client = EdgeClient(session, "soak")

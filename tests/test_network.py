@@ -47,6 +47,7 @@ def _running_edge(tmp_path, name: str = "t1", env: dict | None = None,
     cfg = tmp_path / "edge.toml"
     cfg.write_text(EDGE_CONFIG.format(name=name, port=port, time_scale=10.0, timeout=0.5))
     with running_edge(cfg, env=env) as proc:
+        proc.wait_ready(wait_s)  # a session opened before READY waits for zenoh's retry
         session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
         try:
             client = EdgeClient(session, name)

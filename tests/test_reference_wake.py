@@ -59,6 +59,7 @@ def test_a_chunk_is_buffered_before_the_next_cycle_only_when_waking(tmp_path, wa
     cfg.write_text(CONFIG.format(port=port, profile=profile_for_rate(10.0),
                                  wake=str(wake).lower()))
     with running_edge(cfg) as proc:
+        proc.wait_ready(60)  # a session opened before READY waits for zenoh's retry
         session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
         try:
             client = EdgeClient(session, "wake")

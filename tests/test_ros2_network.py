@@ -20,6 +20,7 @@ from prc_control.host.net.client import EdgeClient, open_session
 from prc_control.shared.endpoints import free_port
 from prc_control.shared.telemetry import F
 from tests.conftest import ROOT
+from tests.edges import wait_ready
 from tests.ros2_peer import Attachment, Ros2Peer
 
 EDGE = """
@@ -75,6 +76,7 @@ def ros_graph(tmp_path_factory):
                             text=True, cwd=ROOT)
     router = session = peer = None
     try:
+        wait_ready(edge, work / "edge.log", 240.0)  # a session opened before READY waits
         session = open_session(connect=[f"tcp/127.0.0.1:{edge_port}"])
         client = EdgeClient(session, "edge-1")
         assert client.wait_alive(240.0), "edge did not come up"
