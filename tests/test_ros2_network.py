@@ -291,8 +291,10 @@ def test_the_fuzzer_s_ros2_phase_counts_match_the_edge_s_own_checks(graph):
     _, client, edge = graph
     assert client.command("status")["state"] == "VENTED"
     cfg = client.command("get_config")["config"]
-    report = fuzz_ros2.phase(client, cfg, cfg["ros2"]["connect"], 400, seed=3)
-    assert report["sent"] == 400 and len(report["by_recipe"]) >= 10
+    # 150 samples of seed 3 hold all 12 recipes and each of the six causes 12 times or more
+    # (400 before: the same coverage; `prc-host bench fuzz` sends 2000 by default).
+    report = fuzz_ros2.phase(client, cfg, cfg["ros2"]["connect"], 150, seed=3)
+    assert report["sent"] == 150 and len(report["by_recipe"]) >= 10
     assert report["counts_match"], (report["expected_by_cause"], report["edge_by_cause"])
     assert {"type", "malformed", "missing_field", "length", "unknown_field",
             "range"} <= set(report["edge_by_cause"])
