@@ -15,7 +15,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -23,25 +22,14 @@ from tests.conftest import BIN, ROOT
 
 STOP_GRACE_S = 30.0     #: from SIGINT to SIGKILL (a loaded machine stops slowly)
 STDERR_TAIL_CHARS = 4000
-READY_LINE = "ready in "  #: what the edge writes to stderr once it serves (edge/runtime/app.py)
 
 
 def wait_ready(proc: subprocess.Popen, log_path: Path, timeout_s: float) -> bool:
-    """Poll (every 20 ms, at most ``timeout_s``) until the edge ``proc`` has written its
-    READY line to ``log_path``, or has exited; True once it is ready.
+    """``host.net.client.wait_edge_ready``: True once the edge ``proc`` has written its
+    READY line to ``log_path``; a session opened before then waits for zenoh's retry."""
+    from prc_control.host.net.client import wait_edge_ready
 
-    A zenoh session opened before the edge listens connects at its retry backoff (1 s,
-    then 2 s and 4 s later): up to 4 s after READY. Opened after READY, it connects at
-    once."""
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        with contextlib.suppress(OSError):
-            if READY_LINE in Path(log_path).read_text(errors="replace"):
-                return True
-        if proc.poll() is not None:
-            return False
-        time.sleep(0.02)
-    return False
+    return wait_edge_ready(proc, log_path, timeout_s)
 
 
 class EdgeProcess:

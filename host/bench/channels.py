@@ -56,7 +56,7 @@ def edge(tmp: Path, name: str, seed: int, time_scale: float, channels: int = 0,
     """A simulated edge process (``channels`` > 0: ``--channels N``; ``profile``: its
     plant profile, "" the built-in; or ``config``, a whole configuration) for the block;
     yields ``(client, session, port)`` and stops the edge (SIGINT, bounded wait, kill)."""
-    from prc_control.host.net.client import EdgeClient, open_session
+    from prc_control.host.net.client import EdgeClient, open_session, wait_edge_ready
 
     port = free_port()
     cfg = tmp / f"{name}.toml"
@@ -74,7 +74,7 @@ def edge(tmp: Path, name: str, seed: int, time_scale: float, channels: int = 0,
                                 stdout=subprocess.DEVNULL, stderr=log, env={**os.environ})
     session = None
     try:
-        _wait_ready(proc, tmp / f"{name}.log", 120.0)
+        wait_edge_ready(proc, tmp / f"{name}.log", 120.0)
         session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
         client = EdgeClient(session, name)
         if not client.wait_alive(120.0):
@@ -90,17 +90,6 @@ def edge(tmp: Path, name: str, seed: int, time_scale: float, channels: int = 0,
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
-
-
-def _wait_ready(proc: subprocess.Popen, log: Path, timeout_s: float) -> None:
-    """Poll the edge's log (20 ms, at most ``timeout_s``) for its READY line, or its exit:
-    a zenoh session opened before the edge listens connects only at zenoh's next retry
-    (1 s, then 2 s and 4 s later), seconds after READY."""
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end and proc.poll() is None:
-        if "ready in " in log.read_text(errors="replace"):
-            return
-        time.sleep(0.02)
 
 
 def noise_free_profile(path: Path, profile: str = "") -> str:

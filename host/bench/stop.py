@@ -72,7 +72,7 @@ def one_try(client, session, port: int, sig: int, rows: list) -> dict:
 
 def run(tries: int, ways, progress=None) -> dict:
     from prc_control.host.net.cli import free_port
-    from prc_control.host.net.client import EdgeClient, open_session
+    from prc_control.host.net.client import EdgeClient, open_session, wait_edge_ready
 
     port = free_port()
     tmp = Path(tempfile.mkdtemp(prefix="prc-bench-stop-"))
@@ -80,6 +80,7 @@ def run(tries: int, ways, progress=None) -> dict:
     edge = subprocess.Popen([sys.executable, "-m", "prc_control.edge.cli", "run", "--config",
                              str(tmp / "edge.toml")], stdout=subprocess.DEVNULL,
                             stderr=open(tmp / "edge.log", "w"), start_new_session=True)
+    wait_edge_ready(edge, tmp / "edge.log", 120.0)
     session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
     rows: list = []
 

@@ -37,6 +37,32 @@ def open_session(config_file: str = "", connect: list[str] | None = None,
             from None
 
 
+READY_LINE = "ready in "  #: what an edge writes to stderr once it serves (edge/runtime/app.py)
+
+
+def wait_edge_ready(proc, log_path, timeout_s: float) -> bool:
+    """Poll (every 20 ms, at most ``timeout_s``) until the edge process ``proc`` (a
+    ``subprocess.Popen``) has written its READY line to ``log_path`` (its stderr), or has
+    exited; True once it is ready.
+
+    For a tool that starts an edge and then connects to it: a zenoh session opened before
+    the edge listens connects at zenoh's connect-retry backoff (1 s, then 2 s and 4 s
+    later), up to 4 s after READY; opened after READY, at once."""
+    from pathlib import Path
+
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        try:
+            if READY_LINE in Path(log_path).read_text(errors="replace"):
+                return True
+        except OSError:
+            pass  # not created yet
+        if proc.poll() is not None:
+            return False
+        time.sleep(0.02)
+    return False
+
+
 def device_of(key: str, prefix: str, topic: str) -> str | None:
     """``edge-1`` for ``<prefix>/edge-1/<topic>``; None for any other key."""
     head, tail = f"{prefix}/", f"/{topic}"
