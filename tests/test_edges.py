@@ -32,7 +32,8 @@ def test_a_running_edge_is_stopped_by_sigint_when_the_block_ends(tmp_path):
     cfg = tmp_path / "edge.toml"
     cfg.write_text(EDGE_CONFIG.format(name="e1", port=port, time_scale=10.0, timeout=0.5))
     with running_edge(cfg) as edge:
-        edge.wait_ready(60)  # a session opened before READY waits for zenoh's retry
+        assert edge.wait_ready(60), edge.stderr_tail()  # a session opened before READY
+        assert "ready in " in edge.stderr_text()          # waits for zenoh's retry
         session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
         try:
             assert EdgeClient(session, "e1").wait_alive(60), edge.stderr_tail()
@@ -41,3 +42,11 @@ def test_a_running_edge_is_stopped_by_sigint_when_the_block_ends(tmp_path):
         assert edge.poll() is None
     assert edge.returncode == 0 and not edge.killed
     assert "outputs vented" in edge.stderr_text()
+
+
+def test_waiting_for_ready_ends_when_an_edge_that_will_never_be_ready_exits(tmp_path):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[loop]\nrate_hz = 5000.0\n")
+    with running_edge(cfg) as edge:
+        assert edge.wait_ready(600) is False  # its exit ends the wait, not the 600 s
+        assert edge.poll() == 2
