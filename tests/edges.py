@@ -24,6 +24,14 @@ STOP_GRACE_S = 30.0     #: from SIGINT to SIGKILL (a loaded machine stops slowly
 STDERR_TAIL_CHARS = 4000
 
 
+def wait_ready(proc: subprocess.Popen, log_path: Path, timeout_s: float) -> bool:
+    """``host.net.client.wait_edge_ready``: True once the edge ``proc`` has written its
+    READY line to ``log_path``; a session opened before then waits for zenoh's retry."""
+    from prc_control.host.net.client import wait_edge_ready
+
+    return wait_edge_ready(proc, log_path, timeout_s)
+
+
 class EdgeProcess:
     """A running ``prc-edge run``: the ``subprocess.Popen`` (its attributes are this
     object's), its stderr as text, and ``stop``."""
@@ -45,6 +53,10 @@ class EdgeProcess:
 
     def stderr_tail(self) -> str:
         return self.stderr_text()[-STDERR_TAIL_CHARS:]
+
+    def wait_ready(self, timeout_s: float) -> bool:
+        """``wait_ready`` on this edge's stderr."""
+        return wait_ready(self.proc, self.stderr_path, timeout_s)
 
     def stop(self, sig: int = signal.SIGINT, grace_s: float = STOP_GRACE_S) -> int:
         """``sig``, then at most ``grace_s`` for the edge to exit, then SIGKILL; the exit

@@ -20,6 +20,7 @@ from prc_control.host.net.client import EdgeClient, open_session
 from prc_control.shared.endpoints import free_port
 from prc_control.shared.telemetry import F
 from tests.conftest import ROOT
+from tests.edges import wait_ready
 from tests.ros2_peer import Attachment, Ros2Peer
 
 EDGE = """
@@ -75,6 +76,7 @@ def ros_graph(tmp_path_factory):
                             text=True, cwd=ROOT)
     router = session = peer = None
     try:
+        wait_ready(edge, work / "edge.log", 240.0)  # a session opened before READY waits
         session = open_session(connect=[f"tcp/127.0.0.1:{edge_port}"])
         client = EdgeClient(session, "edge-1")
         assert client.wait_alive(240.0), "edge did not come up"
@@ -289,8 +291,10 @@ def test_the_fuzzer_s_ros2_phase_counts_match_the_edge_s_own_checks(graph):
     _, client, edge = graph
     assert client.command("status")["state"] == "VENTED"
     cfg = client.command("get_config")["config"]
-    report = fuzz_ros2.phase(client, cfg, cfg["ros2"]["connect"], 400, seed=3)
-    assert report["sent"] == 400 and len(report["by_recipe"]) >= 10
+    # 150 samples of seed 3 hold all 12 recipes and each of the six causes 12 times or more
+    # (400 before: the same coverage; `prc-host bench fuzz` sends 2000 by default).
+    report = fuzz_ros2.phase(client, cfg, cfg["ros2"]["connect"], 150, seed=3)
+    assert report["sent"] == 150 and len(report["by_recipe"]) >= 10
     assert report["counts_match"], (report["expected_by_cause"], report["edge_by_cause"])
     assert {"type", "malformed", "missing_field", "length", "unknown_field",
             "range"} <= set(report["edge_by_cause"])

@@ -56,7 +56,7 @@ def edge(tmp: Path, name: str, seed: int, time_scale: float, channels: int = 0,
     """A simulated edge process (``channels`` > 0: ``--channels N``; ``profile``: its
     plant profile, "" the built-in; or ``config``, a whole configuration) for the block;
     yields ``(client, session, port)`` and stops the edge (SIGINT, bounded wait, kill)."""
-    from prc_control.host.net.client import EdgeClient, open_session
+    from prc_control.host.net.client import EdgeClient, open_session, wait_edge_ready
 
     port = free_port()
     cfg = tmp / f"{name}.toml"
@@ -74,6 +74,7 @@ def edge(tmp: Path, name: str, seed: int, time_scale: float, channels: int = 0,
                                 stdout=subprocess.DEVNULL, stderr=log, env={**os.environ})
     session = None
     try:
+        wait_edge_ready(proc, tmp / f"{name}.log", 120.0)
         session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
         client = EdgeClient(session, name)
         if not client.wait_alive(120.0):
