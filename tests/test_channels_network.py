@@ -49,6 +49,7 @@ def gripper(tmp_path, time_scale: float = 10.0, extra: str = ""):
     cfg = tmp_path / "edge.toml"
     cfg.write_text(CONFIG.format(port=port, time_scale=time_scale) + extra)
     with running_edge(cfg) as proc:
+        proc.wait_ready(60.0)  # a session opened before READY waits for zenoh's retry
         session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
         try:
             client = EdgeClient(session, "hand")
@@ -199,7 +200,8 @@ def test_a_fault_on_finger2_vents_the_hand_and_its_event_names_finger2(tmp_path)
     cfg.write_text(CONFIG.format(port=port, time_scale=2.0)
                    + '[channels.finger2.sim]\nfaults = ["angle_high@20.0"]\n')
     events: list = []
-    with running_edge(cfg):
+    with running_edge(cfg) as proc:
+        proc.wait_ready(60.0)  # a session opened before READY waits for zenoh's retry
         session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
         try:
             client = EdgeClient(session, "hand")

@@ -96,7 +96,8 @@ def test_prc_host_send_drives_each_finger_of_the_rig_on_its_own_reference(tmp_pa
     centres = {"finger1": 15.0, "finger2": 25.0, "finger3": 35.0}
     specs = [f"--channel={name}=sine:freq=0.5,min={c - 5:g},max={c + 5:g},duration=6"
              for name, c in centres.items()]
-    with running_edge(config):
+    with running_edge(config) as proc:
+        proc.wait_ready(60.0)  # a session opened before READY waits for zenoh's retry
         session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
         try:
             client = EdgeClient(session, "gripper-rig")

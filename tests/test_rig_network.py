@@ -47,7 +47,8 @@ REFERENCES = ("sine_0.1hz", "sine_0.2hz", "sine_0.5hz", "complex")
 
 
 def experiment(config, port: int, out) -> dict:
-    with running_edge(config):
+    with running_edge(config) as proc:
+        proc.wait_ready(60.0)  # a session opened before READY waits for zenoh's retry
         session = open_session(connect=[f"tcp/127.0.0.1:{port}"])
         try:
             assert EdgeClient(session, "paper-rig").wait_alive(90.0), "edge did not come up"

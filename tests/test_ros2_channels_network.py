@@ -18,6 +18,7 @@ from prc_control.host.net.client import EdgeClient, open_session
 from prc_control.shared.endpoints import free_port
 from prc_control.shared.telemetry import F
 from tests.conftest import ROOT
+from tests.edges import wait_ready
 from tests.ros2_peer import Ros2Peer
 from tests.test_ros2_network import EDGE, JS, TRAJ, _call, _router, _stop, _trajectory, _wait
 
@@ -44,6 +45,7 @@ def grip(tmp_path_factory):
         edge = subprocess.Popen([sys.executable, "-m", "prc_control.edge.cli", "run",
                                  "--config", str(cfg), "--channels", "3"], stdout=log,
                                 stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+        wait_ready(edge, work / "edge.log", 60.0)  # a session before READY waits a retry
         session = open_session(connect=[f"tcp/127.0.0.1:{edge_port}"])
         client = EdgeClient(session, "edge-1")
         assert client.wait_alive(240.0), "edge did not come up"
