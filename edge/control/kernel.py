@@ -40,6 +40,7 @@ from prc_control.edge.control.rls import CNT_UPDATES, rls_reopen, rls_uncertaint
 # The state's slots (``C_*``, ``S_*``, ``CNT_*``, ``A_*``) and codes, declared once there:
 # integer globals, which numba folds into the step as constants.
 from prc_control.edge.control.state import *  # noqa: F403
+from prc_control.edge.control.views import as_rows, unowned
 
 # prc_update inlined into the step (the same Python function, compiled in place): a call
 # that receives array views pays reference counting on each, every step.
@@ -422,7 +423,10 @@ def _view1(arena, ints, i):
 def _view2(arena, ints, i):
     j = I_LAYOUT + 3 * i
     o, rows, cols = ints[j], ints[j + 1], ints[j + 2]
-    return arena[o:o + rows * cols].reshape((rows, cols))
+    flat = arena[o:o + rows * cols]
+    if flat.shape[0] != rows * cols:
+        raise ValueError("arena layout: an array's rows x columns exceed the arena")
+    return as_rows(flat, rows, cols)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -447,7 +451,10 @@ def arena_step(arena, ints, ref_win, y_meas, p_out_kpa):
     here directly, not through a further inlined helper: numba copies a callee's whole
     inlined IR once per level of ``inline="always"``, which costs compile time and no
     step time (``scripts/step_bitwise.py`` checks such a change against a revision).
+    The views are carved from ``unowned`` arrays (``edge.control.views``): none of the
+    step's views is reference counted (an atomic operation each, made and dropped).
     """
-    cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre = state_views(arena, ints)
+    cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre = state_views(
+        unowned(arena), unowned(ints))
     return step_inline(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, pre,
-                       ref_win, y_meas, p_out_kpa)
+                       unowned(ref_win), y_meas, p_out_kpa)
