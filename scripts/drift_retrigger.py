@@ -6,7 +6,7 @@ The endurance run is one edge, its defaults (prc, guard hold, drift reset with t
 tracking-error signal), tracking an endless ``sine:freq=0.1,min=10,max=50`` on the
 simulated plants, with no plant change at all. This runs the same controller and plants
 (the experiment's seeds 0) step by step in Python and records, every step, both of the
-detector's signals (``kernel._drift``): the readout's a-priori error (fast / slow average
+detector's signals (``responses.drift``): the readout's a-priori error (fast / slow average
 of e^2, detects above ``drift_ratio``) and the tracking error (two-stage fast / slow
 average, detects above ``drift_track_ratio``). Printed: the detections, which signal
 started each, the reference's period and the detections per period, where in the period

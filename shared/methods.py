@@ -13,8 +13,9 @@ layout, the benchmarks' cases, the studies' lists, the figures' colours and labe
 feature x readout pair from ``PAIRS``. Adding a method is: its branch in the kernel
 (``edge/control/kernel.py``), one row here, its numpy oracle (``edge/control/reference.py``)
 and its tests. Adding a readout: its module (``edge/control/rls.py``, ``ftf.py``), one row
-of ``READOUTS`` (and the feature maps' ``readouts``), its branches in the kernel's
-``_learn``, ``_readout_reopen`` and ``_readout_uncertainty``, and its tests.
+of ``READOUTS`` (and the feature maps' ``readouts``), its branch in the kernel's step
+(``_learn``, ``_learn_ftf``) and in ``edge/control/responses.py: readout_reopen``, and its
+tests.
 """
 
 from __future__ import annotations

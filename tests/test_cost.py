@@ -9,7 +9,7 @@ import pytest
 
 from prc_control.edge.bench import cost
 from prc_control.edge.control.controller import Controller, allocate, allocate_arena
-from prc_control.edge.control.ftf import state_shape as ftf_state_shape
+from prc_control.edge.control.ftf_state import state_shape as ftf_state_shape
 from prc_control.edge.control.kernel import N_CFG, N_CNT, N_FST
 from prc_control.edge.control.rls import padded_size
 from prc_control.host.report import results

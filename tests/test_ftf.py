@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from prc_control.edge.control import ftf as F
+from prc_control.edge.control import ftf_state as FS
 from prc_control.edge.control import kernel as K
 from prc_control.edge.control.controller import Controller, ControllerConfig
 from prc_control.shared import methods as M
@@ -39,10 +40,10 @@ def _kernel_phi(samples: np.ndarray, k: int, taps: tuple[int, ...]) -> np.ndarra
 
 def _run(taps, samples, targets, gap_at=None, reopen=None, alpha=1.0):
     d = sum(taps)
-    S = np.zeros(F.state_shape(d))
+    S = np.zeros(FS.state_shape(d))
     w = np.zeros(d)
     cnt = np.zeros(5, np.int64)
-    F.ftf_init(S, w, np.array(taps, dtype=np.int64))
+    FS.ftf_init(S, w, np.array(taps, dtype=np.int64))
     errors = np.empty(len(targets))
     for k in range(len(targets)):
         errors[k] = w @ _kernel_phi(samples, k, taps) - targets[k]
@@ -50,7 +51,7 @@ def _run(taps, samples, targets, gap_at=None, reopen=None, alpha=1.0):
         step = k + 1 if gap_at is not None and k >= gap_at else k
         F.ftf_update(S, w, samples[k, 0], v1, targets[k], LAM, alpha, step, cnt)
         if reopen and k in reopen:
-            F.ftf_reopen(S, reopen[k], LAM, cnt)
+            FS.ftf_reopen(S, reopen[k], LAM, cnt)
     return errors, cnt
 
 
@@ -60,7 +61,7 @@ def test_a_priori_errors_are_those_of_rls_on_the_same_data(taps):
     errors, cnt = _run(taps, samples, targets)
     oracle = F.ftf_oracle(samples, targets, taps, 1.0, LAM)
     scale = np.sqrt(np.mean(targets ** 2))
-    assert cnt[F.CNT_UPDATES] == len(targets) and cnt[F.CNT_RESTARTS] == 0
+    assert cnt[FS.CNT_UPDATES] == len(targets) and cnt[FS.CNT_RESTARTS] == 0
     # The errors fall by orders of magnitude as the readout learns: compare them late too.
     assert np.max(np.abs(errors - oracle)) < 1e-7 * scale
     late = np.abs(oracle[-500:]).mean()
@@ -74,7 +75,7 @@ def test_reopen_is_rls_restarted_from_its_prior_with_the_weights_kept():
     reopen = {700: 1e3, 1100: 1e5}
     errors, cnt = _run(taps, samples, targets, reopen=reopen)
     oracle = F.ftf_oracle(samples, targets, taps, 1.0, LAM, reopen=reopen)
-    assert cnt[F.CNT_REOPENS] == 2 and cnt[F.CNT_RESTARTS] == 0
+    assert cnt[FS.CNT_REOPENS] == 2 and cnt[FS.CNT_RESTARTS] == 0
     # For d steps after a re-open the readout's delay lines are filling again: there its
     # regressor is not the kernel's one that ``errors`` uses.
     filling = np.zeros(len(targets), bool)
@@ -88,7 +89,7 @@ def test_a_gap_in_the_steps_restarts_the_recursions_keeping_the_weights():
     taps = (4, 6)
     samples, targets = _data(taps, 400, seed=1)
     errors, cnt = _run(taps, samples, targets, gap_at=200)
-    assert cnt[F.CNT_RESTARTS] == 1 and cnt[F.CNT_UPDATES] == 400
+    assert cnt[FS.CNT_RESTARTS] == 1 and cnt[FS.CNT_UPDATES] == 400
     oracle = F.ftf_oracle(samples, targets, taps, 1.0, LAM)
     assert np.allclose(errors[:200], oracle[:200], atol=1e-6)
     # Kept weights: the first error after the restart is the learned readout's, not -target.
@@ -98,15 +99,15 @@ def test_a_gap_in_the_steps_restarts_the_recursions_keeping_the_weights():
 def test_a_non_finite_sample_is_counted_and_changes_nothing():
     taps = (3, 4)
     d = sum(taps)
-    S = np.zeros(F.state_shape(d))
+    S = np.zeros(FS.state_shape(d))
     w = np.zeros(d)
     cnt = np.zeros(5, np.int64)
-    F.ftf_init(S, w, np.array(taps, dtype=np.int64))
+    FS.ftf_init(S, w, np.array(taps, dtype=np.int64))
     for k in range(20):
         F.ftf_update(S, w, 1.0 + k, 2.0 - k, 3.0, LAM, 1.0, k, cnt)
     before = S.copy(), w.copy()
     assert not F.ftf_update(S, w, np.nan, 1.0, 3.0, LAM, 1.0, 20, cnt)
-    assert cnt[F.CNT_REJECT_NONFINITE] == 1
+    assert cnt[FS.CNT_REJECT_NONFINITE] == 1
     assert np.array_equal(S, before[0]) and np.array_equal(w, before[1])
 
 
@@ -216,17 +217,17 @@ def test_a_drift_reopen_with_ftf_learns_as_the_readout_reopened_before_the_updat
     assert ctrl.drift_detections >= 1
     detected = set(np.flatnonzero(np.diff(np.concatenate([[0], rec["detections"]])) > 0))
     delta, d = cfg.lookahead, cfg.lookahead + cfg.taps
-    S = np.zeros(F.state_shape(d))
+    S = np.zeros(FS.state_shape(d))
     w = np.zeros(d)
     cnt = np.zeros(5, np.int64)
-    F.ftf_init(S, w, np.array([cfg.taps, delta], dtype=np.int64))
+    FS.ftf_init(S, w, np.array([cfg.taps, delta], dtype=np.int64))
     for k in range(delta, 3000):
         if k in detected:
-            F.ftf_reopen(S, 1.0 / cfg.drift_p_add, cfg.forgetting, cnt)
+            FS.ftf_reopen(S, 1.0 / cfg.drift_p_add, cfg.forgetting, cnt)
         F.ftf_update(S, w, rec["pbar"][k - delta], rec["y"][k], rec["u"][k - delta],
                      cfg.forgetting, cfg.alpha, k, cnt)
         assert np.array_equal(w, rec["w"][k + 1] if k + 1 < 3000 else ctrl.weights), k
-    assert cnt[F.CNT_REOPENS] == len(detected) == ctrl.drift_detections
+    assert cnt[FS.CNT_REOPENS] == len(detected) == ctrl.drift_detections
     assert ctrl.counters()["reopens"] == len(detected)
 
 

@@ -79,7 +79,7 @@ def test_every_name_the_kernel_uses_is_defined():
     local |= {a.arg for n in ast.walk(tree) if isinstance(n, ast.arguments)
               for a in (*n.args, *n.kwonlyargs)}
     from_state = loads - local - set(dir(builtins))
-    assert {"C_KP", "S_UBAR", "CNT_DRIFT", "G_HOLD"} <= from_state
+    assert {"C_KP", "S_UBAR", "CNT_BAD_INPUT", "G_ERROR"} <= from_state
     missing = sorted(n for n in from_state if n not in vars(K))
     assert not missing, f"kernel.py uses undefined names {missing}"
 

@@ -14,8 +14,9 @@ import numpy as np
 
 from prc_control.edge.control import kernel as K
 from prc_control.edge.control.esn import esn_weights
-from prc_control.edge.control.ftf import channel_taps, ftf_init
-from prc_control.edge.control.ftf import state_shape as ftf_state_shape
+from prc_control.edge.control.ftf import channel_taps
+from prc_control.edge.control.ftf_state import ftf_init
+from prc_control.edge.control.ftf_state import state_shape as ftf_state_shape
 from prc_control.edge.control.linalg import ALIGN_BYTES, aligned_zeros
 from prc_control.edge.control.rls import padded_size, rls_reset
 from prc_control.shared import methods as M

@@ -22,7 +22,7 @@ from prc_control.edge.control.arena import allocate as allocate
 from prc_control.edge.control.arena import allocate_arena as allocate_arena
 from prc_control.edge.control.arena import pack_cfg as pack_cfg
 from prc_control.edge.control.arena import readout_shape as readout_shape
-from prc_control.edge.control.ftf import COUNTER_NAMES as FTF_COUNTER_NAMES
+from prc_control.edge.control.ftf_state import COUNTER_NAMES as FTF_COUNTER_NAMES
 from prc_control.edge.control.rls import COUNTER_NAMES, rls_flush, rls_trace
 from prc_control.shared import methods as M
 

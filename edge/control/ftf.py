@@ -38,19 +38,18 @@ rely on it: lambda = 1 exactly (no decay at all) is refused by the configuration
 update checks that ``gamma`` is in (0, 1] and the energies are finite and positive; when
 one is not (finite precision lost, or a windup of ``1 / lambda`` per step in a direction
 the data do not excite), the recursions *restart* from the prior, keeping the weights
-(counted, ``CNT_RESTARTS``). A gap in the sample sequence (learning paused) restarts too:
-the shift structure needs consecutive samples.
+(``ftf_state.restart``, counted in ``CNT_RESTARTS``). A gap in the sample sequence
+(learning paused) restarts too: the shift structure needs consecutive samples.
 
-What the guard and the drift responses get from it (``edge.control.kernel``): its age
+What the guard and the drift responses get from it (``edge.control.responses``): its age
 (``CNT_UPDATES``) and a way to re-open learning (``ftf_reopen``: a restart from the
 prior ``P = drift_p_add I``, the weights kept). It has no trace(P) (guard ``info``)
 and needs a constant lambda (drift ``forget``): the configuration refuses both.
 
-State, in the controller's readout block (``state_shape``; all in place, no allocation):
-one row, the scalars (``S_*``) and then one record per tap (``TAP`` values: the predictors'
-``A`` and ``B`` entries of both channels, the gain, the delay line), the taps in the
-readout's order (each channel newest first). The weights are the kernel's ``w`` itself
-(its order: channel 0 newest first, the last channel oldest first), updated in place.
+State (``edge.control.ftf_state``: its layout, counters, empty start and restart): one
+row of the controller's readout block, the scalars and one record per tap. The weights
+are the kernel's ``w`` itself (its order: channel 0 newest first, the last channel oldest
+first), updated in place.
 
 Cost. Each update is two passes over the taps, in the readout's order: ``_filters``
 (forward and backward filtering, ``w . phi_k``, and the shift of the delay lines in the
@@ -69,35 +68,33 @@ import math
 import numpy as np
 from numba import njit
 
-# The readout's counters share the controller's first five counter slots.
-CNT_UPDATES = 0  # accepted updates (the readout's age)
-CNT_REJECT_GAMMA = 1  # conversion factor out of (0, 1]: restarted
-CNT_REJECT_NONFINITE = 2  # non-finite sample, target, error or weights: update skipped
-CNT_RESTARTS = 3  # recursions restarted from the prior (gamma, energies, or a gap)
-CNT_REOPENS = 4  # re-opened (P scaled) by a drift response
-COUNTER_NAMES = ("updates", "rejected_gamma", "rejected_nonfinite", "restarts", "reopens")
+from prc_control.edge.control.ftf_state import (
+    CNT_REJECT_GAMMA,
+    CNT_REJECT_NONFINITE,
+    CNT_RESTARTS,
+    CNT_UPDATES,
+    N_SCALARS,
+    S_AF,
+    S_BB,
+    S_GAMMA,
+    S_GINV,
+    S_L0,
+    S_L1,
+    S_LASTK,
+    S_P,
+    S_PUSHED,
+    S_STARTED,
+    T_A,
+    T_B,
+    T_C,
+    T_PSI,
+    TAP,
+    energies_ok,
+    restart,
+)
 
 #: Error-feedback gains of the stabilised FTF (Slock & Kailath 1991).
 K1, K2, K3 = 1.5, 2.5, 1.0
-MAX_CHANNELS = 2
-
-# The block is one row: the scalars (``S_*``), then one record of ``TAP`` values per tap
-# (readout order: channel 0's taps newest first, then channel 1's), so that the values a
-# pass needs for a tap are adjacent (one cache line) instead of in six rows.
-# Scalars: channels, each channel's taps, 1 / gamma, the forward and backward energies
-# (p x p, row-major), started, the step of the last update, gamma (1 / S_GINV, kept to
-# spare a division), the samples pushed into the delay lines since the last restart (the
-# lines hold the kernel's regressor once it reaches the longest channel's taps).
-S_P, S_L0, S_L1, S_GINV, S_AF, S_BB, S_STARTED, S_LASTK = 0, 1, 2, 3, 4, 8, 12, 13
-S_GAMMA, S_PUSHED = 14, 15
-N_SCALARS = 16
-T_A, T_B, T_C, T_PSI = 0, MAX_CHANNELS, 2 * MAX_CHANNELS, 2 * MAX_CHANNELS + 1
-TAP = 8  # values per tap record (A pair, B pair, gain, delay line, 2 unused: 64 bytes)
-
-
-def state_shape(d: int) -> tuple[int, int]:
-    """Rows and columns of the readout's block for a regressor of ``d`` values."""
-    return 1, N_SCALARS + TAP * d
 
 
 def channel_taps(method: str, taps: int, lookahead: int) -> tuple[int, ...]:
@@ -111,40 +108,6 @@ def channel_taps(method: str, taps: int, lookahead: int) -> tuple[int, ...]:
                      f"(prc, linear)")
 
 
-@njit(cache=True, nogil=True)
-def ftf_init(S: np.ndarray, w: np.ndarray, taps: np.ndarray) -> None:
-    """Set up an empty readout: ``w = 0``, the channels' taps, nothing learned."""
-    for i in range(S.shape[0]):
-        for j in range(S.shape[1]):
-            S[i, j] = 0.0
-    for i in range(w.shape[0]):
-        w[i] = 0.0
-    s = S[0]
-    s[S_P] = taps.shape[0]
-    for c in range(taps.shape[0]):
-        s[S_L0 + c] = taps[c]
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _restart(S, alpha, lam):
-    """The recursions from the prior (``R_{-1} = alpha diag(lambda^-j)``), empty delay
-    lines; the weights are kept."""
-    s = S[0]
-    p = int(s[S_P])
-    for j in range(N_SCALARS, S.shape[1]):
-        s[j] = 0.0
-    for i in range(4):
-        s[S_AF + i] = 0.0
-        s[S_BB + i] = 0.0
-    for c in range(p):
-        s[S_AF + 3 * c] = alpha
-        s[S_BB + 3 * c] = alpha * lam ** (-s[S_L0 + c])
-    s[S_GINV] = 1.0
-    s[S_GAMMA] = 1.0
-    s[S_STARTED] = 1.0
-    s[S_PUSHED] = 0.0
-
-
 @njit(cache=True, nogil=True, inline="always")
 def _solve(m, off, p, v0, v1):
     """``m^-1 v`` for the symmetric p x p matrix at ``m[off:]`` (p = 1 or 2)."""
@@ -153,20 +116,6 @@ def _solve(m, off, p, v0, v1):
     a, b, d = m[off], m[off + 1], m[off + 3]
     det = a * d - b * b
     return (d * v0 - b * v1) / det, (a * v1 - b * v0) / det
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _energies_ok(s, p):
-    for c in range(p):
-        if not (s[S_AF + 3 * c] > 0.0 and s[S_BB + 3 * c] > 0.0):
-            return False
-    if p == 2:
-        for off in (S_AF, S_BB):
-            det = s[off] * s[off + 3] - s[off + 1] * s[off + 2]
-            if not (det > 0.0 and math.isfinite(det)):
-                return False
-    g = s[S_GINV]
-    return math.isfinite(g) and g >= 1.0
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -334,7 +283,7 @@ def ftf_filter(S: np.ndarray, w: np.ndarray, v0: float, v1: float, target: float
     if s[S_STARTED] == 0.0 or (gap_check and k != int(s[S_LASTK]) + 1):
         if s[S_STARTED] != 0.0:
             counters[CNT_RESTARTS] += 1
-        _restart(S, alpha, lam)
+        restart(S, alpha, lam)
     s[S_LASTK] = k
     p = int(s[S_P])
     f0, f1, b0, b1, wphi, o0, o1 = _filters(S, w, v0, v1, p)
@@ -370,10 +319,10 @@ def ftf_finish(S: np.ndarray, w: np.ndarray, v0: float, v1: float, target: float
     # Backward: m (the extended gain's dropped entries), 1 / gamma_k, the energies.
     m0, m1 = _last_extended_gain(S, p, q0, q1)
     g0, g1 = _backward_scalars(s, p, lam, ginv_x, m0, m1, o0 - b0, o1 - b1)
-    if not _energies_ok(s, p):
+    if not energies_ok(s, p):
         counters[CNT_REJECT_GAMMA] += 1
         counters[CNT_RESTARTS] += 1
-        _restart(S, alpha, lam)
+        restart(S, alpha, lam)
         s[S_LASTK] = k
         return False, 0.0
     step = (wphi - target) / s[S_GINV]
@@ -409,23 +358,6 @@ def ftf_update(S: np.ndarray, w: np.ndarray, v0: float, v1: float, target: float
         return False
     return ftf_finish(S, w, v0, v1, target, lam, alpha, k, counters, wphi, filtered, w,
                       w)[0]
-
-
-@njit(cache=True, nogil=True, inline="always")
-def ftf_reopen(S: np.ndarray, alpha: float, lam: float, counters: np.ndarray) -> None:
-    """Re-open learning: the recursions restart from the prior ``R_{-1} = alpha
-    diag(lambda^-j)`` (``P = I / alpha``) and empty delay lines, the weights kept.
-
-    Scaling or adding to P would be what RLS does, but is not exact here: each regressor
-    is in two extended vectors (as the newer half of one and the older half of the next),
-    so a change of the past's weight at one step leaves the forward and the backward
-    predictors describing two different problems."""
-    if S[0, S_STARTED] == 0.0:
-        return
-    k = S[0, S_LASTK]
-    _restart(S, alpha, lam)
-    S[0, S_LASTK] = k
-    counters[CNT_REOPENS] += 1
 
 
 def ftf_oracle(samples: np.ndarray, targets: np.ndarray, taps: tuple[int, ...],

@@ -19,10 +19,14 @@ learning update, so a second array would always hold the same numbers.
 All state lives in preallocated arrays passed in explicitly (see ``layout``); the step
 allocates nothing. ``ref_win`` holds ``[y^d_k, y^d_{k+1}, ..., y^d_{k+delta}]``.
 
-The helpers, the ESN and most of the RLS kernel are inlined into ``controller_step``
+Between steps 3 and 4 the guard (the share of ``u_ff`` that acts) and, with step 2, the
+drift responses run: ``edge.control.responses``.
+
+The helpers, the ESN, the readouts and the responses are inlined into ``controller_step``
 (``inline="always"``; array views handed across a compiled call cost reference counting).
 numba's cache does not see changes in inlined or called functions of other modules: after
-editing ``rls.py``, ``esn.py`` or ``prc.py`` clear the cache (``NUMBA_CACHE_DIR``).
+editing ``rls.py``, ``ftf.py``, ``ftf_state.py``, ``esn.py``, ``prc.py``, ``responses.py``
+or ``views.py`` clear the cache (``NUMBA_CACHE_DIR``).
 """
 
 from __future__ import annotations
@@ -32,10 +36,11 @@ import math
 from numba import njit
 
 from prc_control.edge.control.esn import esn_update, esn_update2
-from prc_control.edge.control.ftf import CNT_REOPENS as FTF_CNT_REOPENS
-from prc_control.edge.control.ftf import ftf_filter, ftf_finish, ftf_reopen
+from prc_control.edge.control.ftf import ftf_filter, ftf_finish
+from prc_control.edge.control.ftf_state import CNT_REOPENS as FTF_CNT_REOPENS
 from prc_control.edge.control.prc import prc_update
-from prc_control.edge.control.rls import CNT_UPDATES, rls_reopen, rls_uncertainty, rls_update
+from prc_control.edge.control.responses import drift, drift_track, guard, track_error
+from prc_control.edge.control.rls import CNT_UPDATES, rls_update
 
 # The state's slots (``C_*``, ``S_*``, ``CNT_*``, ``A_*``) and codes, declared once there:
 # integer globals, which numba folds into the step as constants.
@@ -96,10 +101,10 @@ def _learn(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, k, delta, r, method):
     _regressor(phi, xh, x2, yh, k, delta, r, method)
     target = uh[(k - delta) % (delta + 1)]
     if int(cfg[C_GUARD]) == G_ERROR:
-        _track_error(cfg, fst, _apriori(w, phi, target, r + delta), target)
+        track_error(cfg, fst, _apriori(w, phi, target, r + delta), target)
     lam = cfg[C_LAM]
     if int(cfg[C_DRIFT]) != D_OFF:
-        lam = _drift(cfg, fst, cnt, P, hp, _apriori(w, phi, target, r + delta), r + delta)
+        lam = drift(cfg, fst, cnt, P, hp, _apriori(w, phi, target, r + delta), r + delta)
     if cfg[C_PREWIN] != 0.0:
         _prewindow(phi, cnt[CNT_UPDATES], r, delta)
     rls_update(w, P, hp, phi, target, lam, cfg[C_ALPHA], cfg[C_DENMIN], cfg[C_TRMAX],
@@ -134,10 +139,10 @@ def _learn_ftf(cfg, fst, cnt, w, P, hp, work, xh, yh, uh, ref_win, k, delta, r):
             _regressor(phi, xh, xh[0], yh, k, delta, r, PRC)
             e = _apriori(w, phi, target, r + delta)
         if guard_error:
-            _track_error(cfg, fst, e, target)
+            track_error(cfg, fst, e, target)
         if int(cfg[C_DRIFT]) != D_OFF:
             reopens = cnt[FTF_CNT_REOPENS]
-            lam = _drift(cfg, fst, cnt, P, hp, e, r + delta)
+            lam = drift(cfg, fst, cnt, P, hp, e, r + delta)
             if ok and cnt[FTF_CNT_REOPENS] != reopens:
                 ok, full, wphi, filtered = ftf_filter(P, w, v0, v1, target, cfg[C_LAM],
                                                       alpha, k, cnt, False)
@@ -146,154 +151,6 @@ def _learn_ftf(cfg, fst, cnt, w, P, hp, work, xh, yh, uh, ref_win, k, delta, r):
     accepted, u_ff = ftf_finish(P, w, v0, v1, target, lam, alpha, k, cnt, wphi, filtered,
                                 xh[k % h], ref_win[1:])
     return u_ff if accepted else math.nan
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _readout_reopen(cfg, cnt, P, hp, d):
-    """Re-open the readout's learning (drift ``reset``), ``c = C_DPADD``: RLS ``P += c I``
-    (bounded by the trace bound), ftf a restart from ``P = c I`` keeping the weights."""
-    if int(cfg[C_READOUT]) == R_FTF:
-        ftf_reopen(P, 1.0 / cfg[C_DPADD], cfg[C_LAM], cnt)
-    else:
-        rls_reopen(P, hp, cfg[C_DPADD], cfg[C_TRMAX], d)
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _readout_age(cfg, cnt):
-    """The readout's age: its accepted updates (both readouts count them in slot 0)."""
-    return cnt[CNT_UPDATES]
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _drift(cfg, fst, cnt, P, hp, e, d):
-    """Detect a plant change from the readout's a-priori error ``e``; return this step's
-    lambda.
-
-    Both averages of ``e^2`` are plain means over the errors seen until they have seen
-    one time constant's worth (so neither starts from a single sample), exponential
-    after. A change is detected while the fast average exceeds ``C_DRATIO`` times the
-    slow one, and only once the slow average has seen a whole time constant: before,
-    the readout is still converging and its error falls by orders of magnitude. The slow
-    average keeps learning during a detection, so that a plant whose error stays higher
-    after a change ends the detection instead of latching it. A detection holds
-    ``C_DHOLD`` steps after the last step that exceeded; each start counts
-    ``CNT_DRIFT``. ``forget``: lambda is ``C_DLAM`` while it holds. ``reset``: at each
-    start the readout re-opens its learning (``_readout_reopen``); lambda stays
-    ``C_LAM``.
-    """
-    e2 = e * e
-    if not math.isfinite(e2):
-        return cfg[C_LAM]
-    seen = fst[S_DSEEN] + 1.0
-    fst[S_DSEEN] = seen
-    fst[S_DFAST] += max(cfg[C_DFAST], 1.0 / seen) * (e2 - fst[S_DFAST])
-    fst[S_DSLOW] += max(cfg[C_DSLOW], 1.0 / seen) * (e2 - fst[S_DSLOW])
-    apriori = seen * cfg[C_DSLOW] >= 1.0 and fst[S_DFAST] > cfg[C_DRATIO] * fst[S_DSLOW]
-    tracking = (cfg[C_DTRATIO] > 0.0 and fst[S_DTSSEEN] * cfg[C_DSLOW] >= 1.0
-                and fst[S_DTF2] > cfg[C_DTRATIO] * fst[S_DTSLOW])
-    # Each signal holds its own detection. One from the readout's error starts even while
-    # one from the tracking error holds: a reference's swing detected just before a real
-    # change would otherwise swallow that change's response.
-    if (apriori and fst[S_DHOLD] <= 0.0) or (tracking and fst[S_DHOLD] <= 0.0
-                                              and fst[S_DTHOLD] <= 0.0):
-        cnt[CNT_DRIFT] += 1
-        if int(cfg[C_DRIFT]) == D_RESET:
-            _readout_reopen(cfg, cnt, P, hp, d)
-    if apriori:
-        fst[S_DHOLD] = cfg[C_DHOLD]
-    elif fst[S_DHOLD] > 0.0:
-        fst[S_DHOLD] -= 1.0
-    if tracking:
-        fst[S_DTHOLD] = cfg[C_DHOLD]
-    elif fst[S_DTHOLD] > 0.0:
-        fst[S_DTHOLD] -= 1.0
-    if (fst[S_DHOLD] > 0.0 or fst[S_DTHOLD] > 0.0) and int(cfg[C_DRIFT]) == D_FORGET:
-        return cfg[C_DLAM]
-    return cfg[C_LAM]
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _drift_track(cfg, fst, e):
-    """Average the squared tracking error ``e`` (deg) for ``_drift``.
-
-    The fast average is two EMA stages in series (coefficient ``C_DTFAST`` each, plain
-    means until they have seen one time constant): one stage passes too much of the
-    swing a periodic reference puts into the error within its period. The slow average
-    (``C_DSLOW``) starts at step ``C_DTSTART``, after the start's transient, whose
-    error is many times the steady one and would hide a change for several slow time
-    constants; it is a plain mean until it has seen one time constant.
-    """
-    e2 = e * e
-    if not math.isfinite(e2):
-        return
-    seen = fst[S_DTSEEN] + 1.0
-    fst[S_DTSEEN] = seen
-    a = max(cfg[C_DTFAST], 1.0 / seen)
-    fst[S_DTF1] += a * (e2 - fst[S_DTF1])
-    fst[S_DTF2] += a * (fst[S_DTF1] - fst[S_DTF2])
-    if seen > cfg[C_DTSTART]:
-        s = fst[S_DTSSEEN] + 1.0
-        fst[S_DTSSEEN] = s
-        fst[S_DTSLOW] += max(cfg[C_DSLOW], 1.0 / s) * (e2 - fst[S_DTSLOW])
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _track_error(cfg, fst, e, target):
-    """EMAs of the readout's squared a-priori error ``e`` and of the squared target (both
-    start at the first sample: the gate starts shut)."""
-    if fst[S_GTGT] == 0.0:
-        fst[S_GERR] = e * e
-        fst[S_GTGT] = target * target
-    else:
-        a = cfg[C_GALPHA]
-        fst[S_GERR] += a * (e * e - fst[S_GERR])
-        fst[S_GTGT] += a * (target * target - fst[S_GTGT])
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _guard(cfg, fst, cnt, P, hp, u_ff, d, e):
-    """The share of the readout's ``u_ff`` that acts (see ``ControllerConfig.guard``).
-
-    ``error``/``info``: ``u_ff * g`` with ``g`` falling linearly from 1 at the ratio
-    ``C_GOPEN`` to 0 at ``C_GSHUT``; the ratio is the relative RMS a-priori error of the
-    readout (``error``) or its uncertainty, trace(P) / trace(P_0) (``info``). ``slew``:
-    the applied u_ff moves towards the readout's by at most ``C_GSLEW`` per period times
-    ``a``, the square root of the readout's age in windows (``_readout_age * C_GALPHA``,
-    at least 1): tight while the readout is young, out of the way of a mature one.
-    ``hold``: ``slew``, and while the tracking error ``e = y^d_k - y~_k`` is beyond
-    ``C_GBAND * a`` the applied u_ff does not move in the direction that widens it (up
-    while the output is above the reference, down while below; the plant's gain is taken
-    as positive, as the PD's sign already takes it).
-    """
-    guard = int(cfg[C_GUARD])
-    if guard == G_SLEW or guard == G_HOLD:
-        age = math.sqrt(max(1.0, _readout_age(cfg, cnt) * cfg[C_GALPHA]))
-        lim = cfg[C_GSLEW] * age
-        prev = fst[S_UFF]
-        lo = prev - lim
-        hi = prev + lim
-        if guard == G_HOLD:
-            # The band widens with the slew bound: a young readout that would push the
-            # output further off is held, a mature one acts as the paper's.
-            band = cfg[C_GBAND] * age
-            if e < -band:
-                hi = prev
-            elif e > band:
-                lo = prev
-        out = min(max(u_ff, lo), hi)
-        fst[S_GATE] = 1.0 if out == u_ff else 0.0
-        return out
-    if guard == G_ERROR:
-        t = fst[S_GTGT]
-        ratio = math.sqrt(fst[S_GERR] / t) if t > 0.0 else 1.0
-    else:  # info: only readouts that offer an uncertainty (the configuration checks)
-        ratio = rls_uncertainty(P, hp, cfg[C_ALPHA], d)
-    g = (cfg[C_GSHUT] - ratio) / (cfg[C_GSHUT] - cfg[C_GOPEN])
-    g = min(max(g, 0.0), 1.0)
-    if not math.isfinite(g):
-        g = 0.0
-    fst[S_GATE] = g
-    return g * u_ff
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -382,13 +239,13 @@ def controller_step(cfg, fst, cnt, w, P, hp, work, xh, x2, yh, uh, w_r_t, w_in, 
         if cfg[C_GUARD] != G_OFF:
             if fst[S_PRIME] != 0.0:
                 fst[S_UFF] = u_ff  # a slew starts from the new readout's value
-            u_ff = _guard(cfg, fst, cnt, P, hp, u_ff, r + delta, e)
+            u_ff = guard(cfg, fst, cnt, P, hp, u_ff, r + delta, e)
         if fst[S_PRIME] != 0.0:
             fst[S_UFF] = u_ff
             fst[S_PRIME] = 0.0
 
     if cfg[C_DRIFT] != D_OFF and cfg[C_DTRATIO] > 0.0:
-        _drift_track(cfg, fst, e)
+        drift_track(cfg, fst, e)
     e_prev = e if k == 0 else fst[S_EPREV]
     u_fb = cfg[C_KP] * e + cfg[C_KD] * (e - e_prev) / cfg[C_TAU]
     u = fst[S_UBAR] + u_ff - fst[S_UFF] + u_fb

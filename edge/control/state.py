@@ -4,8 +4,9 @@ Each block (``cfg``, the read-only parameters packed from a ``ControllerConfig``
 the mutable scalars; ``cnt``, the counters after the readout's own; the arena's arrays) is
 a list of ``slots.Block.slot`` calls, from which its offsets (the ``C_*``, ``S_*``,
 ``CNT_*``, ``A_*`` integers), its size and the packing (``controller.pack_cfg``) derive.
-``kernel`` takes every name here as a global (``from state import *``), which numba folds
-into the compiled step as a constant: a named slot costs what a literal index costs.
+``kernel`` takes every name here as a global (``from state import *``; ``responses``
+imports its own by name), which numba folds into the compiled step as a constant: a named
+slot costs what a literal index costs.
 
 Adding a parameter: a ``ControllerConfig`` field (its range and unit there), one
 ``CFG.slot`` line here naming it (or saying how it derives from the fields), and its use in
@@ -70,7 +71,7 @@ C_KIN = CFG.slot("k_in_kpa_per_deg")
 C_PIN_MIN = CFG.slot("p_in_min_kpa")
 C_PIN_MAX = CFG.slot("p_in_max_kpa")
 C_LEARN = CFG.slot("learning", "1: the readout learns", pack=lambda c: float(c.learning))
-# The guarded start (``_guard``): which guard, the EMA coefficient (period / window), the
+# The guarded start (``responses.guard``): which guard, the EMA coefficient (period / window), the
 # ratios at which the gate is fully open and shut, the slew limit per period.
 C_GUARD = CFG.slot("guard", pack=lambda c: GUARD_NAMES.index(c.guard))
 C_GALPHA = CFG.slot("guard_alpha", pack=_rate("guard_window_s"))
@@ -78,7 +79,7 @@ C_GOPEN = CFG.slot("guard_open")
 C_GSHUT = CFG.slot("guard_shut")
 C_GSLEW = CFG.slot("guard_slew", "kPa per period",
                    pack=lambda c: c.guard_slew_kpa_per_s * c.period_s)
-# Drift (``_drift``): which response, the EMA coefficients of the fast and the slow
+# Drift (``responses.drift``): which response, the EMA coefficients of the fast and the slow
 # squared a-priori error, the ratio that detects a change, the forgetting factor while
 # one is detected, how many steps a detection holds, the P added on a detection.
 C_DRIFT = CFG.slot("drift", pack=lambda c: DRIFT_NAMES.index(c.drift))
@@ -91,7 +92,7 @@ C_DPADD = CFG.slot("drift_p_add")
 # Guard ``hold``: how far (output units) the output may be past the reference before u_ff
 # may no longer push it further.
 C_GBAND = CFG.slot("guard_band_deg")
-# Drift from the tracking error (``_drift_track``): the ratio that detects (0: never), the
+# Drift from the tracking error (``responses.drift_track``): the ratio that detects (0: never), the
 # EMA coefficient of each of the fast average's two stages, the step from which the slow
 # average starts.
 C_DTRATIO = CFG.slot("drift_track_ratio")
@@ -141,7 +142,7 @@ N_FST = FST.size
 # cnt: int64 counters after the readout's own (``rls``/``ftf`` ``COUNTER_NAMES``).
 CNT = Block("cnt", start=N_READOUT_COUNTERS)
 CNT_BAD_INPUT = CNT.slot("bad_input", "non-finite measurement or reference: step held")
-CNT_DRIFT = CNT.slot("drift_detections", "plant changes detected (starts, ``_drift``)")
+CNT_DRIFT = CNT.slot("drift_detections", "plant changes detected (starts, ``responses.drift``)")
 N_CNT = CNT.size
 
 
