@@ -15,6 +15,7 @@ import pytest
 import zenoh
 
 from prc_control.host.net.client import EdgeClient, open_session
+from prc_control.shared import protocol as P
 from prc_control.shared.endpoints import free_port
 from prc_control.shared.telemetry import F
 from tests.conftest import ROOT
@@ -226,7 +227,14 @@ def test_each_joint_s_gains_are_parameters_set_through_its_channel_s_command(gri
 
 def test_a_trajectory_sent_while_running_replaces_each_channel_s_future_and_ends_the_run(grip):
     peer, client = grip.peer, grip.client
-    tel = peer.subscribe("/lab/edge_1/telemetry", MULTI)
+    # The edge's own telemetry (every batch): the ROS topic may skip cycles by design when
+    # the participant falls behind (MAX_CYCLES_PER_WAKE), which a loaded machine makes.
+    got: list = []
+
+    def on_telemetry(sample) -> None:
+        _seq, fields, batch = P.decode_telemetry(sample.payload.to_bytes())
+        got.append(batch[:, [fields.index(n) for n in ("channel", "state", "ref_deg")]])
+    sub = client.session.declare_subscriber(client.keys.telemetry, on_telemetry)
     assert _call(peer, "arm")[0].success
     accepted = client.command("status")["references_accepted"]
     first = {j: np.radians(CENTRE_DEG[j]) for j in JOINTS}
@@ -244,13 +252,11 @@ def test_a_trajectory_sent_while_running_replaces_each_channel_s_future_and_ends
     assert st["state"] == "ARMED" and st["fault"] == "NONE", st
     ends = [c["ref_index"] for c in st["channels"]]
     assert len(set(ends)) == 1 and 400 + 401 < ends[0] < 8001, ends  # not the first's end
-    rows: list = []
-    assert _wait(lambda: rows.append(_rows(tel)) or np.sum(
-        np.concatenate(rows)[:, F["state"]] == 1) >= 30)
-    r = np.concatenate(rows)
+    assert _wait(lambda: got and np.sum(np.concatenate(list(got))[:, 1] == 1) >= 30)
+    sub.undeclare()
+    r = np.concatenate(list(got))
     for index, joint in enumerate(JOINTS):
-        mine = r[(r[:, F["channel"]] == index) & (r[:, F["state"]] == 2)]
-        ref = mine[:, F["ref_deg"]]
+        ref = r[(r[:, 0] == index) & (r[:, 1] == 2)][:, 2]
         assert set(np.round(ref, 9)) == {round(float(np.degrees(first[joint])), 9),
                                          round(float(np.degrees(then[joint])), 9)}, joint
         assert ref[-1] == pytest.approx(np.degrees(then[joint]))  # the run ends on it
