@@ -45,6 +45,17 @@ def pick_channels(src: np.ndarray, channels: np.ndarray, out: np.ndarray) -> Non
         out[j] = src[channels[j]]
 
 
+def close_devices(opened: list) -> None:
+    """Close every opened device, last opened first, each whatever another raised; then
+    forget them (a rig's close, for one channel or shared by several)."""
+    for dev in reversed(opened):
+        try:
+            dev.close()
+        except HardwareError:
+            pass
+    opened.clear()
+
+
 class Device(ABC):
     """Base class of a rig's device (see the module docstring).
 

@@ -49,7 +49,7 @@ import numpy as np
 from numba import njit
 
 from prc_control.edge.hardware.base import R_P_ACT, R_P_IN, Hardware, HardwareError
-from prc_control.edge.hardware.device import INPUTS, OUTPUTS, Device
+from prc_control.edge.hardware.device import INPUTS, OUTPUTS, Device, close_devices
 
 INPUT_UNITS = {"angle": "deg", "p_out": "kPa", "p_act": "kPa", "p_in": "kPa"}
 PREFIX = "hardware.rig"
@@ -190,12 +190,7 @@ class RigHardware(Hardware):
                 set_safe(raw)
 
     def _close(self) -> None:
-        for dev in reversed(self._opened):
-            try:
-                dev.close()
-            except HardwareError:
-                pass
-        self._opened.clear()
+        close_devices(self._opened)
 
     # ---- cycle -----------------------------------------------------------------------
     def _read(self, out: np.ndarray) -> None:

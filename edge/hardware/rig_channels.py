@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from prc_control.edge.hardware.base import N_READINGS, R_P_ACT, R_P_IN, Hardware, HardwareError
-from prc_control.edge.hardware.device import Device, pick_channels
+from prc_control.edge.hardware.device import Device, close_devices, pick_channels
 from prc_control.edge.hardware.rig import (
     INPUT_UNITS,
     INPUTS,
@@ -165,12 +165,7 @@ class SharedRig:
         prewarm()
 
     def _close(self) -> None:
-        for dev in reversed(self._opened):
-            try:
-                dev.close()
-            except HardwareError:
-                pass
-        self._opened.clear()
+        close_devices(self._opened)
 
     # ---- the cycle ------------------------------------------------------------------
     def _failed(self, m: SharedMapped, exc: HardwareError) -> None:
